@@ -1,0 +1,137 @@
+"""The ``testbed`` command: a thin layer over the Python API.
+
+Exit codes: 0 success; 1 a check found a deviation (``verify``); 2 bad input (one line on stderr, no traceback,
+nothing half-written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Sequence
+
+from .errors import ConfigError, TestbedError
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2, like every other bad input
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    return value
+
+
+def _params(args):
+    from .plant import ImpedanceParams
+
+    return ImpedanceParams(m=args.m, b=args.b, k=args.k)
+
+
+def _add_params(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--m", type=_float, default=1.0, help="virtual mass, kg (default 1)")
+    parser.add_argument("--b", type=_float, default=100.0, help="virtual damping, N s/m (default 100)")
+    parser.add_argument("--k", type=_float, default=2000.0, help="environment stiffness, N/m (default 2000)")
+    parser.add_argument("--json", action="store_true", help="print JSON")
+
+
+def _margin(args) -> int:
+    from .plant import delay_margin
+
+    margin = delay_margin(_params(args))
+    if args.json:
+        print(json.dumps({"tau_star": margin.tau_star, "omega_c": margin.omega_c}))
+    else:
+        print(f"delay margin tau* = {margin.tau_star:.7g} s, crossing frequency omega_c = {margin.omega_c:.9g} rad/s")
+    return 0
+
+
+def _roots(args) -> int:
+    from .plant import impedance_roots
+
+    if args.count < 1:
+        raise ConfigError(f"--count {args.count}: must be >= 1")
+    if not args.tau >= 0:
+        raise ConfigError(f"--tau {args.tau}: a delay must be >= 0 (s)")
+    roots = impedance_roots(_params(args), args.tau, count=args.count)
+    if args.json:
+        print(json.dumps({"tau": args.tau, "roots": [[float(r.real), float(r.imag)] for r in roots]}))
+    else:
+        print(f"rightmost characteristic roots at tau = {args.tau:g} s (1/s):")
+        for r in roots:
+            print(f"  {r.real:+.10g} {r.imag:+.10g}j")
+    return 0
+
+
+def _run(args) -> int:
+    from pathlib import Path
+
+    from .experiment import load_experiment
+    from .runner import run
+
+    exp = load_experiment(args.experiment, args.set)
+    out = Path(args.out) if args.out else Path(exp.output.dir) / exp.name
+    total = len(exp.runs())
+
+    def progress(i, n, result):
+        s = result.summary
+        bits = [f"[{i}/{n}] {result.name}: {s['status']}"]
+        if "step" in s and s["step"]["overshoot_percent"] is not None:
+            settle = s["step"]["settling_time"]
+            bits.append(f"overshoot {s['step']['overshoot_percent']:.1f} %, settling "
+                        + (f"{settle:.3f} s" if settle is not None else "not settled"))
+        for key in ("max_abs_error",):
+            if key in s.get("surrogate", {}):
+                bits.append(f"surrogate max error {s['surrogate'][key]:.3g} m")
+        if s["stop_reason"]:
+            bits.append(s["stop_reason"])
+        print(", ".join(bits), file=sys.stderr, flush=True)
+
+    print(f"running {exp.name}: {total} run(s) -> {out}", file=sys.stderr, flush=True)
+    results = run(exp, out, progress=progress)
+    for result in results:
+        print(result.recording or result.json_path)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="testbed", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("run", help="run an experiment headless; writes <run>.rrd and <run>.json per run")
+    p.add_argument("experiment", help="experiment TOML file")
+    p.add_argument("--out", help="output directory (default: the experiment's output.dir / name)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a key, e.g. --set delay.value=0.03 (value read as TOML; a swept key is then pinned); "
+                        "--set 'sweep.delay.value=[0.01, 0.02]' sets a sweep")
+    p.set_defaults(handler=_run)
+
+    p = sub.add_parser("margin", help="analytic delay margin of the impedance loop")
+    _add_params(p)
+    p.set_defaults(handler=_margin)
+
+    p = sub.add_parser("roots", help="rightmost characteristic roots of the delayed loop")
+    p.add_argument("--tau", type=_float, required=True, help="delay, s")
+    p.add_argument("--count", type=int, default=6, help="number of roots (default 6)")
+    _add_params(p)
+    p.set_defaults(handler=_roots)
+
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.handler(args) or 0)
+    except TestbedError as err:
+        print(f"testbed {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"testbed {args.command}: interrupted", file=sys.stderr)
+        return 130
+

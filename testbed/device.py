@@ -1,0 +1,391 @@
+"""The device loop: the MuJoCo slider of ``assets/mjcf/haptic_slider.xml`` against a remote wall behind MuJoCo's
+native actuator delay buffer, stepped at the control rate and sampled into arrays.
+
+Equation of motion simulated: m x'' = F_h(t) - b x' - F_e(t - tau(t)), with F_e = k x (linear spring, the paper's
+remote environment) or F_e = max(0, k (x - x_wall) + c x') while x > x_wall (a unilateral stiff wall).
+
+The physics step rule (why the physics can run faster than the 1 kHz control rate): MuJoCo writes the wall
+command into the buffer after each step and reads it at ``time - delay`` inside every RK4 stage, interpolated
+by a cubic through the neighbouring samples. A stage at t + h reads t + h - tau, which must lie at least two
+samples behind the newest one (written at t - h) for the cubic to interpolate rather than extrapolate. So the
+physics step h = control_dt / substeps is the largest that makes the shortest positive delay span three steps:
+substeps = ceil(3 control_dt / tau_min). With this rule the trace matches the exact solution of the delayed
+equation to ~1e-10 m for every constant delay (see tests/test_exactness.py). With no delay at all the linear
+spring is an affine bias actuator, force = k x inside every stage: an ordinary ODE, integrated by RK4 at 1 kHz.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time as _time
+from dataclasses import dataclass, field
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+from typing import Callable
+
+import mujoco
+import numpy as np
+
+from .errors import ConfigError
+from .inputs import OperatorInput
+from .plant import ImpedanceParams
+from .profiles import DelayProfile
+
+#: shortest delay, in physics steps, that the cubic read of the buffer resolves exactly (see module docstring)
+SAMPLES_PER_DELAY = 3
+#: substeps are capped here (h >= control_dt / MAX_SUBSTEPS); shorter delays are then flagged as not resolved
+MAX_SUBSTEPS = 64
+INTERPOLATIONS = ("zoh", "linear", "cubic")
+#: the scene's sensors, in the column order of the loop's sample rows
+SENSORS = ("x", "v", "f_operator", "f_wall")
+#: the keys of a device trace
+TRACE_KEYS = ("t", "x_device", "v_device", "f_operator", "f_wall", "tau")
+
+
+def scene_path(name: str = "haptic_slider.xml") -> Path:
+    """Path of an MJCF scene: installed package data, or ``assets/mjcf/`` of a source checkout."""
+    try:
+        path = Path(str(resources.files("testbed.mjcf") / name))
+        if path.is_file():
+            return path
+    except (ModuleNotFoundError, TypeError):
+        pass
+    path = Path(__file__).resolve().parent.parent / "assets" / "mjcf" / name
+    if not path.is_file():
+        raise ConfigError(f"scene {name!r}: not found in the package data nor in {path.parent}")
+    return path
+
+
+@dataclass(frozen=True)
+class Environment:
+    """The remote environment: ``spring`` (F_e = k x, bilateral) or ``wall`` (unilateral at x_wall, m, with
+    optional contact damping, N s/m; the wall pushes, never pulls)."""
+
+    kind: str = "spring"
+    x_wall: float = 0.0
+    damping: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("spring", "wall"):
+            raise ConfigError(f"environment.kind = {self.kind!r}: must be 'spring' or 'wall'")
+        for key in ("x_wall", "damping"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not math.isfinite(float(value)):
+                raise ConfigError(f"environment.{key} = {value!r}: must be a finite number")
+            object.__setattr__(self, key, float(value))
+        if self.damping < 0:
+            raise ConfigError(f"environment.damping = {self.damping!r}: must be >= 0 (N s/m)")
+        if self.kind == "spring" and (self.x_wall != 0.0 or self.damping != 0.0):
+            raise ConfigError("environment: x_wall and damping apply to kind = 'wall' only")
+
+
+@dataclass(frozen=True)
+class DeviceConfig:
+    """How the device is simulated.
+
+    control_dt: control and recording period, s (1 kHz by default).
+    substeps: physics steps per control step, or "auto" for the rule of the module docstring.
+    interp: how the buffer is read between samples: "cubic" (exact), "linear" or "zoh".
+    buffer_capacity: the longest delay the buffer serves, s; default: the delay profile's maximum.
+    position_bound: |x| beyond which a run stops cleanly (m): an unstable loop is not integrated to overflow.
+    """
+
+    control_dt: float = 1e-3
+    substeps: int | str = "auto"
+    interp: str = "cubic"
+    buffer_capacity: float | None = None
+    position_bound: float = 1.0
+
+    def __post_init__(self) -> None:
+        dt = self.control_dt
+        if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
+            raise ConfigError(f"device.control_dt = {dt!r}: must be > 0 (s)")
+        object.__setattr__(self, "control_dt", float(dt))
+        sub = self.substeps
+        if sub != "auto" and (isinstance(sub, bool) or not isinstance(sub, int) or not 1 <= sub <= 10_000):
+            raise ConfigError(f"device.substeps = {sub!r}: must be 'auto' or an integer in [1, 10000]")
+        if self.interp not in INTERPOLATIONS:
+            raise ConfigError(f"device.interp = {self.interp!r}: must be one of {', '.join(INTERPOLATIONS)}")
+        cap = self.buffer_capacity
+        if cap is not None:
+            if isinstance(cap, bool) or not isinstance(cap, (int, float)) or not math.isfinite(cap) or cap <= 0:
+                raise ConfigError(f"device.buffer_capacity = {cap!r}: must be > 0 (s)")
+            object.__setattr__(self, "buffer_capacity", float(cap))
+        bound = self.position_bound
+        if isinstance(bound, bool) or not isinstance(bound, (int, float)) or not bound > 0 or not math.isfinite(bound):
+            raise ConfigError(f"device.position_bound = {bound!r}: must be > 0 (m)")
+        object.__setattr__(self, "position_bound", float(bound))
+
+
+@dataclass(frozen=True)
+class PhysicsPlan:
+    """The physics step chosen for a run and the delay buffer that serves it.
+
+    substeps: physics steps per control step; dt: physics step, s; delayed: the wall force goes through the
+    buffer (False only for the undelayed spring); nsample: buffer slots; capacity: longest delay served, s;
+    resolved: every delay of the profile spans >= 3 physics steps (or there is none), so the buffer read is
+    exact; rule: the rule in words, for summaries.
+    """
+
+    substeps: int
+    dt: float
+    delayed: bool
+    nsample: int
+    capacity: float
+    resolved: bool
+    rule: str
+
+
+def plan_physics(profile: DelayProfile, environment: Environment, device: DeviceConfig) -> PhysicsPlan:
+    """Choose the physics step and buffer for a delay profile (module docstring: why)."""
+    lo, hi = float(profile.lo), float(profile.hi)
+    if device.buffer_capacity is not None and hi > device.buffer_capacity * (1 + 1e-12):
+        raise ConfigError(
+            f"delay: the profile reaches {hi:g} s, above device.buffer_capacity = {device.buffer_capacity:g} s"
+        )
+    undelayed_spring = hi == 0.0 and environment.kind == "spring"
+    if device.substeps != "auto":
+        substeps, rule = int(device.substeps), f"substeps = {device.substeps} (set by the experiment)"
+    elif undelayed_spring:
+        substeps, rule = 1, "no delay: continuous spring (affine actuator), one RK4 step per control step"
+    elif lo > 0:
+        need = math.ceil(SAMPLES_PER_DELAY * device.control_dt / lo * (1 - 1e-9))
+        substeps = min(max(1, need), MAX_SUBSTEPS)
+        rule = f"substeps = ceil(3 control_dt / tau_min) = {need}" + (
+            f", capped at {MAX_SUBSTEPS}" if need > MAX_SUBSTEPS else ""
+        )
+    else:
+        substeps = 1
+        rule = "the delay reaches 0: read from the current command (zero-order hold), one step per control step"
+    dt = device.control_dt / substeps
+    capacity = device.buffer_capacity if device.buffer_capacity is not None else hi
+    nsample = 0 if undelayed_spring else math.ceil(capacity / dt * (1 - 1e-12)) + SAMPLES_PER_DELAY
+    resolved = undelayed_spring or lo >= SAMPLES_PER_DELAY * dt * (1 - 1e-9)
+    return PhysicsPlan(substeps, dt, not undelayed_spring, nsample, capacity, bool(resolved), rule)
+
+
+@lru_cache(maxsize=64)
+def _compiled(params: ImpedanceParams, environment: Environment, plan: PhysicsPlan, interp: str,
+              tau0: float, record_steps: int) -> mujoco.MjModel:
+    spec = mujoco.MjSpec.from_file(str(scene_path()))
+    for name in SENSORS:  # MuJoCo records the sensors of the last record_steps physics steps in mjData.history
+        spec.sensor(name).nsample = max(int(record_steps), 0)
+    spec.option.timestep = plan.dt
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
+    handle = spec.body("handle")
+    handle.mass = params.m
+    spec.joint("slide").damping = [params.b, 0.0, 0.0]  # linear viscous damping only
+    spec.body("wall").pos = [environment.x_wall, 0.0, 0.0]
+    wall = spec.actuator("wall")
+    if plan.delayed:
+        wall.nsample = max(plan.nsample, 1)
+        wall.delay = tau0
+        wall.interp = INTERPOLATIONS.index(interp)
+    else:
+        # F_e = gain * ctrl + bias0 + bias1 * length; length = gear * x = -x, so bias1 = -k gives F_e = k x
+        wall.nsample = 0
+        wall.delay = 0.0
+        wall.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+        wall.gainprm[0] = 0.0
+        wall.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+        wall.biasprm[:3] = [0.0, -params.k, 0.0]
+    return spec.compile()
+
+
+def build_model(params: ImpedanceParams, environment: Environment, plan: PhysicsPlan, *,
+                interp: str = "cubic", tau0: float = 0.0, record_steps: int = 0) -> mujoco.MjModel:
+    """Compile the device scene with the experiment's parameters (a fresh copy: callers may edit its fields).
+
+    record_steps: how many physics steps of sensor samples MuJoCo keeps in its history buffers (0: none).
+    """
+    return copy.copy(_compiled(params, environment, plan, interp, float(tau0), int(record_steps)))
+
+
+
+
+@dataclass(frozen=True)
+class DeviceRun:
+    """What one device run produced.
+
+    trace: ``t`` (s), ``x_device`` (m), ``v_device`` (m/s), ``f_operator`` (N), ``f_wall`` (N, F_e as it reaches
+    the handle, i.e. delayed), ``tau`` (s, the delay applied at each control instant); all sampled at the
+    control instants 0, dt, ..., up to the end or the stop.
+    stopped: None if the run completed, else why it stopped; plan: the physics plan; wall_time: s of stepping.
+    """
+
+    trace: dict[str, np.ndarray]
+    stopped: str | None
+    plan: PhysicsPlan
+    wall_time: float
+    steps: int = field(default=0)
+
+
+def control_times(duration: float, control_dt: float) -> np.ndarray:
+    """Control instants 0, dt, ..., n dt with n = round(duration / dt) (s)."""
+    n = int(round(duration / control_dt))
+    if n < 1:
+        raise ConfigError(f"run.duration = {duration!r}: shorter than one control step ({control_dt:g} s)")
+    return np.arange(n + 1) * control_dt
+
+
+def simulate(params: ImpedanceParams, environment: Environment, device: DeviceConfig, profile: DelayProfile,
+             operator: OperatorInput, duration: float, *,
+             on_block: Callable[[dict[str, np.ndarray]], None] | None = None) -> DeviceRun:
+    """Run the device loop for ``duration`` seconds and return its trace (see ``DeviceRun``).
+
+    on_block(trace_slice) is called with each block of ``BLOCK`` control steps as it completes (the same keys as
+    the trace), so that a recording can be written while the loop runs.
+    """
+    plan = plan_physics(profile, environment, device)
+    t = control_times(duration, device.control_dt)
+    n = len(t) - 1
+    sub = plan.substeps
+    fh = operator.sample(t, device.control_dt)
+    # MuJoCo holds actuator_delay over a physics step (all its RK4 stages): set it to the profile's value at the
+    # step's midpoint, which makes the hold second-order accurate for a smoothly varying delay. A delay drawn
+    # per control step has the same value at the midpoint as at the start.
+    taus_phys = profile.sample((np.arange(n * sub + 1) + 0.5) * plan.dt, device.control_dt)
+    tau_t = profile.sample(t, device.control_dt)  # the delay at the control instants, as recorded
+    model = build_model(params, environment, plan, interp=device.interp, tau0=float(taus_phys[0]),
+                        record_steps=min(BLOCK, n) * sub)
+    data = mujoco.MjData(model)
+    rows = np.empty((n + 1, len(SENSORS)))
+    history = _SensorHistory(model, data, sub)
+    steps = _stepper(model, data, params, environment, plan, fh.tolist(),
+                     None if profile.constant else taus_phys.tolist())
+    bound = device.position_bound
+    stopped, last, sent, simulated = None, n, 0, 0
+    start = _time.perf_counter()
+    for k0 in range(0, n, BLOCK):
+        k1 = min(k0 + BLOCK, n)
+        steps(k0, k1)
+        simulated = k1
+        history.read_into(rows, k0, k1)
+        stopped, last = _check_bound(rows, k0, k1, bound, device.control_dt)
+        if stopped is not None:
+            break
+        if on_block is not None:
+            on_block(_slice(t, rows, tau_t, k0, k1))
+            sent = k1
+    else:
+        steps.finish(n)
+        rows[n] = data.sensordata
+        stopped, last = _check_bound(rows, n, n + 1, bound, device.control_dt)
+    wall_time = _time.perf_counter() - start
+    if on_block is not None and last + 1 > sent:
+        on_block(_slice(t, rows, tau_t, sent, last + 1))
+    trace = _slice(t, rows, tau_t, 0, last + 1)
+    return DeviceRun({k: v.copy() for k, v in trace.items()}, stopped, plan, wall_time, steps=simulated * sub)
+
+
+#: control steps per block: the bound is checked and a block is handed on after each
+BLOCK = 1000
+
+
+def _slice(t, rows, tau_t, k0: int, k1: int) -> dict[str, np.ndarray]:
+    return {"t": t[k0:k1], "x_device": rows[k0:k1, 0], "v_device": rows[k0:k1, 1],
+            "f_operator": rows[k0:k1, 2], "f_wall": rows[k0:k1, 3], "tau": tau_t[k0:k1]}
+
+
+def _check_bound(rows, k0: int, k1: int, bound: float, control_dt: float) -> tuple[str | None, int]:
+    """(None, k1 - 1) if |x| < bound on rows k0..k1-1, else (why, the first row past the bound)."""
+    x = rows[k0:k1, 0]
+    bad = ~(np.abs(x) < bound)
+    if not bad.any():
+        return None, k1 - 1
+    k = k0 + int(np.argmax(bad))
+    value = rows[k, 0]
+    what = "not finite" if not math.isfinite(value) else f"|x| = {abs(value):.3g} m"
+    return (f"stopped at t = {k * control_dt:.3f} s: {what} passed device.position_bound = {bound:g} m "
+            "(the loop is unstable)"), k
+
+
+class _SensorHistory:
+    """Reads the device sensors at the control instants out of MuJoCo's own sensor history buffers.
+
+    Each sensor keeps the last ``record_steps`` physics-step samples in ``mjData.history`` (written by MuJoCo
+    in C, so the Python loop copies nothing per step); after a block, the block's samples are taken out in one
+    vectorised read, one per control step (the first physics step of each), and their timestamps checked.
+    """
+
+    def __init__(self, model, data, substeps: int) -> None:
+        self.data, self.sub = data, substeps
+        self.slots = []
+        for name in SENSORS:
+            sensor = model.sensor(name).id
+            nsample = int(model.sensor_history[sensor][0])
+            adr = int(model.sensor_historyadr[sensor])
+            self.slots.append((adr, nsample))
+        self.dt = model.opt.timestep
+
+    def read_into(self, rows: np.ndarray, k0: int, k1: int) -> None:
+        history, sub = self.data.history, self.sub
+        count = (k1 - k0) * sub
+        for col, (adr, nsample) in enumerate(self.slots):
+            cursor = int(history[adr + 1])
+            times = history[adr + 2: adr + 2 + nsample]
+            values = history[adr + 2 + nsample: adr + 2 + 2 * nsample]
+            order = (cursor + 1 + np.arange(nsample - count, nsample)) % nsample  # the block, oldest first
+            rows[k0:k1, col] = values[order[::sub]]
+            if col == 0:  # the block's first and last samples are those of instants k0 and k1 - 1
+                first, last = times[order[0]], times[order[-sub]]
+                tol = 1e-3 * self.dt
+                if abs(first - k0 * sub * self.dt) > tol or abs(last - (k1 - 1) * sub * self.dt) > tol:
+                    raise RuntimeError("sensor history out of step with the loop: a bug in testbed.device")
+
+
+def _stepper(model, data, params, environment, plan, fh: list, taus: list | None):
+    """The hot loop, specialised: steps(k0, k1) advances control steps k0..k1-1; steps.finish(n) prepares and
+    forwards the last instant. Per physics step it writes the wall command from the remote side's position
+    (and the delay, if it varies) and calls mj_step; MuJoCo buffers, delays and records."""
+    qpos, qvel, ctrl = data.qpos, data.qvel, data.ctrl
+    delay = model.actuator_delay
+    wall_id = model.actuator("wall").id
+    step = mujoco.mj_step
+    k_spring, sub = params.k, plan.substeps
+    x_wall, c_wall = environment.x_wall, environment.damping
+
+    if environment.kind == "wall":
+        def command() -> None:
+            x = qpos[0]
+            f = k_spring * (x - x_wall) + c_wall * qvel[0] if x > x_wall else 0.0
+            ctrl[1] = f if f > 0.0 else 0.0
+    elif plan.delayed:
+        def command() -> None:
+            ctrl[1] = k_spring * qpos[0]
+    else:  # undelayed spring: the affine actuator computes k x itself
+        def command() -> None:
+            pass
+
+    if sub == 1 and taus is None and environment.kind == "spring" and plan.delayed:
+        def steps(k0: int, k1: int) -> None:  # the common case, kept tight
+            for k in range(k0, k1):
+                ctrl[0] = fh[k]
+                ctrl[1] = k_spring * qpos[0]
+                step(model, data)
+    elif sub == 1 and taus is None and not plan.delayed:
+        def steps(k0: int, k1: int) -> None:
+            for k in range(k0, k1):
+                ctrl[0] = fh[k]
+                step(model, data)
+    else:
+        def steps(k0: int, k1: int) -> None:
+            for k in range(k0, k1):
+                ctrl[0] = fh[k]
+                for i in range(k * sub, (k + 1) * sub):
+                    if taus is not None:
+                        delay[wall_id] = taus[i]
+                    command()
+                    step(model, data)
+
+    def finish(n: int) -> None:
+        ctrl[0] = fh[n]
+        if taus is not None:
+            delay[wall_id] = taus[n * sub]
+        command()
+        mujoco.mj_forward(model, data)
+
+    steps.finish = finish
+    return steps

@@ -1,0 +1,515 @@
+"""Analysis of the delayed loop: impedance parameters, the non-delayed LTI model, the analytic delay margin and the
+rightmost characteristic roots of retarded systems z'(t) = A0 z(t) + A1 z(t - tau), computed by Chebyshev
+collocation of the infinitesimal generator (Breda, Maset, Vermiglio) and polished by Newton's method.
+The loop is m x'' = F_h - b x' - k x(t - tau): a virtual mass-damper handle against a remote spring seen through
+a feedback delay tau.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import control
+import numpy as np
+from numpy.typing import ArrayLike
+
+from testbed.errors import ConfigError
+
+__all__ = [
+    "ImpedanceParams",
+    "state_space",
+    "delay_matrices",
+    "DelayMargin",
+    "delay_margin",
+    "characteristic_roots",
+    "impedance_roots",
+]
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Impedance parameters and models
+# --------------------------------------------------------------------------------------------------------------
+
+
+def _check_real(name: str, value: object, unit: str) -> float:
+    """``value`` as a float, or ConfigError naming ``name`` when it is a bool, not a real number or not finite."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise ConfigError(f"{name} = {value!r}: must be a real number ({unit})")
+    number = float(value)
+    if not math.isfinite(number):
+        raise ConfigError(f"{name} = {value!r}: must be finite ({unit})")
+    return number
+
+
+@dataclass(frozen=True)
+class ImpedanceParams:
+    """Parameters of the impedance loop m x'' = F_h - b x' - k x(t - tau).
+
+    m: virtual mass of the handle (kg), > 0. b: virtual damping (N s/m), >= 0.
+    k: stiffness of the remote environment (N/m), >= 0. Ints are stored as floats; bools, non-numbers and
+    non-finite values raise ``ConfigError`` naming the field.
+    """
+
+    m: float = 1.0
+    b: float = 100.0
+    k: float = 2000.0
+
+    def __post_init__(self) -> None:
+        m = _check_real("m", self.m, "kg")
+        b = _check_real("b", self.b, "N s/m")
+        k = _check_real("k", self.k, "N/m")
+        if not m > 0.0:
+            raise ConfigError(f"m = {self.m!r}: must be > 0 (kg)")
+        if not b >= 0.0:
+            raise ConfigError(f"b = {self.b!r}: must be >= 0 (N s/m)")
+        if not k >= 0.0:
+            raise ConfigError(f"k = {self.k!r}: must be >= 0 (N/m)")
+        object.__setattr__(self, "m", m)
+        object.__setattr__(self, "b", b)
+        object.__setattr__(self, "k", k)
+
+
+def state_space(params: ImpedanceParams) -> control.StateSpace:
+    """Non-delayed model (tau = 0) with state [x' (m/s), x (m)], input F_h (N), output x (m).
+
+    A = [[-b/m, -k/m], [1, 0]], B = [[1/m], [0]], C = [[0, 1]], D = [[0]].
+    """
+    m, b, k = params.m, params.b, params.k
+    a = np.array([[-b / m, -k / m], [1.0, 0.0]])
+    bm = np.array([[1.0 / m], [0.0]])
+    c = np.array([[0.0, 1.0]])
+    d = np.array([[0.0]])
+    return control.StateSpace(a, bm, c, d)
+
+
+def delay_matrices(params: ImpedanceParams) -> tuple[np.ndarray, np.ndarray]:
+    """(A0, A1) of z' = A0 z(t) + A1 z(t - tau) + B u for z = [x' (m/s), x (m)].
+
+    A0 = [[-b/m, 0], [1, 0]] (damping acts now), A1 = [[0, -k/m], [0, 0]] (the spring force arrives late).
+    """
+    m, b, k = params.m, params.b, params.k
+    a0 = np.array([[-b / m, 0.0], [1.0, 0.0]])
+    a1 = np.array([[0.0, -k / m], [0.0, 0.0]])
+    return a0, a1
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Analytic delay margin
+# --------------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DelayMargin:
+    """Delay margin of the impedance loop.
+
+    tau_star: the loop is asymptotically stable exactly for 0 <= tau < tau_star (s).
+    omega_c: frequency (rad/s) of the characteristic root on the imaginary axis at tau = tau_star.
+    """
+
+    tau_star: float
+    omega_c: float
+
+
+def delay_margin(params: ImpedanceParams) -> DelayMargin:
+    """Analytic delay margin of m s^2 + b s + k e^{-s tau} = 0.
+
+    On s = j w the magnitude condition m^2 w^4 + b^2 w^2 - k^2 = 0 has the single positive root
+    w_c^2 = (-b^2 + sqrt(b^4 + 4 m^2 k^2)) / (2 m^2), evaluated without cancellation as
+    w_c^2 = (k/m) * 2 / (beta + hypot(beta, 2)) with beta = b^2 / (m k) (or the same in 1/beta for
+    heavy damping); the phase condition gives
+    tau* = atan2(b w_c, m w_c^2) / w_c = atan2(b, m w_c) / w_c. Every crossing moves a root pair to the right,
+    so for b > 0, k > 0 the loop is asymptotically stable exactly for tau < tau*.
+    (m=1 kg, b=100 N s/m, k=2000 N/m: w_c = 19.6256161 rad/s, tau* = 0.0701636 s.)
+
+    Edge cases (both return tau_star = 0, so that "tau < tau_star" never claims asymptotic stability):
+    - b = 0, k > 0: at tau = 0 the roots are +-j sqrt(k/m) (undamped), any tau > 0 pushes them right;
+      the formula gives omega_c = sqrt(k/m), tau_star = 0.
+    - k = 0: the characteristic function is s (m s + b) for every tau (the delayed term vanishes), so the
+      root s = 0 is always there: marginally, never asymptotically, stable. Returns tau_star = 0, omega_c = 0.
+      (As k -> 0+ the margin grows without bound, tau* ~ pi b / (2 k); k = 0 itself is not that limit.)
+    """
+    m, b, k = params.m, params.b, params.k
+    if k == 0.0:
+        return DelayMargin(tau_star=0.0, omega_c=0.0)
+    # ratio = w_c^2 m / k = 2 / (beta + sqrt(beta^2 + 4)) = 2 gamma / (1 + sqrt(1 + 4 gamma^2)), gamma = 1/beta:
+    # the first form for light damping, the second for heavy damping (no overflow of beta or b^2)
+    if b * b <= m * k:
+        beta = (b / m) * (b / k)
+        ratio = 2.0 / (beta + math.hypot(beta, 2.0))
+    else:
+        gamma = (m / b) * (k / b)
+        ratio = 2.0 * gamma / (1.0 + math.hypot(1.0, 2.0 * gamma))
+    omega_c = math.sqrt(k / m) * math.sqrt(ratio)
+    if omega_c == 0.0:  # underflow for k / b vanishingly small: the margin is beyond float range
+        return DelayMargin(tau_star=math.inf, omega_c=0.0)
+    tau_star = math.atan2(b, m * omega_c) / omega_c
+    return DelayMargin(tau_star=tau_star, omega_c=omega_c)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Rightmost characteristic roots of a retarded system
+# --------------------------------------------------------------------------------------------------------------
+
+_N_START_MIN = 12  # smallest starting collocation degree
+_SIZE_CAP = 1200  # largest collocation matrix size n (N + 1) tried before giving up
+_NEWTON_ITERATIONS = 40
+_WANDER = 1e-2  # Newton may move a start by this much (scaled like _RAW_TOL) before it is dropped
+_NEWTON_TOL = 1e-13  # on |step| tau / (1 + |s| tau)
+_MATCH_TOL = 1e-9  # two polished roots are the same root (scaled like _NEWTON_TOL)
+_RAW_TOL = 1e-3  # an eigenvalue of A_N is resolved when Newton moves it by less than this (scaled)
+_MARGIN = 0.1  # the checked half disk reaches 0.1 / tau left of the count-th root
+_STALL = 3  # pairs of degrees without a new root before giving up
+_RESOLVED = 0.5  # degree N resolves the roots with |s| tau <= 0.5 N (measured: about N and more)
+
+
+def _as_matrix(name: str, value: object) -> np.ndarray:
+    try:
+        array = np.asarray(value)
+    except Exception as exc:  # noqa: BLE001 - anything numpy cannot take is bad input
+        raise ValueError(f"{name}: not an array ({exc})") from None
+    real_numeric = np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)
+    if array.dtype == bool or not real_numeric:
+        raise ValueError(f"{name}: must be a real numeric matrix, got dtype {array.dtype}")
+    if array.ndim != 2 or array.shape[0] != array.shape[1] or array.shape[0] == 0:
+        raise ValueError(f"{name}: must be a non-empty square matrix, got shape {array.shape}")
+    array = array.astype(float)
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name}: entries must be finite")
+    return array
+
+
+def _cheb(N: int) -> tuple[np.ndarray, np.ndarray]:
+    """Chebyshev differentiation matrix on x_j = cos(j pi / N), j = 0..N (x_0 = 1 first), and the nodes."""
+    j = np.arange(N + 1)
+    x = np.cos(np.pi * j / N)
+    c = np.where((j == 0) | (j == N), 2.0, 1.0) * (-1.0) ** j
+    dx = x[:, None] - x[None, :]
+    d = np.outer(c, 1.0 / c) / (dx + np.eye(N + 1))
+    d -= np.diag(d.sum(axis=1))
+    return d, x
+
+
+def _generator(a0: np.ndarray, a1: np.ndarray, tau: float, N: int) -> np.ndarray:
+    """Collocation A_N of the infinitesimal generator on theta_j = tau (x_j - 1) / 2 in [-tau, 0].
+
+    Block row j >= 1: d/dtheta = (2 / tau) d/dx; block row 0 (theta_0 = 0, x_0 = 1): the DDE itself,
+    [A0, 0, ..., 0, A1] with A1 on theta_N = -tau.
+    """
+    n = a0.shape[0]
+    d, _ = _cheb(N)
+    big = np.kron(d * (2.0 / tau), np.eye(n))
+    big[:n, :] = 0.0
+    big[:n, :n] = a0
+    big[:n, -n:] += a1
+    return big
+
+
+def _newton(a0: np.ndarray, a1: np.ndarray, tau: float, s0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Newton on det(s I - A0 - A1 e^{-s tau}) from every start in ``s0``: step = 1 / trace(M^{-1} M').
+
+    Returns (roots, converged mask). Starts that overflow, do not settle, or move farther than 1 % (relative to
+    1/tau + |s|) are marked not converged.
+    """
+    n = a0.shape[0]
+    s0 = np.asarray(s0, dtype=complex)
+    s = s0.copy()
+    ok = np.zeros(s.shape, dtype=bool)
+    active = np.isfinite(s)
+    eye = np.eye(n)
+    with np.errstate(all="ignore"):
+        for _ in range(_NEWTON_ITERATIONS):
+            idx = np.flatnonzero(active)
+            if idx.size == 0:
+                break
+            z = s[idx]
+            e = np.exp(-z * tau)
+            m = z[:, None, None] * eye - a0 - a1 * e[:, None, None]
+            mp = eye + (tau * a1) * e[:, None, None]
+            # Newton step det(M) / (d/ds det M), d/ds det M = trace(adj(M) M'); an exact root gives step 0
+            if n == 1:
+                step = m[:, 0, 0] / mp[:, 0, 0]
+            elif n == 2:
+                det = m[:, 0, 0] * m[:, 1, 1] - m[:, 0, 1] * m[:, 1, 0]
+                tr = (m[:, 1, 1] * mp[:, 0, 0] - m[:, 0, 1] * mp[:, 1, 0]
+                      - m[:, 1, 0] * mp[:, 0, 1] + m[:, 0, 0] * mp[:, 1, 1])
+                step = np.where(det == 0, 0.0, det / np.where(tr == 0, np.nan, tr))
+            else:
+                step = _newton_step(m, mp)
+            z_new = z - step
+            # a start that wanders off is no polish of a resolved eigenvalue: drop it early
+            bad = ~np.isfinite(z_new) | (np.abs(z_new - s0[idx]) * tau > _WANDER * (1.0 + np.abs(s0[idx]) * tau))
+            step = np.where(bad, 0.0, step)
+            z_new = np.where(bad, z, z_new)
+            scale = 1.0 + np.abs(z_new) * tau
+            done = (np.abs(step) * tau <= _NEWTON_TOL * scale) & ~bad
+            s[idx] = z_new
+            ok[idx[done]] = True
+            active[idx[done | bad]] = False
+    ok &= np.isfinite(s)
+    return s, ok
+
+
+def _newton_step(m: np.ndarray, mp: np.ndarray) -> np.ndarray:
+    """1 / trace(M^{-1} M') for a stack of matrices; 0 where M is exactly singular (already a root)."""
+    try:
+        g = np.trace(np.linalg.solve(m, mp), axis1=1, axis2=2)
+    except np.linalg.LinAlgError:
+        g = np.empty(m.shape[0], dtype=complex)
+        for i in range(m.shape[0]):
+            try:
+                g[i] = np.trace(np.linalg.solve(m[i], mp[i]))
+            except np.linalg.LinAlgError:
+                g[i] = np.inf
+    return np.where(np.isinf(g), 0.0, 1.0 / np.where(g == 0, np.nan, g))
+
+
+def _unique_upper(roots: np.ndarray, tau: float) -> np.ndarray:
+    """Distinct roots with Im >= 0 (real A0, A1: the others are their conjugates); near-real ones made real."""
+    if roots.size == 0:
+        return roots
+    r = np.where(roots.imag < 0, roots.conj(), roots)
+    scale = 1.0 + np.abs(r) * tau
+    r = np.where(np.abs(r.imag) * tau <= _MATCH_TOL * scale, r.real + 0j, r)
+    r = r[np.lexsort((-r.imag, -r.real))]
+    keep: list[complex] = []
+    for z in r:
+        if not _contains(np.array(keep, dtype=complex), z, tau):
+            keep.append(complex(z))
+    return np.array(keep, dtype=complex)
+
+
+def _expand(upper: np.ndarray) -> np.ndarray:
+    """Roots with Im >= 0 -> full sorted list: real part descending, each pair as (positive imag, conjugate)."""
+    order = np.lexsort((-upper.imag, -upper.real))
+    out: list[complex] = []
+    for z in upper[order]:
+        out.append(complex(z))
+        if z.imag != 0.0:
+            out.append(complex(z.conjugate()))
+    return np.array(out, dtype=complex)
+
+
+def _contains(pool: np.ndarray, z: complex, tau: float) -> bool:
+    return pool.size > 0 and bool(np.any(np.abs(pool - z) * tau <= _MATCH_TOL * (1.0 + abs(z) * tau)))
+
+
+def _polynomial_only(a0: np.ndarray, a1: np.ndarray) -> bool:
+    """True when det(s I - A0 - z A1) does not depend on z (e.g. A1 = 0): finitely many roots, eig(A0)."""
+    n = a0.shape[0]
+    c = np.linalg.norm(a0, 2) + np.linalg.norm(a1, 2)
+    if np.linalg.norm(a1, 2) == 0.0:
+        return True
+    rng = np.random.default_rng(12345)
+    eye = np.eye(n)
+    for _ in range(4):
+        s = c * complex(*rng.normal(size=2))
+        z = complex(*rng.normal(size=2))
+        f0 = np.linalg.det(s * eye - a0)
+        f1 = np.linalg.det(s * eye - a0 - z * a1)
+        size = (c * (1.0 + abs(s) / c + abs(z))) ** n
+        if abs(f1 - f0) > 1e-11 * size:
+            return False
+    return True
+
+
+def _sorted_eigs(matrix: np.ndarray, count: int) -> np.ndarray:
+    """The eigenvalues (with multiplicity) sorted like the roots: real part descending, Im > 0 first."""
+    ev = np.linalg.eigvals(matrix).astype(complex)
+    return ev[np.lexsort((-ev.imag, -ev.real))][:count]
+
+
+def _modulus_bound(a0: np.ndarray, a1: np.ndarray, tau: float, sigma: float) -> float:
+    """Radius R (rad/s) with |s| <= R for every root with Re s >= sigma.
+
+    A root s is a root of the monic polynomial det(s I - A0 - z A1) = s^n + c_1(z) s^(n-1) + ... + c_n(z)
+    with z = e^{-s tau}, |z| <= Z = e^{-sigma tau}. Cauchy: |s| <= the positive root of
+    rho^n - sum_k C_k rho^(n-k), C_k >= max_{|z| <= Z} |c_k(z)| (maximum modulus: sampled on |z| = Z,
+    with 10 % headroom for the sampling).
+    """
+    n = a0.shape[0]
+    with np.errstate(over="ignore"):
+        big_z = math.exp(min(-sigma * tau, 700.0))
+    zs = big_z * np.exp(2j * np.pi * np.arange(16 * (n + 1)) / (16 * (n + 1)))
+    with np.errstate(all="ignore"):
+        if n == 1:
+            coeffs = np.abs(a0[0, 0] + zs * a1[0, 0])[:, None]
+        elif n == 2:
+            mats = a0 + zs[:, None, None] * a1
+            trace = mats[:, 0, 0] + mats[:, 1, 1]
+            det = mats[:, 0, 0] * mats[:, 1, 1] - mats[:, 0, 1] * mats[:, 1, 0]
+            coeffs = np.abs(np.stack([trace, det], axis=1))
+        else:
+            coeffs = np.abs(np.array([np.poly(a0 + z * a1)[1:] for z in zs]))
+    cmax = coeffs.max(axis=0)
+    if not np.all(np.isfinite(cmax)):
+        return math.inf
+    if not np.any(cmax):
+        return 0.0
+    return float(np.max(np.abs(np.roots(np.concatenate([[1.0], -1.1 * cmax])))))
+
+
+def characteristic_roots(
+    A0: ArrayLike, A1: ArrayLike, tau: float, count: int = 6, *, nodes: int | None = None
+) -> np.ndarray:
+    """Rightmost ``count`` roots (rad/s) of det(s I - A0 - A1 e^{-s tau}) = 0, z'(t) = A0 z(t) + A1 z(t - tau).
+
+    A0, A1: real n x n matrices (1/s); tau: delay (s), finite, >= 0; count: int >= 1; nodes: starting
+    collocation degree N (int >= 2; default min(max(12, ceil(9 count / n)), 48)). Bad input: ValueError.
+    Returns a complex array sorted by real part descending, a conjugate pair as (Im > 0, Im < 0); if ``count``
+    cuts a pair, only its Im > 0 member is returned. For tau > 0 a repeated root is returned once.
+
+    Method (Breda, Maset, Vermiglio): eigenvalues of the Chebyshev collocation A_N of the infinitesimal
+    generator (theta_j = tau (x_j - 1) / 2, x_j = cos(j pi / N)), each polished by Newton on the determinant
+    (step det M / trace(adj(M) M'), i.e. 1 / trace(M^{-1} M')). Degrees are compared in pairs N < N' ~ 1.5 N;
+    a root counts when the polished sets of both hold it. The pair is accepted when, with sigma the real part
+    of the count-th such root less 0.1 / tau and R >= |s| for every root with Re s >= sigma (Cauchy bound of the
+    polynomial det(s I - A0 - z A1) in s over |z| <= e^{-sigma tau}): R tau <= N' / 2 (degree N' resolves that
+    half disk) and every eigenvalue of A_N' in it is moved by Newton by less than 1e-3 (relative) onto a counted
+    root, i.e. no root right of sigma is missed. Otherwise the degree grows (straight to what R asks for); past
+    matrix size n (N + 1) = 1200, or when three more pairs find no new root, ValueError.
+
+    Small delays: the delay roots then lie far left (impedance model: Re s tau from -11 at tau = 1e-3 s to -36
+    at 1e-8 s), where rounding loses the eigenfunctions e^{s theta}; when the bound puts them beyond
+    Re s tau = -12 the collocation is shifted (s = mu + p, see ``_shift``) and the resolution test uses
+    (R + |mu|) tau. For the paper's impedance model this works down to tau ~ 1e-8 s; below, ValueError.
+
+    Finitely many roots: for tau = 0 the system is the ODE z' = (A0 + A1) z, and when the determinant does not
+    depend on e^{-s tau} at all (e.g. A1 = 0, or k = 0 in the impedance model) it is det(s I - A0); both have n
+    roots only, so then the (at most n) eigenvalues, with multiplicity, are returned even if ``count`` > n.
+    """
+    a0 = _as_matrix("A0", A0)
+    a1 = _as_matrix("A1", A1)
+    if a0.shape != a1.shape:
+        raise ValueError(f"A0 and A1 must have the same shape, got {a0.shape} and {a1.shape}")
+    if isinstance(tau, (bool, np.bool_)) or not isinstance(tau, numbers.Real) or not math.isfinite(tau):
+        raise ValueError(f"tau = {tau!r}: must be a finite real number (s)")
+    tau = float(tau)
+    if tau < 0.0:
+        raise ValueError(f"tau = {tau!r}: must be >= 0 (s)")
+    if isinstance(count, (bool, np.bool_)) or not isinstance(count, numbers.Integral) or count < 1:
+        raise ValueError(f"count = {count!r}: must be an int >= 1")
+    count = int(count)
+    n = a0.shape[0]
+    if nodes is None:
+        N = min(max(_N_START_MIN, -(-9 * count // n)), 48)
+    else:
+        if isinstance(nodes, (bool, np.bool_)) or not isinstance(nodes, numbers.Integral) or nodes < 2:
+            raise ValueError(f"nodes = {nodes!r}: must be an int >= 2")
+        N = int(nodes)
+
+    if tau == 0.0:
+        return _sorted_eigs(a0 + a1, count)
+    if _polynomial_only(a0, a1):
+        return _sorted_eigs(a0, count)
+
+    mu = _shift(a0, a1, tau)
+    small = _level(a0, a1, tau, N, mu)
+    largest = _SIZE_CAP // n - 1  # largest degree allowed
+    best, stalled = -1, 0
+    while True:
+        big_n = _next_degree(small.degree)
+        if big_n > largest or stalled >= _STALL:
+            raise ValueError(
+                f"characteristic_roots: the {count} rightmost roots did not converge up to collocation degree "
+                f"{small.degree} (matrix size {n * (small.degree + 1)}"
+                + (f", cap {_SIZE_CAP}" if big_n > largest else f", {best} roots found, no progress")
+                + f"); tau = {tau!r} s"
+            )
+        big = _level(a0, a1, tau, big_n, mu)
+        result, wanted, found = _accept(a0, a1, tau, count, small, big, mu)
+        if result is not None:
+            return result
+        if found < count:  # too few roots: give up when more degree stops finding new ones
+            best, stalled = (found, 0) if found > best else (best, stalled + 1)
+        # next pair (N, ~1.5 N): from the present larger degree, or straight to what the modulus bound asks for
+        jump = min(-(-2 * wanted // 3), largest)
+        small = _level(a0, a1, tau, jump, mu) if jump > big_n else big
+
+
+class _Level(NamedTuple):
+    degree: int  # N
+    eigenvalues: np.ndarray  # of A_N
+    polished: np.ndarray  # Newton from each eigenvalue (nan where not polished)
+    converged: np.ndarray  # bool mask
+    roots: np.ndarray  # distinct polished roots with Im >= 0
+
+
+def _next_degree(N: int) -> int:
+    """The larger collocation degree compared with degree N: about 1.5 N."""
+    return max(-(-3 * N // 2), N + 2)
+
+
+def _level(a0: np.ndarray, a1: np.ndarray, tau: float, N: int, mu: float) -> _Level:
+    """Eigenvalues of A_N for the system shifted by mu (s = mu + p), polished on the original determinant.
+
+    Only eigenvalues with |lambda - mu| tau <= N are polished: farther ones are not resolved at degree N
+    (the spurious eigenvalues sit near |lambda - mu| tau ~ 1.7 N).
+    """
+    n = a0.shape[0]
+    ev = np.linalg.eigvals(_generator(a0 - mu * np.eye(n), a1 * math.exp(-mu * tau), tau, N)) + mu
+    near = np.abs(ev - mu) * tau <= N
+    polished = np.full(ev.shape, np.nan, dtype=complex)
+    ok = np.zeros(ev.shape, dtype=bool)
+    polished[near], ok[near] = _newton(a0, a1, tau, ev[near])
+    return _Level(N, ev, polished, ok, _unique_upper(polished[ok], tau))
+
+
+def _shift(a0: np.ndarray, a1: np.ndarray, tau: float) -> float:
+    """Real shift mu (rad/s) of the collocation: 0, unless the delay roots start far left.
+
+    The collocation resolves the roots with Re (s - mu) tau >~ -10 well and those right of mu well for
+    Re (s - mu) tau up to about 30, while an eigenfunction e^{s theta} with Re s tau << -10 is lost to
+    rounding. For small tau the delay roots (chains with |e^{-s tau}| huge) start near the a = -Re s tau where
+    the modulus bound reaches R tau = pi; when a > 12 (e.g. tau < ~1e-4 s for the paper's impedance model)
+    the collocation is done for s = mu + p with mu tau = -min(a, 30), i.e. on
+    p: z' = (A0 - mu I) z + A1 e^{-mu tau} z(t - tau).
+    """
+    def reach(a: float) -> float:
+        return _modulus_bound(a0, a1, tau, -a / tau) * tau - math.pi
+
+    if reach(12.0) >= 0.0:
+        return 0.0
+    lo, hi = 12.0, 30.0
+    if reach(hi) < 0.0:
+        return -hi / tau
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if reach(mid) < 0.0 else (lo, mid)
+    return -hi / tau
+
+
+def _accept(a0, a1, tau, count, small: _Level, big: _Level, mu: float):
+    """(roots, wanted, found): the ``count`` rightmost roots when degrees N < N' settle them (see
+    characteristic_roots), else None; the degree N' the modulus bound asks for (0 when that is not the
+    reason); the number of roots that both degrees found."""
+    confirmed = np.array([z for z in big.roots if _contains(small.roots, z, tau)], dtype=complex)
+    full = _expand(confirmed)
+    if full.size < count:
+        return None, 0, full.size
+    sigma = full[count - 1].real - _MARGIN / tau
+    radius = _modulus_bound(a0, a1, tau, sigma)
+    reach = (radius + abs(mu)) * tau  # bounds |s - mu| tau over the half disk
+    if not reach <= _RESOLVED * big.degree:
+        return None, math.ceil(min(reach / _RESOLVED, 1e9)), full.size
+    for pool in (small.roots, big.roots):
+        for z in pool[pool.real >= sigma]:
+            if not _contains(confirmed, z, tau):
+                return None, 0, full.size
+    region = (big.eigenvalues.real >= sigma) & (np.abs(big.eigenvalues) <= radius)
+    raw, pol = big.eigenvalues[region], big.polished[region]
+    if np.any(~big.converged[region]) or np.any(
+        np.abs(raw - pol) * tau > _RAW_TOL * (1.0 + np.abs(pol) * tau)
+    ):
+        return None, 0, full.size
+    if not all(_contains(confirmed, z.conjugate() if z.imag < 0 else z, tau) for z in pol):
+        return None, 0, full.size
+    return full[:count], 0, full.size
+
+
+def impedance_roots(params: ImpedanceParams, tau: float, count: int = 6) -> np.ndarray:
+    """Rightmost ``count`` roots (rad/s) of m s^2 + b s + k e^{-s tau} = 0 for delay tau (s)."""
+    a0, a1 = delay_matrices(params)
+    return characteristic_roots(a0, a1, tau, count)

@@ -1,0 +1,156 @@
+"""Delay profiles tau(t): the network delay of the wall force on its way back to the device, in seconds.
+
+Each profile is a frozen dataclass with ``sample(t, control_dt)`` returning tau at the given times (s), and the
+bounds ``lo`` / ``hi`` of its values (s), from which the device chooses its physics step and its buffer capacity.
+Profiles are pure: a random profile draws from its own seeded generator, so the same profile gives the same
+numbers on every call.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Union
+
+import numpy as np
+
+from .errors import ConfigError
+
+
+def _check_delay(name: str, value: float) -> float:
+    value = float(value)
+    if not np.isfinite(value) or value < 0:
+        raise ConfigError(f"{name} = {value!r}: a delay must be finite and >= 0 (s)")
+    return value
+
+
+@dataclass(frozen=True)
+class Constant:
+    """tau(t) = value (s)."""
+
+    value: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "value", _check_delay("delay.value", self.value))
+
+    @property
+    def lo(self) -> float:
+        return self.value
+
+    @property
+    def hi(self) -> float:
+        return self.value
+
+    @property
+    def constant(self) -> bool:
+        return True
+
+    def sample(self, t: np.ndarray, control_dt: float) -> np.ndarray:
+        return np.full(np.shape(t), self.value)
+
+
+@dataclass(frozen=True)
+class Sine:
+    """tau(t) = offset + amplitude sin(omega t + phase); offset, amplitude in s, omega in rad/s, phase in rad."""
+
+    offset: float
+    amplitude: float
+    omega: float
+    phase: float = 0.0
+
+    def __post_init__(self) -> None:
+        for key in ("offset", "amplitude", "omega", "phase"):
+            if not np.isfinite(float(getattr(self, key))):
+                raise ConfigError(f"delay.{key} = {getattr(self, key)!r}: must be finite")
+            object.__setattr__(self, key, float(getattr(self, key)))
+        if self.amplitude < 0:
+            raise ConfigError(f"delay.amplitude = {self.amplitude!r}: must be >= 0 (s)")
+        if self.offset - self.amplitude < 0:
+            raise ConfigError(
+                f"delay.offset - delay.amplitude = {self.offset - self.amplitude:g}: the delay would go negative (s)"
+            )
+
+    @property
+    def lo(self) -> float:
+        return self.offset - self.amplitude
+
+    @property
+    def hi(self) -> float:
+        return self.offset + self.amplitude
+
+    @property
+    def constant(self) -> bool:
+        return self.amplitude == 0.0
+
+    def sample(self, t: np.ndarray, control_dt: float) -> np.ndarray:
+        return self.offset + self.amplitude * np.sin(self.omega * np.asarray(t, dtype=float) + self.phase)
+
+
+@dataclass(frozen=True)
+class Uniform:
+    """tau uniform in [lo, hi] (s), drawn afresh every control step from a generator seeded by ``seed``.
+
+    Draw k holds on [k dt, (k + 1) dt): it depends only on the seed and the control step index, so a finer
+    physics step sees the same delays.
+    """
+
+    lo: float
+    hi: float
+    seed: int
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "lo", _check_delay("delay.lo", self.lo))
+        object.__setattr__(self, "hi", _check_delay("delay.hi", self.hi))
+        if self.hi < self.lo:
+            raise ConfigError(f"delay.hi = {self.hi!r}: must be >= delay.lo = {self.lo!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ConfigError(f"delay.seed = {self.seed!r}: must be an integer >= 0")
+
+    @property
+    def constant(self) -> bool:
+        return self.lo == self.hi
+
+    def sample(self, t: np.ndarray, control_dt: float) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        # index of the control step each time falls in (tolerant to float round-off at the boundaries)
+        index = np.floor(t / control_dt + 1e-9).astype(np.int64)
+        count = int(index.max(initial=-1)) + 1
+        draws = np.random.default_rng(self.seed).uniform(self.lo, self.hi, size=max(count, 0))
+        return draws[np.clip(index, 0, max(count - 1, 0))] if count else np.full(t.shape, self.lo)
+
+
+@dataclass(frozen=True)
+class Table:
+    """tau(t) piecewise linear through points (t_i, tau_i) (s, s), held at the end values outside them."""
+
+    times: tuple[float, ...]
+    values: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        times = tuple(float(x) for x in self.times)
+        values = tuple(_check_delay("delay.points", v) for v in self.values)
+        if len(times) < 1 or len(times) != len(values):
+            raise ConfigError("delay.points: needs at least one [time, delay] pair")
+        if not all(np.isfinite(times)) or any(b <= a for a, b in zip(times, times[1:])):
+            raise ConfigError("delay.points: times must be finite and strictly increasing")
+        object.__setattr__(self, "times", times)
+        object.__setattr__(self, "values", values)
+
+    @property
+    def lo(self) -> float:
+        return min(self.values)
+
+    @property
+    def hi(self) -> float:
+        return max(self.values)
+
+    @property
+    def constant(self) -> bool:
+        return self.lo == self.hi
+
+    def sample(self, t: np.ndarray, control_dt: float) -> np.ndarray:
+        return np.interp(np.asarray(t, dtype=float), self.times, self.values)
+
+
+DelayProfile = Union[Constant, Sine, Uniform, Table]
+
+KINDS = {"constant": Constant, "sine": Sine, "uniform": Uniform, "table": Table}

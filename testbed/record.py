@@ -1,0 +1,334 @@
+"""Rerun recordings: every Rerun call of the package lives here (writing, the blueprint, reading back).
+
+Layout (version ``LAYOUT_VERSION``), on a ``sim_time`` timeline (s) and an integer ``step`` timeline (control steps):
+
+    /device/x, /device/v             handle position (m) and velocity (m/s)
+    /force/operator, /force/wall     F_h and F_e as it reaches the handle (N)
+    /delay/tau, /delay/tau_hat       true and estimated delay (s)
+    /surrogate/x, /error/x           TP surrogate position and device - surrogate (m)
+    /surrogate/weights/<i>           TP weighting functions at tau_hat
+    /scene/handle, /scene/wall       3D view (true scale, m)
+    /meta                            static: layout version, resolved config, summary, versions (JSON strings)
+
+The recording alone says how it was made: ``load_metadata(path)["config"]`` rebuilds the experiment.
+Samples are buffered by the run and sent as columns, never logged row by row. Files are written under a
+temporary name and renamed on success, so a failed run leaves no partial ``.rrd``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import warnings
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from .errors import RecordingError
+
+LAYOUT_VERSION = 1
+APPLICATION_ID = "testbed"
+
+#: trace key -> entity path of the scalar series
+SERIES = {
+    "x_device": "/device/x",
+    "v_device": "/device/v",
+    "f_operator": "/force/operator",
+    "f_wall": "/force/wall",
+    "tau": "/delay/tau",
+    "tau_hat": "/delay/tau_hat",
+    "x_surrogate": "/surrogate/x",
+    "error_x": "/error/x",
+}
+WEIGHTS = "/surrogate/weights"
+_META = "/meta"
+#: the 3D scene is updated every this many control steps
+SCENE_EVERY = 10
+
+
+def _changes(values: np.ndarray) -> np.ndarray | None:
+    """Indices that describe a piecewise-constant series exactly (first, last, and both sides of every change),
+    or None when the series changes too often for that to be worth it.
+
+    Reading back fills each step with the latest value sent at or before it ("latest at", as the viewer does),
+    which reproduces the series exactly; the corners keep the viewer's line plot identical to the dense one.
+    """
+    n = len(values)
+    if n < 4:
+        return None
+    changed = np.flatnonzero(values[1:] != values[:-1]) + 1
+    if 4 * (2 * len(changed) + 2) > n:
+        return None
+    return np.unique(np.concatenate([[0, n - 1], changed, changed - 1]))
+
+
+def _atomic_target(path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+
+
+def blueprint(trace_keys: set[str]) -> rrb.Blueprint:
+    """The default layout: position (device and surrogate overlaid), forces, delay, weights, 3D scene."""
+    plots = [rrb.TimeSeriesView(name="Position x (m)", origin="/",
+                                contents=["/device/x", "/surrogate/x"] if "x_surrogate" in trace_keys
+                                else ["/device/x"])]
+    if "error_x" in trace_keys:
+        plots.append(rrb.TimeSeriesView(name="Error x device - surrogate (m)", origin="/error"))
+    plots.append(rrb.TimeSeriesView(name="Forces (N)", origin="/force"))
+    plots.append(rrb.TimeSeriesView(name="Delay (s)", origin="/delay"))
+    if any(key.startswith("weight_") for key in trace_keys):
+        plots.append(rrb.TimeSeriesView(name="TP weights", origin=WEIGHTS))
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(*plots),
+            rrb.Vertical(rrb.Spatial3DView(name="Device", origin="/scene"),
+                         rrb.TextDocumentView(name="Run", origin="/meta/readme")),
+            column_shares=[3, 1],
+        ),
+        collapse_panels=True,
+    )
+
+
+class RecordingWriter:
+    """A run's recording, written while the run goes: ``send`` blocks of the trace, then ``finish``.
+
+    The file is written under a temporary name and renamed by ``finish``; ``abort`` (or leaving a ``with``
+    block by an exception) deletes it. Blocks may come in any number; each series is sent as columns.
+    keys: the trace keys the run will send (for the blueprint); scene: None, or ``handle_half_size``,
+    ``wall_center`` and ``wall_half_size`` (m) to draw the 3D view.
+    """
+
+    def __init__(self, path: str | Path, *, name: str, control_dt: float, keys: set[str],
+                 scene: Mapping[str, Any] | None = None) -> None:
+        self.path = Path(path)
+        self.name = name
+        self.tmp = _atomic_target(self.path)
+        self.control_dt = control_dt
+        self.scene = scene
+        self._pending: list[dict[str, np.ndarray]] = []
+        self._pending_rows = 0
+        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=name, send_properties=False)
+        try:
+            self.rec.set_log_time_enabled(False)  # no wall clock in the data: same run, same contents
+            self.rec.save(str(self.tmp), default_blueprint=blueprint(set(keys)))
+            self.rec.send_recording_name(name)
+            if scene is not None:
+                half = np.asarray(scene["handle_half_size"], dtype=float)
+                self.rec.log("/scene/handle", rr.Boxes3D(half_sizes=[half], colors=[[51, 115, 204]]), static=True)
+                self.rec.log("/scene/wall", rr.Boxes3D(centers=[scene["wall_center"]],
+                                                       half_sizes=[scene["wall_half_size"]],
+                                                       colors=[[191, 77, 64]]), static=True)
+        except BaseException:
+            self.abort()
+            raise
+
+    def __enter__(self) -> RecordingWriter:
+        return self
+
+    def __exit__(self, kind, value, tb) -> None:
+        if kind is not None:
+            self.abort()
+
+    #: rows buffered before they are sent: Rerun's cost is mostly per call, so blocks are sent in big batches
+    BATCH_ROWS = 8192
+
+    def send(self, block: Mapping[str, np.ndarray]) -> None:
+        """Queue a block of the trace: ``t`` and any series of ``SERIES`` and ``weight_<i>``, all one length.
+
+        Blocks are sent as columns once ``BATCH_ROWS`` rows are queued (and by ``finish``); Rerun then encodes
+        and writes them on its own threads while the run goes on.
+        """
+        if len(block["t"]) == 0:
+            return
+        self._pending.append({key: np.array(values, copy=True) for key, values in block.items()})
+        self._pending_rows += len(block["t"])
+        if self._pending_rows >= self.BATCH_ROWS:
+            self._send_pending()
+
+    def _send_pending(self) -> None:
+        if not self._pending:
+            return
+        keys = set.intersection(*(set(b) for b in self._pending))
+        block = {key: np.concatenate([b[key] for b in self._pending]) for key in keys}
+        self._pending, self._pending_rows = [], 0
+        steps = np.rint(block["t"] / self.control_dt).astype(np.int64)
+        indexes = [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=block["t"])]
+        for key in sorted(block):
+            if key in SERIES:
+                entity = SERIES[key]
+            elif key.startswith("weight_"):
+                entity = f"{WEIGHTS}/{key[len('weight_'):]}"
+            else:
+                continue
+            values = block[key]
+            keep = _changes(values)
+            if keep is not None:  # piecewise constant (a constant delay, a step): its corners say it all
+                self.rec.send_columns(entity, indexes=[rr.TimeColumn("step", sequence=steps[keep]),
+                                                       rr.TimeColumn("sim_time", duration=block["t"][keep])],
+                                      columns=rr.Scalars.columns(scalars=values[keep]))
+            else:
+                self.rec.send_columns(entity, indexes=indexes, columns=rr.Scalars.columns(scalars=values))
+        if self.scene is not None and "x_device" in block:
+            # the 3D view moves at SCENE_EVERY control steps (100 Hz at 1 kHz): plenty for the eye
+            pick = np.flatnonzero(steps % SCENE_EVERY == 0)
+            translation = np.zeros((len(pick), 3))
+            translation[:, 0] = block["x_device"][pick]
+            self.rec.send_columns("/scene/handle", indexes=[rr.TimeColumn("step", sequence=steps[pick]),
+                                                            rr.TimeColumn("sim_time", duration=block["t"][pick])],
+                                  columns=rr.Transform3D.columns(translation=translation))
+
+    def finish(self, *, config: Mapping[str, Any], summary: Mapping[str, Any],
+               versions: Mapping[str, str]) -> Path:
+        """Store the metadata that makes the recording self-describing, flush, and rename into place."""
+        try:
+            self._send_pending()
+            meta = {
+                "layout_version": LAYOUT_VERSION,
+                "config_json": json.dumps(config, sort_keys=True),
+                "summary_json": json.dumps(summary, sort_keys=True),
+                "versions_json": json.dumps(versions, sort_keys=True),
+            }
+            self.rec.log(_META, rr.AnyValues(**meta), static=True)
+            self.rec.log(f"{_META}/readme", rr.TextDocument(_readme(self.name, config, summary, versions),
+                                                           media_type=rr.MediaType.MARKDOWN), static=True)
+            self.rec.flush()
+            self.rec.disconnect()
+            os.replace(self.tmp, self.path)
+        except BaseException:
+            self.abort()
+            raise
+        return self.path
+
+    def abort(self) -> None:
+        """Drop the recording: nothing is left on disk."""
+        try:
+            self.rec.disconnect()
+        finally:
+            self.tmp.unlink(missing_ok=True)
+
+
+def write_recording(path: str | Path, trace: Mapping[str, np.ndarray], *, name: str, config: Mapping[str, Any],
+                    summary: Mapping[str, Any], versions: Mapping[str, str], control_dt: float,
+                    scene: Mapping[str, Any] | None = None) -> Path:
+    """Write a whole trace as one recording (atomically); see ``RecordingWriter``."""
+    with RecordingWriter(path, name=name, control_dt=control_dt, keys=set(trace), scene=scene) as writer:
+        writer.send(trace)
+        return writer.finish(config=config, summary=summary, versions=versions)
+
+
+def _readme(name: str, config: Mapping[str, Any], summary: Mapping[str, Any], versions: Mapping[str, str]) -> str:
+    lines = [f"# {name}", "", str(config.get("description", "")), "", "## Summary", "```json",
+             json.dumps(summary, indent=2, sort_keys=True), "```", "## Configuration", "```json",
+             json.dumps(config, indent=2, sort_keys=True), "```", "## Versions",
+             ", ".join(f"{k} {v}" for k, v in sorted(versions.items()))]
+    return "\n".join(lines)
+
+
+def _chunks(path: Path):
+    from rerun.chunk import RrdReader
+
+    if not path.is_file():
+        raise RecordingError(f"{path}: no such recording")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # "no footer/manifest": a file cut short at a frame boundary
+            reader = RrdReader(str(path))
+        return list(reader.stream())
+    except (RuntimeError, ValueError, OSError, Warning) as err:
+        text = str(err).replace(str(path), "").strip() or type(err).__name__
+        if "footer" in text:
+            reason = "truncated or corrupt (no footer: the file was cut short)"
+        elif "exceeds file size" in text or "decode" in text.lower():
+            reason = f"truncated or corrupt ({text.splitlines()[0]})"
+        else:
+            reason = text.splitlines()[0]
+        raise RecordingError(f"{path}: unreadable recording: {reason}") from None
+
+
+def _meta_from(chunks, path: Path) -> dict[str, Any]:
+    for chunk in chunks:
+        if chunk.entity_path == _META:
+            batch = chunk.to_record_batch()
+            values = {}
+            for column in batch.schema.names:
+                if column.endswith("layout_version") or column.endswith("_json"):
+                    cell = batch.column(column).to_pylist()[-1]
+                    values[column.split(":")[-1]] = cell[0] if isinstance(cell, list) else cell
+            if "layout_version" in values:
+                version = int(values["layout_version"])
+                if version != LAYOUT_VERSION:
+                    raise RecordingError(f"{path}: recording layout version {version}, this testbed reads version "
+                                         f"{LAYOUT_VERSION}; re-record it with the matching testbed version")
+                try:
+                    return {
+                        "layout_version": version,
+                        "config": json.loads(values["config_json"]),
+                        "summary": json.loads(values["summary_json"]),
+                        "versions": json.loads(values["versions_json"]),
+                    }
+                except (KeyError, TypeError, json.JSONDecodeError):
+                    raise RecordingError(f"{path}: its /meta entity is incomplete or not JSON") from None
+    raise RecordingError(f"{path}: not self-describing: no {_META} entity with the layout version and config "
+                         "(not a testbed recording?)")
+
+
+def load_metadata(path: str | Path) -> dict[str, Any]:
+    """The recording's layout version, resolved config, summary and versions."""
+    path = Path(path)
+    return _meta_from(_chunks(path), path)
+
+
+def load_trace(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a recording back into the dict of arrays a run's ``.trace`` has (same keys, same values).
+
+    ``t`` is rebuilt as step * control_dt from the stored config, exactly as the run computed it.
+    """
+    path = Path(path)
+    chunks = _chunks(path)
+    meta = _meta_from(chunks, path)
+    control_dt = float(meta["config"].get("device", {}).get("control_dt", 1e-3))
+    by_entity = {entity: key for key, entity in SERIES.items()}
+    parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+    for chunk in chunks:
+        entity = chunk.entity_path
+        if entity in by_entity:
+            key = by_entity[entity]
+        elif entity.startswith(WEIGHTS + "/"):
+            key = "weight_" + entity[len(WEIGHTS) + 1:]
+        else:
+            continue
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+        if "step" not in names or "Scalars:scalars" not in names:
+            continue
+        step = np.asarray(batch.column("step").to_numpy(zero_copy_only=False), dtype=np.int64)
+        values = batch.column("Scalars:scalars").flatten().to_numpy(zero_copy_only=False)
+        if len(values) != len(step):
+            raise RecordingError(f"{path}: {entity} has {len(values)} values for {len(step)} steps")
+        parts.setdefault(key, []).append((step, np.asarray(values, dtype=float)))
+    if "x_device" not in parts:
+        raise RecordingError(f"{path}: no {SERIES['x_device']} series: not a testbed run recording")
+    def joined(key):
+        step = np.concatenate([p[0] for p in parts[key]])
+        values = np.concatenate([p[1] for p in parts[key]])
+        order = np.argsort(step, kind="stable")
+        return step[order], values[order]
+
+    steps_ref, _ = joined("x_device")  # the device position is sent at every step
+    if len(steps_ref) and (np.any(np.diff(steps_ref) != 1) or steps_ref[0] != 0):
+        raise RecordingError(f"{path}: {SERIES['x_device']} is not sampled at every step: truncated?")
+    trace: dict[str, np.ndarray] = {}
+    for key in parts:
+        step, values = joined(key)
+        # series sent sparsely (piecewise constant) are filled with the latest value at each step
+        at = np.searchsorted(step, steps_ref, side="right") - 1
+        if len(step) == 0 or at[0] < 0 or step[-1] != steps_ref[-1]:
+            raise RecordingError(f"{path}: series {key} does not cover the run's steps")
+        trace[key] = values[at]
+    trace["t"] = steps_ref * control_dt
+    ordered = {"t": trace.pop("t")}
+    ordered.update(trace)
+    return ordered

@@ -1,0 +1,89 @@
+"""Independent references for the tests: the delayed equation of motion solved without MuJoCo.
+
+m x'' + b x' + F_e(t - tau(t)) = F_h(t), zero history (x = x' = 0 for t <= 0), solved by the method of steps:
+on an interval [a, a + L] with L <= the shortest delay, every delayed argument t - tau(t) lies at or before a,
+where the solution is already known as the dense output of earlier intervals. Each interval is integrated by
+scipy's DOP853 at rtol 1e-13, with interval boundaries placed on every input discontinuity and every change of a
+piecewise-constant delay.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+
+class Solution:
+    """Dense solution z(t) = [x, v] built from interval pieces; zero before the first piece."""
+
+    def __init__(self) -> None:
+        self.starts: list[float] = []
+        self.pieces: list = []
+
+    def add(self, start: float, sol) -> None:
+        self.starts.append(start)
+        self.pieces.append(sol)
+
+    def __call__(self, t: float) -> np.ndarray:
+        if t <= 0.0 or not self.pieces:
+            return np.zeros(2)
+        i = max(bisect.bisect_right(self.starts, t) - 1, 0)
+        return self.pieces[i](t)
+
+    def x(self, times: np.ndarray) -> np.ndarray:
+        return np.array([self(float(t))[0] for t in times])
+
+    def v(self, times: np.ndarray) -> np.ndarray:
+        return np.array([self(float(t))[1] for t in times])
+
+
+def solve_delayed(m: float, b: float, k: float, *, tau, force, t_end: float, interval: float,
+                  breakpoints=(), wall=None) -> Solution:
+    """Method-of-steps solution of m x'' + b x' + F_e(t - tau(t)) = force(t).
+
+    tau(t): delay (s), >= interval > 0; tau=None solves the undelayed ODE.
+    force(t): operator force (N). wall: None for F_e = k x, else (x_wall, c) for F_e = max(0, k (x - x_wall) + c v)
+    while x > x_wall. interval: the step of the method (<= the shortest delay). breakpoints: times where the
+    input or the delay jumps; intervals are cut there.
+    """
+
+    def fe(z: np.ndarray) -> float:
+        if wall is None:
+            return k * z[0]
+        x_wall, c = wall
+        if z[0] <= x_wall:
+            return 0.0
+        return max(0.0, k * (z[0] - x_wall) + c * z[1])
+
+    sol = Solution()
+    cuts = sorted({0.0, t_end, *[float(p) for p in breakpoints if 0 < p < t_end]})
+    grid = [0.0]
+    for a, c in zip(cuts, cuts[1:]):
+        n = max(1, math.ceil((c - a) / interval - 1e-9))
+        grid.extend(np.linspace(a, c, n + 1)[1:].tolist())
+    z0 = np.zeros(2)
+    for a, c in zip(grid, grid[1:]):
+        if tau is None:
+            rhs = lambda t, z: np.array([z[1], (force(0.5 * (a + c)) - b * z[1] - fe(z)) / m])
+        else:
+            rhs = lambda t, z: np.array([z[1], (force(0.5 * (a + c)) - b * z[1] - fe(sol(t - tau(t)))) / m])
+        piece = solve_ivp(rhs, (a, c), z0, method="DOP853", rtol=1e-13, atol=1e-17, dense_output=True)
+        sol.add(a, piece.sol)
+        z0 = piece.y[:, -1]
+    return sol
+
+
+def step_force(amplitude: float, time: float):
+    return lambda t: amplitude if t >= time else 0.0
+
+
+def undelayed_step(m: float, b: float, k: float, amplitude: float, t: np.ndarray, t_step: float) -> np.ndarray:
+    """Closed form of m x'' + b x' + k x = amplitude H(t - t_step) for distinct real poles (overdamped)."""
+    disc = b * b - 4 * m * k
+    p1, p2 = (-b + math.sqrt(disc)) / (2 * m), (-b - math.sqrt(disc)) / (2 * m)
+    s = np.clip(np.asarray(t) - t_step, 0, None)
+    x = amplitude / k * (1 - (p2 * np.exp(p1 * s) - p1 * np.exp(p2 * s)) / (p2 - p1))
+    return np.where(np.asarray(t) >= t_step, x, 0.0)
