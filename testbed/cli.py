@@ -98,6 +98,48 @@ def _run(args) -> int:
     return 0
 
 
+class _Bar:
+    """A progress bar on stderr when it is a terminal; silent otherwise."""
+
+    def __init__(self) -> None:
+        self.live = sys.stderr.isatty()
+        self.stage = None
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if not self.live:
+            return
+        width = 30
+        filled = int(width * done / max(total, 1))
+        sys.stderr.write(f"\r{stage:<22} [{'#' * filled}{'.' * (width - filled)}] {done}/{total}")
+        if done >= total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def _transform(args) -> int:
+    from pathlib import Path
+
+    from .transform import load_config, transform, write_outputs
+
+    config = load_config(args.config, args.set)
+    out = Path(args.out)
+    bar = _Bar()
+    if bar.live:
+        print(f"transforming {config.name}: {config.settings.points} delays in [{config.settings.lo:g}, "
+              f"{config.settings.hi:g}] s -> {out}", file=sys.stderr, flush=True)
+    result = transform(config, progress=bar)
+    written = write_outputs(result, out, figures=args.figures)
+    md = result.model.metadata
+    t = md["timings"]
+    print(f"rank {result.model.rank}, kept {result.model.kept}, {result.model.n_vertices} {result.model.hull} "
+          f"vertices; gamma {md['hull_properties'].get('gamma', float('nan')):.4g}; dominant poles within "
+          f"{100 * md['max_dominant_pole_error']:.2f} % of the exact roots; transform {t['transform_s']:.2f} s "
+          f"(total {t['total_s']:.2f} s)", file=sys.stderr)
+    for path in written:
+        print(path)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="testbed", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -119,6 +161,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--count", type=int, default=6, help="number of roots (default 6)")
     _add_params(p)
     p.set_defaults(handler=_roots)
+
+    p = sub.add_parser("transform", help="extended TP model transformation of the device's delayed loop")
+    p.add_argument("config", nargs="?", help="transform TOML file (default: the shipped paper_transform.toml)")
+    p.add_argument("--out", required=True, help="output directory for tpmodel.npz, tpmodel.json and figures")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a key, e.g. --set transform.keep=2")
+    p.add_argument("--figures", action="store_true", help="also write PNG figures (Figs. 5, 6, 7, singular values)")
+    p.set_defaults(handler=_transform)
 
     return parser
 

@@ -140,7 +140,11 @@ class PhysicsPlan:
 
 def plan_physics(profile: DelayProfile, environment: Environment, device: DeviceConfig) -> PhysicsPlan:
     """Choose the physics step and buffer for a delay profile (module docstring: why)."""
-    lo, hi = float(profile.lo), float(profile.hi)
+    return plan_delays(float(profile.lo), float(profile.hi), environment, device)
+
+
+def plan_delays(lo: float, hi: float, environment: Environment, device: DeviceConfig) -> PhysicsPlan:
+    """Choose the physics step and buffer for delays in [lo, hi] (s)."""
     if device.buffer_capacity is not None and hi > device.buffer_capacity * (1 + 1e-12):
         raise ConfigError(
             f"delay: the profile reaches {hi:g} s, above device.buffer_capacity = {device.buffer_capacity:g} s"
@@ -389,3 +393,53 @@ def _stepper(model, data, params, environment, plan, fh: list, taus: list | None
 
     steps.finish = finish
     return steps
+
+
+def simulate_grid(params: ImpedanceParams, device: DeviceConfig, delays: np.ndarray, operator: OperatorInput,
+                  duration: float, *, nthread: int = 0,
+                  progress: Callable[[int, int], None] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The device against the linear spring at each constant delay of ``delays`` (s), all driven by the same
+    operator force, stepped together on MuJoCo's batch thread pool (``mujoco.batch``, bit-identical to one
+    ``simulate`` per delay).
+
+    Returns (t, u, X): the control instants (s), the operator force (N) and the positions X[i] (m) at delay i.
+    Delays that need the same physics step share a batch; each simulation reads its own delay from its buffer.
+    progress(done, total) is called as groups of delays finish.
+    """
+    from mujoco.batch import Batch
+
+    environment = Environment()
+    delays = np.asarray(delays, dtype=float)
+    t = control_times(duration, device.control_dt)
+    n = len(t) - 1
+    u = operator.sample(t, device.control_dt)
+    X = np.empty((len(delays), n + 1))
+    plans = [plan_delays(tau, tau, environment, device) for tau in delays]
+    groups: dict[tuple[int, bool], list[int]] = {}
+    for i, plan in enumerate(plans):
+        groups.setdefault((plan.substeps, plan.delayed), []).append(i)
+    done = 0
+    for (sub, delayed), members in sorted(groups.items()):
+        taus = delays[members]
+        plan = plan_delays(float(taus.min()), float(taus.max()), environment, device)
+        model = build_model(params, environment, plan, interp=device.interp, tau0=float(taus.max()))
+        batch = Batch(model, nsim=len(members), nthread=nthread)
+        if delayed:
+            batch.expand("actuator_delay")[:, model.actuator("wall").id] = taus
+        batch.reset()
+        qpos, ctrl = batch.bind("qpos"), batch.bind("ctrl")
+        x, c_op, c_wall, k_spring = qpos[:, 0], ctrl[:, 0], ctrl[:, 1], params.k
+        rows = X[members]
+        for k in range(n):
+            rows[:, k] = x
+            c_op[:] = u[k]
+            for _ in range(sub):
+                if delayed:
+                    np.multiply(x, k_spring, out=c_wall)
+                batch.step()
+        rows[:, n] = x
+        X[members] = rows
+        done += len(members)
+        if progress is not None:
+            progress(done, len(delays))
+    return t, u, X

@@ -30,9 +30,6 @@ from .device import DeviceConfig, Environment, plan_physics
 from .errors import ConfigError
 from .plant import ImpedanceParams
 
-#: random components and the key of their seed
-_RANDOM_KINDS = {("delay", "uniform"), ("input", "prbs"), ("input", "multisine")}
-
 
 @dataclass(frozen=True)
 class OutputConfig:
@@ -196,7 +193,8 @@ def _kinded(where: str, table: Any, kinds: dict[str, type], seeds: dict, top_see
         raise ConfigError(f"{where}.kind = {kind!r}: must be one of {', '.join(kinds)}")
     cls = kinds[kind]
     body = {k: v for k, v in table.items() if k != "kind"}
-    if (where, kind) in _RANDOM_KINDS and "seed" not in body:
+    random = kind in ("uniform", "prbs") or (kind == "multisine" and body.get("phases") == "random")
+    if random and "seed" not in body:
         if top_seed is None:
             raise ConfigError(f"{where}.seed: required for kind = {kind!r} (or set the top-level seed): "
                               "runs must be reproducible")

@@ -117,7 +117,9 @@ def _span_fit(U, tol, name: str) -> tuple[np.ndarray, np.ndarray | None]:
 def _sn(U, tol, name: str = "sn_tol") -> tuple[np.ndarray, bool]:
     u, c = _span_fit(U, tol, name)
     if c is not None:
-        return u @ _sum_map(c), False
+        # rows sum to 1 up to the residual of the fit (<= tol RMS); divide it out so that they sum to 1 exactly
+        W0 = u @ _sum_map(c)
+        return W0 / W0.sum(axis=1, keepdims=True), False
     return np.column_stack([u, 1.0 - u.sum(axis=1)]), True
 
 
@@ -133,7 +135,8 @@ def sn(U, tol: float = 1e-10) -> np.ndarray:
     """Sum-normalise U (M, r): rows of the result sum to one.
 
     If ``ones_in_span(U, tol)``: W = U T with T (r, r) a scaled rotation such that T 1 = c, U c = 1 (r
-    columns; the residual of that fit, at most tol per row RMS, stays in the row sums). Otherwise the column
+    columns), each row then divided by its sum, which differs from 1 by the residual of that fit (at most tol
+    RMS): the rows sum to one exactly and W = U T up to that residual. Otherwise the column
     ``1 - rowsum(U)`` is appended (r + 1 columns, rows sum to one exactly). Which happened is visible in the
     column count and is what ``ones_in_span(U, tol)`` returns.
     """

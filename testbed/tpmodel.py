@@ -1,0 +1,223 @@
+"""The TP model as an artifact: a delay-scheduled convex polytopic model S(tau) = sum_r w_r(tau) S_r, its file
+format, and its evaluation (weights, system matrices, python-control objects).
+
+File format (``save`` / ``load``), a pair written atomically:
+
+- ``<stem>.npz``: the arrays, float64: ``grid`` (M,) delays of the weighting-function table, s;
+  ``weights`` (M, R) the weighting functions at those delays (>= 0, rows sum to 1); ``vertices`` (R, n, n+1)
+  the vertex systems [A_r | B_r] (A in 1/s and 1/s^2 in canonical coordinates, B per N); ``C`` (1, n) and
+  ``D`` (1, 1), shared by every vertex (output x in m); ``singular_values`` (all of the HOSVD, descending).
+- ``<stem>.json``: ``format`` = "testbed.tpmodel", ``format_version``, ``hull``, ``rank``, ``kept``,
+  ``content_hash`` (sha256 of the arrays and of this file's other content, timings excepted) and whatever the
+  builder adds: identification settings and fits, errors (gamma), hull properties, versions, timings.
+
+Between grid delays the weights are interpolated linearly (TPtool's convention); a delay outside the grid is
+clamped to the nearest end and flagged (``DomainWarning``, or counted by ``clamp``), never extrapolated.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import warnings
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import control
+import numpy as np
+
+from .errors import ModelFileError
+from .provenance import canonical_json, content_hash, write_atomic, write_json
+
+FORMAT = "testbed.tpmodel"
+FORMAT_VERSION = 1
+ARRAYS = ("grid", "weights", "vertices", "C", "D", "singular_values")
+#: metadata left out of the content hash: it changes from run to run without changing the model
+UNHASHED = ("content_hash", "timings")
+
+
+class DomainWarning(UserWarning):
+    """A delay outside the TP model's grid was clamped to the grid's end."""
+
+
+@dataclass(frozen=True)
+class TPModel:
+    """A TP model: weighting-function table on a delay grid, vertex systems, shared C and D (see module doc).
+
+    grid: (M,) s, increasing; weights_table: (M, R); vertices: (R, n, n+1); C: (1, n); D: (1, 1);
+    hull: the hull type ("cno", "mvs", "snnn"); singular_values: all HOSVD singular values; rank: numerical rank
+    of the tensor; kept: singular values kept; metadata: JSON-able provenance and diagnostics.
+    """
+
+    grid: np.ndarray
+    weights_table: np.ndarray
+    vertices: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    hull: str
+    singular_values: np.ndarray
+    rank: int
+    kept: int
+    metadata: Mapping[str, Any] = field(default_factory=dict, compare=False)
+
+    def __post_init__(self) -> None:
+        for name in ("grid", "weights_table", "vertices", "C", "D", "singular_values"):
+            a = np.array(getattr(self, name), dtype=float, copy=True)
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+        M, R = self.weights_table.shape
+        n = self.vertices.shape[1]
+        if (self.grid.shape != (M,) or self.vertices.shape != (R, n, n + 1) or self.C.shape != (1, n)
+                or self.D.shape != (1, 1) or M < 2 or np.any(np.diff(self.grid) <= 0)):
+            raise ModelFileError(
+                f"inconsistent TP model: grid {self.grid.shape}, weights {self.weights_table.shape}, "
+                f"vertices {self.vertices.shape}, C {self.C.shape}, D {self.D.shape}"
+            )
+
+    # ------------------------------------------------------------------------------------------ evaluation
+
+    @property
+    def domain(self) -> tuple[float, float]:
+        """(lo, hi) of the delay grid, s."""
+        return float(self.grid[0]), float(self.grid[-1])
+
+    @property
+    def states(self) -> int:
+        return int(self.vertices.shape[1])
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.vertices.shape[0])
+
+    def clamp(self, tau) -> tuple[np.ndarray, int]:
+        """Delays clamped into the domain (s) and how many had to be."""
+        tau = np.asarray(tau, dtype=float)
+        lo, hi = self.domain
+        outside = (tau < lo) | (tau > hi)
+        return np.clip(tau, lo, hi), int(np.count_nonzero(outside))
+
+    def weights(self, tau) -> np.ndarray:
+        """Weights w(tau): (R,) for a scalar delay (s), (K, R) for K delays; linear between grid delays.
+
+        A delay outside the grid is clamped to its end with a ``DomainWarning``.
+        """
+        scalar = np.ndim(tau) == 0
+        clamped, count = self.clamp(np.atleast_1d(tau))
+        if count:
+            lo, hi = self.domain
+            warnings.warn(f"{count} delay(s) outside the TP model's domain [{lo:g}, {hi:g}] s were clamped",
+                          DomainWarning, stacklevel=2)
+        w = _interp_rows(clamped, self.grid, self.weights_table)
+        return w[0] if scalar else w
+
+    def system(self, tau) -> tuple[np.ndarray, np.ndarray]:
+        """(A, B) at delay tau (s): (n, n), (n, 1); for K delays (K, n, n), (K, n, 1)."""
+        w = self.weights(tau)
+        S = np.tensordot(w, self.vertices, axes=([-1], [0]))
+        n = self.states
+        return S[..., :, :n], S[..., :, n:]
+
+    def state_space(self, tau: float) -> control.StateSpace:
+        """The frozen model at delay tau (s) as a continuous-time ``control.StateSpace`` (input F_h, output x)."""
+        A, B = self.system(float(tau))
+        return control.ss(A, B, self.C, self.D)
+
+    def vertex_systems(self) -> list[control.StateSpace]:
+        """The vertex systems S_r as continuous-time ``control.StateSpace`` objects."""
+        n = self.states
+        return [control.ss(S[:, :n], S[:, n:], self.C, self.D) for S in self.vertices]
+
+    @property
+    def content_hash(self) -> str:
+        return model_hash(self)
+
+
+def _interp_rows(x: np.ndarray, grid: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """Linear interpolation of every column of table (M, R) at x (K,): (K, R)."""
+    i = np.clip(np.searchsorted(grid, x, side="right") - 1, 0, len(grid) - 2)
+    frac = ((x - grid[i]) / (grid[i + 1] - grid[i]))[:, None]
+    return table[i] * (1.0 - frac) + table[i + 1] * frac
+
+
+def _arrays(model: TPModel) -> dict[str, np.ndarray]:
+    return {"grid": model.grid, "weights": model.weights_table, "vertices": model.vertices, "C": model.C,
+            "D": model.D, "singular_values": model.singular_values}
+
+
+def _header(model: TPModel) -> dict[str, Any]:
+    return {**dict(model.metadata), "format": FORMAT, "format_version": FORMAT_VERSION, "hull": model.hull,
+            "rank": int(model.rank), "kept": int(model.kept), "vertices": model.n_vertices,
+            "states": model.states, "domain": list(model.domain)}
+
+
+def _hash(arrays: Mapping[str, np.ndarray], header: Mapping[str, Any]) -> str:
+    parts: list[bytes | str] = []
+    for name in ARRAYS:
+        a = np.ascontiguousarray(arrays[name], dtype="<f8")
+        parts += [name, str(a.shape), a.tobytes()]
+    parts.append(canonical_json({k: v for k, v in header.items() if k not in UNHASHED}))
+    return content_hash(*parts)
+
+
+def model_hash(model: TPModel) -> str:
+    """sha256 of the model's arrays and metadata (timings excepted): equal hashes, equal models."""
+    return _hash(_arrays(model), _header(model))
+
+
+def _paths(path: str | Path) -> tuple[Path, Path]:
+    path = Path(path)
+    if path.is_dir() or path.suffix == "":
+        stem = path / "tpmodel" if path.is_dir() or not path.name else path
+    else:
+        stem = path.with_suffix("")
+    return stem.with_suffix(".npz"), stem.with_suffix(".json")
+
+
+def save(model: TPModel, path: str | Path) -> tuple[Path, Path]:
+    """Write ``<stem>.npz`` and ``<stem>.json`` (a directory gets ``tpmodel.*``); atomically, json last."""
+    npz, js = _paths(path)
+    buffer = io.BytesIO()
+    np.savez(buffer, **_arrays(model))
+    header = _header(model)
+    header["content_hash"] = _hash(_arrays(model), header)
+    write_atomic(npz, buffer.getvalue())
+    write_json(js, header)
+    return npz, js
+
+
+def load(path: str | Path) -> TPModel:
+    """Read a TP model written by ``save``; a missing, corrupt, foreign or mismatched pair is a ModelFileError."""
+    npz, js = _paths(path)
+    for p in (js, npz):
+        if not p.is_file():
+            raise ModelFileError(f"{p}: no such TP model file (expected {npz.name} and {js.name})")
+    try:
+        header = json.loads(js.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise ModelFileError(f"{js}: corrupt TP model file (not JSON)") from None
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise ModelFileError(f"{js}: not a testbed TP model file (format {header.get('format')!r})"
+                             if isinstance(header, dict) else f"{js}: not a testbed TP model file")
+    if header.get("format_version") != FORMAT_VERSION:
+        raise ModelFileError(f"{js}: TP model format version {header.get('format_version')!r}, this testbed "
+                             f"reads version {FORMAT_VERSION}")
+    try:
+        with np.load(npz, allow_pickle=False) as data:
+            arrays = {name: np.array(data[name], dtype=float) for name in ARRAYS}
+    except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as err:
+        raise ModelFileError(f"{npz}: corrupt TP model arrays ({type(err).__name__}: {err})") from None
+    expected = header.get("content_hash")
+    if _hash(arrays, header) != expected:
+        raise ModelFileError(f"{npz}: content hash mismatch: {npz.name} and {js.name} do not belong together "
+                             "or were modified")
+    try:
+        meta = {k: v for k, v in header.items()
+                if k not in ("format", "format_version", "hull", "rank", "kept", "vertices", "states", "domain")}
+        return TPModel(grid=arrays["grid"], weights_table=arrays["weights"], vertices=arrays["vertices"],
+                       C=arrays["C"], D=arrays["D"], hull=str(header["hull"]),
+                       singular_values=arrays["singular_values"], rank=int(header["rank"]),
+                       kept=int(header["kept"]), metadata=meta)
+    except (KeyError, TypeError, ValueError) as err:
+        raise ModelFileError(f"{js}: incomplete TP model header ({err})") from None

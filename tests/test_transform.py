@@ -1,0 +1,202 @@
+"""The extended TP model transformation on the device's physics (issue 3)."""
+
+import json
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from testbed import hull, tpmodel, transform
+from testbed.cli import main
+from testbed.errors import IdentificationError, ModelFileError
+from testbed.plant import ImpedanceParams, impedance_roots
+
+SMALL = ["transform.points=12", "transform.duration=1.0"]
+
+
+@pytest.fixture(scope="module")
+def small():
+    return transform.transform(transform.load_config(overrides=SMALL))
+
+
+def test_identified_poles_follow_the_exact_roots_over_the_whole_grid(paper_transform):
+    """Issue 3, point 9: max |lambda_id - lambda_exact| / |lambda_exact| <= 1 % for the dominant pair."""
+    result, _ = paper_transform
+    params = ImpedanceParams()
+    worst = 0.0
+    for tau, poles in zip(result.grid.delays, result.grid.poles()):
+        exact = impedance_roots(params, float(tau), count=2)  # Chebyshev collocation + Newton, from the core
+        for root in exact:
+            worst = max(worst, np.min(np.abs(poles - root)) / abs(root))
+    assert worst <= 0.01
+    assert result.model.metadata["max_dominant_pole_error"] == pytest.approx(worst)
+
+
+def test_zero_delay_model_is_the_undelayed_plant(paper_transform):
+    """At tau = 0 the OE model recovers 1 / (s^2 + 100 s + 2000) exactly (noise-free, ZOH-exact data)."""
+    result, _ = paper_transform
+    S0 = result.grid.SD[0]
+    assert np.allclose(S0, [[-100.0, 1.0, 0.0], [-2000.0, 0.0, 1.0]], rtol=1e-6, atol=1e-6)
+    poles = np.sort(np.linalg.eigvals(S0[:, :2]).real)
+    assert poles == pytest.approx([-50 - math.sqrt(500), -50 + math.sqrt(500)], rel=1e-6)
+
+
+def test_one_realization_for_the_whole_grid(paper_transform):
+    result, _ = paper_transform
+    g = result.grid
+    assert g.SD.shape == (137, 2, 3)
+    assert np.array_equal(g.C, [[1.0, 0.0]]) and np.array_equal(g.D, [[0.0]])
+    assert np.all(g.SD[:, 0, 1] == 1.0) and np.all(g.SD[:, 1, 1] == 0.0)  # canonical form at every delay
+    # warm starts keep the parameter trajectories smooth: a jump to another local minimum at one delay would
+    # make a second difference as large as the first ones (measured: 5 % of them, the curvature of a2(tau))
+    for entry in (g.SD[:, 0, 0], g.SD[:, 1, 0], g.SD[:, 0, 2], g.SD[:, 1, 2]):
+        assert np.max(np.abs(np.diff(entry, 2))) < 0.15 * np.max(np.abs(np.diff(entry)))
+
+
+def test_singular_values_rank_and_truncation_errors(paper_transform):
+    result, _ = paper_transform
+    md = result.model.metadata
+    sv = np.array(md["singular_values"])
+    X = result.grid.SD.reshape(137, -1)
+    assert sv == pytest.approx(np.linalg.svd(X, compute_uv=False), rel=1e-12)  # all of them
+    assert result.model.rank == 5 == int(np.sum(sv > md["rank_tolerance"]))  # A[1,1] = 0: six entries, rank 5
+    assert result.model.kept == 3
+    for k in range(1, 5):  # Eckart-Young: no slice is off by more than the discarded singular values
+        assert md["on_grid_error"][str(k)] <= math.sqrt(np.sum(sv[k:] ** 2)) * (1 + 1e-9)
+    assert md["on_grid_error"]["5"] < 1e-9 * sv[0]
+
+
+def test_hull_of_the_paper_model(paper_transform):
+    result, path = paper_transform
+    model = result.model
+    assert model.hull == "cno" and model.n_vertices == 3  # the paper's 3 vertices for 3 singular values
+    fine = np.linspace(0, 0.07, 2001)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        W = model.weights(fine)
+    assert W.min() >= -1e-12 and np.max(np.abs(W.sum(axis=1) - 1)) < 1e-12
+    assert np.all(W.max(axis=0) > 0.7)  # close to normal (measured: 0.91, 0.75, 0.90)
+    props = model.metadata["hull_properties"]
+    assert np.allclose(props["column_max"], W.max(axis=0), atol=1e-9)
+    systems = model.vertex_systems()
+    assert len(systems) == 3 and all(s.nstates == 2 and s.ninputs == 1 and s.noutputs == 1 for s in systems)
+    # the weights and vertices reproduce the identified slices to the truncation error
+    A, B = model.system(result.grid.delays)
+    S_hat = np.concatenate([A, B], axis=2)
+    assert np.max(np.linalg.norm(S_hat - result.grid.SD, ord=2, axis=(1, 2))) < 0.05
+
+
+@pytest.mark.parametrize("kind", ["snnn", "cno", "mvs"])
+def test_every_hull_is_convex_and_reproducible(small, kind):
+    U = transform._hosvd.hosvd(small.grid.SD, keep=3).U
+    W1 = hull.hull(U, kind, seed=5, sn_tol=1e-4)
+    W2 = hull.hull(U, kind, seed=5, sn_tol=1e-4)
+    assert np.array_equal(W1, W2)
+    p = hull.properties(W1)
+    assert p.min_weight >= -1e-12 and p.max_row_sum_error < 1e-12
+    if kind != "snnn":
+        assert p.column_max.min() > 0.5  # CNO and MVS are tight; SNNN is not meant to be
+
+
+def test_weights_interpolate_linearly_and_clamp_with_a_flag(paper_transform):
+    model = paper_transform[0].model
+    g = model.grid
+    mid = 0.5 * (g[10] + g[11])
+    assert model.weights(mid) == pytest.approx(0.5 * (model.weights_table[10] + model.weights_table[11]))
+    with pytest.warns(tpmodel.DomainWarning):
+        w = model.weights(0.09)
+    assert np.array_equal(w, model.weights_table[-1])  # clamped, not extrapolated
+    assert model.clamp([-0.01, 0.03, 0.08])[1] == 2
+
+
+def test_gamma_definition_on_an_exactly_linear_family():
+    """S(tau) linear in tau: the linearly interpolated TP model is exact at the midpoints, gamma = 0."""
+    grid = np.linspace(0, 1, 5)
+    S0, S1 = np.array([[-1.0, 1.0, 0.0], [-2.0, 0.0, 1.0]]), np.array([[0.5, 0.0, 0.2], [1.0, 0.0, -0.3]])
+    SD = np.array([S0 + t * S1 for t in grid])
+    mids = 0.5 * (grid[1:] + grid[:-1])
+    exact = np.array([S0 + t * S1 for t in mids])
+    assert np.max(np.abs(transform.truncated_slices(SD, grid, 2, mids) - exact)) < 1e-12
+    # and a rank-1 truncation misses the tau-dependent part: its error is that part's size, by hand
+    err = np.linalg.norm(transform.truncated_slices(SD, grid, 1, mids) - exact, ord=2, axis=(1, 2)).max()
+    assert err > 0.1
+
+
+def test_gamma_table_of_the_paper_model(paper_transform):
+    md = paper_transform[0].model.metadata
+    assert set(md["gamma"]) == {"1", "2", "3", "4", "5"}
+    assert md["gamma"]["1"] > md["gamma"]["3"]  # truncating harder costs accuracy off the grid
+    assert 0 < md["hull_properties"]["gamma"] < 1.0  # S entries reach 2000: a tight fit off the grid too
+
+
+def test_model_file_round_trip_and_refusals(paper_transform, tmp_path):
+    model = paper_transform[0].model
+    npz, js = tpmodel.save(model, tmp_path / "m")
+    loaded = tpmodel.load(npz)
+    assert loaded.content_hash == model.content_hash == json.loads(js.read_text())["content_hash"]
+    assert np.array_equal(loaded.system(0.03)[0], model.system(0.03)[0])
+    # a modified json no longer matches its arrays
+    doc = json.loads(js.read_text())
+    doc["hull"] = "mvs"
+    js.write_text(json.dumps(doc))
+    with pytest.raises(ModelFileError, match="content hash mismatch"):
+        tpmodel.load(npz)
+    tpmodel.save(model, tmp_path / "m")
+    npz.write_bytes(npz.read_bytes()[:100])
+    with pytest.raises(ModelFileError, match="corrupt"):
+        tpmodel.load(npz)
+    (tmp_path / "foreign.json").write_text(json.dumps({"format": "something-else"}))
+    (tmp_path / "foreign.npz").write_bytes(b"")
+    with pytest.raises(ModelFileError, match="not a testbed TP model"):
+        tpmodel.load(tmp_path / "foreign.npz")
+    with pytest.raises(ModelFileError, match="no such TP model file"):
+        tpmodel.load(tmp_path / "absent.npz")
+
+
+def test_cli_transform_writes_model_json_and_figures(tmp_path, capsys):
+    out = tmp_path / "tr"
+    args = ["transform", "--out", str(out), "--figures"] + [a for s in SMALL for a in ("--set", s)]
+    assert main(args) == 0
+    doc = json.loads((out / "tpmodel.json").read_text())
+    for key in ("singular_values", "rank", "kept", "hull", "vertices", "gamma", "identified", "timings"):
+        assert key in doc, key
+    assert len(doc["identified"]) == 12 and {"tau", "poles", "fit_percent"} <= set(doc["identified"][0])
+    assert doc["vertices"] == 3 and doc["kept"] == 3
+    for name in ("fig5_poles.png", "singular_values.png", "fig6_weights_exact.png", "fig7_weights_truncated.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert tpmodel.load(out).n_vertices == 3
+
+
+BAD = [
+    (["transform.points=1"], "points = 1"),
+    (["device.buffer_capacity=0.05"], "buffer_capacity"),
+    (["transform.hi=0.08"], "allow_past_margin"),
+    (["transform.nb=0"], "nb = 0"),
+    (["transform.keep=7"], "transform.keep"),
+    (["transform.excitation.amplitude=0.0"], "no energy"),
+    (["transform.hull='round'"], "hull = 'round'"),
+]
+
+
+@pytest.mark.parametrize("overrides, expected", BAD, ids=[b[1] for b in BAD])
+def test_bad_transform_input_exits_2(tmp_path, capsys, overrides, expected):
+    out = tmp_path / "o"
+    args = ["transform", "--out", str(out)] + [a for s in SMALL + overrides for a in ("--set", s)]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert expected in err and err.count("\n") == 1 and "Traceback" not in err, err
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_failed_identifications_are_reported_with_their_delays():
+    config = transform.load_config(overrides=SMALL + ["transform.min_fit=99.99"])
+    with pytest.raises(IdentificationError, match=r"identification failed at \d+ of 12 delays: tau = 0\.0"):
+        transform.transform(config)
+
+
+def test_corrupt_json_model_file(tmp_path):
+    (tmp_path / "tpmodel.json").write_text("{not json")
+    (tmp_path / "tpmodel.npz").write_bytes(b"PK")
+    with pytest.raises(ModelFileError, match="corrupt TP model file"):
+        tpmodel.load(tmp_path)
