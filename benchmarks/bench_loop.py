@@ -1,17 +1,19 @@
 """Per-step cost of the testbed loop against a bare ``mj_step`` loop on the same model, side by side.
 
-    python benchmarks/bench_loop.py [--seconds 20] [--repeats 5]
+    python benchmarks/bench_loop.py [--seconds 20] [--repeats 7]
 
-Both loops run the same compiled model (RK4, the delay buffer, the same physics step) for the same number of
-physics steps, interleaved repeat by repeat so that the shared machine's noise hits both alike; the figures
-are medians over the repeats. Printed:
+Each comparison runs a bare loop (``mj_step`` on the same compiled scene, same physics step, same number of
+physics steps; the testbed's only addition to the model, MuJoCo's own sensor history, costs under 1 %) and the
+testbed, alternately, ``repeats`` times; the ratio of each pair is taken and the median printed, for wall-clock
+time and for process CPU time (all threads, Rerun's encoder included; less sensitive to the other jobs of this
+shared machine). Printed:
 
-- device loop / bare: the hot loop alone (wall force written every physics step, delay set every step,
-  sensors sampled at 1 kHz);
-- full run / bare, recording on: ``testbed.runner.run_one`` with an output directory, i.e. the device loop,
-  the summary, the Rerun recording and the JSON (target <= 1.25);
-- the real-time factor of the full run;
-- the cost of the physics-step rule: per control step, for delays that need 1, 2, 3 and 6 physics steps.
+- device loop / bare: the hot loop alone (wall force written every physics step, sensors sampled at 1 kHz);
+- full run, recording on / bare (target <= 1.25): ``testbed.runner.run_one`` with an output directory, i.e.
+  the device loop, summary, streamed Rerun recording and JSON;
+- the full loop with the TP surrogate and the delay estimator (device, delay, estimator, surrogate,
+  recording) / bare, for a constant and a random delay (target <= 1.5);
+- the real-time factor of the full run, and the cost of the physics-step rule (1, 2, 3 and 6 substeps).
 """
 
 from __future__ import annotations
@@ -28,60 +30,99 @@ import mujoco
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from testbed import device, load_experiment  # noqa: E402
-from testbed.experiment import shipped_experiment  # noqa: E402
+from testbed.config import shipped_experiment  # noqa: E402
 from testbed.runner import run_one  # noqa: E402
 
 
-def bare_loop(exp, steps: int) -> float:
+def clocks():
+    return time.perf_counter(), time.process_time()
+
+
+def since(start):
+    wall, cpu = clocks()
+    return wall - start[0], cpu - start[1]
+
+
+def bare_loop(exp, steps: int):
     plan = device.plan_physics(exp.delay, exp.environment, exp.device)
     model = device.build_model(exp.plant, exp.environment, plan, interp=exp.device.interp, tau0=exp.delay.hi)
     data = mujoco.MjData(model)
     step = mujoco.mj_step
-    start = time.perf_counter()
+    start = clocks()
     for _ in range(steps):
         step(model, data)
-    return time.perf_counter() - start
+    return since(start)
 
 
-def scenario(seconds: float, overrides=()) :
-    return load_experiment(shipped_experiment("fig4_step_delays.toml"),
-                           [f"run.duration={seconds}", "sweep.delay.value=[0.02]", *overrides]).runs()[0]
+def physics_steps(exp) -> int:
+    plan = device.plan_physics(exp.delay, exp.environment, exp.device)
+    return int(round(exp.duration / exp.device.control_dt)) * plan.substeps
+
+
+def compare(label: str, exp, work, repeats: int, target: float | None = None) -> None:
+    steps = physics_steps(exp)
+    wall, cpu = [], []
+    for _ in range(repeats):
+        b = bare_loop(exp, steps)
+        w = work()
+        wall.append(w[0] / b[0])
+        cpu.append(w[1] / b[1])
+    goal = f"   (target <= {target:g})" if target else ""
+    print(f"  {label:<46} wall {statistics.median(wall):6.3f}   cpu {statistics.median(cpu):6.3f}{goal}")
+
+
+def scenario(name: str, seconds: float, overrides=()):
+    exp = load_experiment(shipped_experiment(f"{name}.toml"), [f"run.duration={seconds}", *overrides])
+    return exp.runs()[0]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run (default 20)")
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=7)
     args = parser.parse_args()
+    r = args.repeats
 
-    exp = scenario(args.seconds)
-    loop_ratio, full_ratio, rtf = [], [], []
+    fig4 = scenario("fig4_step_delays", args.seconds, ["delay.value=0.02"])
+    table2 = scenario("table2_constant", args.seconds, ["delay.value=0.04752"])
+    fig11 = scenario("fig11_random_delay", args.seconds)
+    run_one(table2, None)  # build or load the TP model once, outside the timings
+
+    print(f"{args.seconds:g} s simulated per run at 1 kHz; medians of {r} side-by-side ratios to a bare mj_step loop")
+    bare = bare_loop(fig4, physics_steps(fig4))
+    print(f"  bare mj_step: {bare[0] / physics_steps(fig4) * 1e6:.2f} us per step (wall)")
+
+    def device_only(exp):
+        def work():
+            start = clocks()
+            device.simulate(exp.plant, exp.environment, exp.device, exp.delay, exp.input, exp.duration)
+            return since(start)
+        return work
+
+    def full(exp, out):
+        def work():
+            start = clocks()
+            run_one(exp, out)
+            return since(start)
+        return work
+
     with tempfile.TemporaryDirectory() as tmp:
-        for _ in range(args.repeats):
-            dev = device.simulate(exp.plant, exp.environment, exp.device, exp.delay, exp.input, exp.duration)
-            bare = bare_loop(exp, dev.steps)
-            t0 = time.perf_counter()
-            result = run_one(exp, tmp)
-            full = time.perf_counter() - t0
-            bare2 = bare_loop(exp, dev.steps)
-            loop_ratio.append(dev.wall_time / bare)
-            full_ratio.append(full / bare2)
-            rtf.append(result.summary["simulated_time"] / full)
+        compare("device loop (constant delay)", fig4, device_only(fig4), r)
+        compare("full run, recording on (constant delay)", fig4, full(fig4, tmp), r, 1.25)
+        compare("full loop + surrogate + estimator (constant)", table2, full(table2, tmp), r, 1.5)
+        compare("full loop + surrogate + estimator (random)", fig11, full(fig11, tmp), r, 1.5)
+        start = clocks()
+        result = run_one(fig4, tmp)
+        wall, _ = since(start)
         size = Path(result.recording).stat().st_size
-
-    print(f"scenario: {exp.name}, {args.seconds:g} s simulated, {dev.steps} physics steps, {args.repeats} repeats")
-    print(f"bare mj_step:                         {bare2 / dev.steps * 1e6:7.2f} us/step")
-    print(f"device loop / bare mj_step:           {statistics.median(loop_ratio):7.3f}")
-    print(f"full run (recording on) / bare:       {statistics.median(full_ratio):7.3f}   (target <= 1.25)")
-    print(f"real-time factor, full run:           {statistics.median(rtf):7.1f}x")
-    print(f"recording size:                       {size / 1e6:7.2f} MB for {dev.steps} steps")
+    print(f"  real-time factor of the full run: {args.seconds / wall:.1f}x; recording {size / 1e6:.2f} MB")
 
     print("physics-step rule: cost per control step relative to one physics step per control step")
     base = None
     for tau in (0.02, 0.0015, 0.001, 0.07 / 136):
-        e = scenario(min(args.seconds, 5.0), [f"delay.value={tau}"])
+        e = scenario("fig4_step_delays", min(args.seconds, 5.0), [f"delay.value={tau}"])
         times = []
-        for _ in range(args.repeats):
+        for _ in range(r):
             d = device.simulate(e.plant, e.environment, e.device, e.delay, e.input, e.duration)
             times.append(d.wall_time / (len(d.trace["t"]) - 1))
         cost = statistics.median(times)

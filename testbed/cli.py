@@ -140,6 +140,37 @@ def _transform(args) -> int:
     return 0
 
 
+def _report(args) -> int:
+    import time
+
+    from .report import build
+
+    start = time.perf_counter()
+    numbers = build(args.out)
+    worst = max(row["max_ratio_to_paper"] for row in numbers["table2"])
+    print(f"report written to {args.out}/report.md in {time.perf_counter() - start:.1f} s "
+          f"(Table 2 max errors at most {worst:.3f} x the paper's)", file=sys.stderr)
+    print(f"{args.out}/report.md")
+    return 0
+
+
+def _verify(args) -> int:
+    from .verify import verify
+
+    result = verify(args.recording, rtol=args.rtol, atol=args.atol)
+    for d in result.deviations:
+        where = f" at t = {d.at_time:.3f} s" if d.at_time is not None and d.max_abs > 0 else ""
+        status = "ok" if d.ok else "DEVIATES"
+        print(f"{d.key:<14} max |re-run - recorded| = {d.max_abs:.3g}{where}  {status}"
+              + (f" ({d.note})" if d.note else ""))
+    if result.model_note:
+        print(f"note: {result.model_note}")
+    verdict = "matches" if result.ok else "deviates from"
+    print(f"{result.name}: the re-run {verdict} the recording (rtol {args.rtol:g}, atol {args.atol:g})",
+          file=sys.stderr)
+    return 0 if result.ok else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="testbed", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -169,6 +200,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a key, e.g. --set transform.keep=2")
     p.add_argument("--figures", action="store_true", help="also write PNG figures (Figs. 5, 6, 7, singular values)")
     p.set_defaults(handler=_transform)
+
+    p = sub.add_parser("report", help="the main job: build the TP model, run every paper experiment, write the report")
+    p.add_argument("--out", default="report", help="output directory (default: report)")
+    p.set_defaults(handler=_report)
+
+    from .verify import ATOL, RTOL
+
+    p = sub.add_parser("verify", help="re-run the scenario stored in a recording and compare trace by trace")
+    p.add_argument("recording", help="a .rrd written by testbed run or report")
+    p.add_argument("--rtol", type=_float, default=RTOL, help=f"relative tolerance (default {RTOL:g})")
+    p.add_argument("--atol", type=_float, default=ATOL, help=f"absolute tolerance, series units (default {ATOL:g})")
+    p.set_defaults(handler=_verify)
 
     return parser
 

@@ -6,6 +6,7 @@ experiment (one per sweep point) and, with an output directory, writes ``<run>.r
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -17,6 +18,7 @@ import numpy as np
 from . import device as _device
 from . import metrics as _metrics
 from . import record as _record
+from . import surrogate as _surrogate
 from .experiment import Experiment
 from .inputs import Step
 from .plant import delay_margin
@@ -96,6 +98,69 @@ def _scene_geometry(exp: Experiment) -> dict:
     }
 
 
+@functools.lru_cache(maxsize=8)
+def _model_for(spec) -> "TPModel":
+    from . import tpmodel
+    from .transform import build_or_load
+
+    if spec.transform is not None:
+        return build_or_load(spec.transform)
+    return tpmodel.load(spec.model_path)
+
+
+def surrogate_model(exp: Experiment):
+    """The TP model of the experiment's surrogate (built or loaded once per process), or None."""
+    return _model_for(exp.surrogate) if exp.surrogate is not None else None
+
+
+class _SurrogateStage:
+    """The surrogate beside the device: tau_hat for the whole run up front (the estimator is a function of the
+    delay path), then each block of the device loop advanced and compared as it completes (lockstep at the
+    control rate, block by block)."""
+
+    def __init__(self, exp: Experiment, model, plan: _device.PhysicsPlan) -> None:
+        self.exp, self.model = exp, model
+        dt = exp.device.control_dt
+        t = _device.control_times(exp.duration, dt)
+        self.tau_hat = exp.estimator.estimate(t, exp.delay.sample(t, dt), plan.dt, dt)
+        self.x = None
+        self.clamped = 0
+        self.parts: list[dict[str, np.ndarray]] = []
+
+    def __call__(self, block: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        k0 = int(round(block["t"][0] / self.exp.device.control_dt)) if len(block["t"]) else 0
+        tau_hat = self.tau_hat[k0:k0 + len(block["t"])]
+        out = dict(block)
+        out["tau_hat"] = tau_hat
+        if self.model is not None:
+            sim = _surrogate.simulate(self.model, block["f_operator"], tau_hat, self.exp.device.control_dt, self.x)
+            self.x, self.clamped = sim.x_end, self.clamped + sim.clamped
+            out["x_surrogate"] = sim.y
+            out["error_x"] = block["x_device"] - sim.y
+            for r in range(sim.weights.shape[1]):
+                out[f"weight_{r + 1}"] = sim.weights[:, r]
+        self.parts.append({k: np.array(v) for k, v in out.items() if k not in block})
+        return out
+
+    def series(self) -> dict[str, np.ndarray]:
+        keys = self.parts[0].keys() if self.parts else ()
+        return {k: np.concatenate([p[k] for p in self.parts]) for k in keys}
+
+    def summary(self, trace: dict[str, np.ndarray]) -> dict[str, Any]:
+        est = {**{f: getattr(self.exp.estimator, f) for f in ("kind", "bias", "noise", "quantization", "filter")},
+               "max_abs_error_s": float(np.max(np.abs(trace["tau_hat"] - trace["tau"])))}
+        out: dict[str, Any] = {"estimator": est}
+        if self.model is not None:
+            m = self.model
+            out["surrogate"] = {
+                "model_hash": m.content_hash, "hull": m.hull, "vertices": m.n_vertices, "kept": m.kept,
+                "domain": list(m.domain), "clamped": self.clamped,
+                "clamped_fraction": self.clamped / max(len(trace["t"]), 1),
+                **_metrics.error_norms(trace["error_x"], self.exp.device.control_dt),
+            }
+        return out
+
+
 def run_one(exp: Experiment, out_dir: str | Path | None = None) -> RunResult:
     """Run a single experiment (no sweep) and write its files into ``out_dir`` if given.
 
@@ -106,17 +171,35 @@ def run_one(exp: Experiment, out_dir: str | Path | None = None) -> RunResult:
         raise ValueError("run_one takes a single run: use run() or experiment.runs() for a sweep")
     started = time.perf_counter()
     out = Path(out_dir) if out_dir is not None else None
+    model = surrogate_model(exp)
+    plan = _device.plan_physics(exp.delay, exp.environment, exp.device)
+    stage = _SurrogateStage(exp, model, plan) if exp.estimator is not None else None
+    keys = set(_device.TRACE_KEYS)
+    if stage is not None:
+        keys |= {"tau_hat"}
+        if model is not None:
+            keys |= {"x_surrogate", "error_x"} | {f"weight_{r + 1}" for r in range(model.n_vertices)}
     writer = None
     if out is not None and exp.output.record:
         out.mkdir(parents=True, exist_ok=True)
         writer = _record.RecordingWriter(out / f"{exp.name}.rrd", name=exp.name, control_dt=exp.device.control_dt,
-                                         keys=set(_device.TRACE_KEYS),
-                                         scene=_scene_geometry(exp) if exp.output.scene else None)
+                                         keys=keys, scene=_scene_geometry(exp) if exp.output.scene else None)
+
+    def on_block(block):
+        if stage is not None:
+            block = stage(block)
+        if writer is not None:
+            writer.send(block)
+
     try:
         dev = _device.simulate(exp.plant, exp.environment, exp.device, exp.delay, exp.input, exp.duration,
-                               on_block=writer.send if writer is not None else None)
+                               on_block=on_block if (stage or writer) else None)
         trace = dict(dev.trace)
+        if stage is not None:
+            trace.update(stage.series())
         summary = summarize(exp, dev, trace)
+        if stage is not None:
+            summary.update(stage.summary(trace))
         summary["timings"] = {
             "device_loop_s": dev.wall_time,
             "per_physics_step_us": dev.wall_time / max(dev.steps, 1) * 1e6,
@@ -147,6 +230,8 @@ def run(experiment: Experiment, out_dir: str | Path | None = None, *,
     progress(i, n, result) is called after each run, for a command-line progress line.
     """
     runs = experiment.runs()
+    for single in runs:  # resolve every TP model first: a bad model file stops the run before any output
+        surrogate_model(single)
     results = []
     for i, single in enumerate(runs):
         result = run_one(single, out_dir)

@@ -29,7 +29,7 @@ from . import identify as _identify
 from . import inputs as _inputs
 from .device import DeviceConfig, Environment, plan_delays, simulate_grid
 from .errors import ConfigError, IdentificationError
-from .experiment import _kinded, build_dataclass, read_toml, apply_override, to_table
+from .config import apply_override, build_dataclass, kinded, parse_override, read_toml, shipped_experiment, to_table
 from .plant import ImpedanceParams, delay_margin, impedance_roots
 from .provenance import canonical_json, content_hash, versions
 from .tpmodel import TPModel
@@ -145,7 +145,7 @@ def _config(raw: dict, source: str) -> TransformConfig:
     excitation_table = table.pop("excitation", {"kind": "prbs", "amplitude": 1.0, "hold": 0.05, "seed": 1})
     settings = build_dataclass(TransformSettings, table, "transform")
     seeds: dict[str, int] = {}
-    excitation = _kinded("transform.excitation", excitation_table, _inputs.KINDS, seeds, seed)
+    excitation = kinded("transform.excitation", excitation_table, _inputs.KINDS, seeds, seed)
     grid = settings.grid()
     t = np.arange(int(round(settings.duration / device.control_dt)) + 1) * device.control_dt
     u = excitation.sample(t, device.control_dt)
@@ -169,8 +169,6 @@ def _config(raw: dict, source: str) -> TransformConfig:
 
 def load_config(path: str | Path | None = None, overrides=()) -> TransformConfig:
     """Load a transform TOML file (default: the shipped ``experiments/paper_transform.toml``)."""
-    from .experiment import parse_override, shipped_experiment
-
     path = Path(path) if path is not None else shipped_experiment("paper_transform.toml")
     raw = read_toml(path)
     for item in overrides:
@@ -384,8 +382,8 @@ def transform(config: TransformConfig, *, progress: Progress | None = None) -> T
 
 
 def write_outputs(result: TransformResult, out_dir: str | Path, *, figures: bool = False) -> list[Path]:
-    """Write ``tpmodel.npz`` / ``tpmodel.json`` and, with ``figures``, the PNGs (Figs. 5, 6, 7 and the singular
-    values) into ``out_dir``. Figures are drawn before anything is written; every file is written atomically."""
+    """Write ``tpmodel.npz`` / ``tpmodel.json`` (the model), ``tpmodel_exact.*`` (all singular values kept) and,
+    with ``figures``, the PNGs (Figs. 5, 6, 7 and the singular values) into ``out_dir``. Figures are drawn before anything is written; every file is written atomically."""
     from . import figures as _figures
     from . import paper
     from .provenance import write_atomic
@@ -405,6 +403,46 @@ def write_outputs(result: TransformResult, out_dir: str | Path, *, figures: bool
             model.grid, model.weights_table, f"{model.hull.upper()} weighting functions, {model.kept} singular "
                                              f"values kept (Fig. 7)")
     written = list(save(result.model, out / "tpmodel"))
+    written += list(save(result.exact, out / "tpmodel_exact"))  # all singular values: Fig. 6, Table 1
     for name, data in pngs.items():
         written.append(write_atomic(out / name, data))
     return written
+
+
+def cache_dir() -> Path:
+    """Where built TP models are cached: $TESTBED_CACHE, else ~/.cache/testbed."""
+    import os
+
+    root = os.environ.get("TESTBED_CACHE")
+    return Path(root) if root else Path.home() / ".cache" / "testbed"
+
+
+def cache_entry(config: TransformConfig) -> Path:
+    """The cache directory of the models built with ``config``'s settings."""
+    return cache_dir() / "tpmodels" / config.settings_hash[:16]
+
+
+def model_directory(config: TransformConfig, *, directory: str | Path | None = None,
+                    progress: Progress | None = None) -> Path:
+    """A directory holding the TP models of ``config`` (``tpmodel.*``, ``tpmodel_exact.*``): ``directory``
+    (default: the cache entry of its settings hash) when a model built with the same settings is there, else
+    built and written there (atomically). A damaged entry is rebuilt."""
+    from .errors import ModelFileError
+    from .tpmodel import load
+
+    where = Path(directory) if directory is not None else cache_entry(config)
+    try:
+        if load(where).metadata.get("settings_hash") == config.settings_hash and load(where / "tpmodel_exact"):
+            return where
+    except ModelFileError:
+        pass
+    write_outputs(transform(config, progress=progress), where)
+    return where
+
+
+def build_or_load(config: TransformConfig, *, directory: str | Path | None = None,
+                  progress: Progress | None = None) -> TPModel:
+    """The TP model of ``config``, reused from ``model_directory`` or built there."""
+    from .tpmodel import load
+
+    return load(model_directory(config, directory=directory, progress=progress))

@@ -1,15 +1,21 @@
-"""Shared fixtures: the paper's TP model is built once per test session (per worker) and reused."""
+"""Shared fixtures. The paper's TP model is built once per test session (per xdist worker), into a cache that is
+private to the session, so that every surrogate experiment of the tests reuses it."""
+
+import os
+import tempfile
 
 import pytest
 
-from testbed import transform as _transform
+os.environ["TESTBED_CACHE"] = tempfile.mkdtemp(prefix="testbed-cache-")
+
+from testbed import transform as _transform  # noqa: E402
 
 
 @pytest.fixture(scope="session")
-def paper_transform(tmp_path_factory):
-    """The full paper transformation (137 delays, 2 states, CNO, 3 kept), saved to a temporary directory."""
+def paper_transform():
+    """The full paper transformation (137 delays, 2 states, CNO, 3 kept), saved where "auto" surrogates look."""
     config = _transform.load_config()
     result = _transform.transform(config)
-    out = tmp_path_factory.mktemp("paper_transform")
-    _transform.write_outputs(result, out)
-    return result, out / "tpmodel.npz"
+    entry = _transform.cache_entry(config)
+    _transform.write_outputs(result, entry)
+    return result, entry / "tpmodel.npz"

@@ -1,0 +1,147 @@
+"""The TP surrogate: the qLPV model x' = A(tau_hat) x + B(tau_hat) u, y = C x of a TP model file, stepped at the
+control rate beside the device, fed the same operator force (N) and the estimated delay tau_hat (s).
+
+Discretization: over each control step the scheduling delay and the force are held (as the device holds its
+force and the estimator updates once per step), so the step is the exact zero-order-hold transition
+[Phi Gamma] = expm([[A, B], [0, 0]] dt) of the frozen model: no integration error beyond rounding for that
+piecewise-constant schedule (tests/test_surrogate.py measures 4e-18 m against an adaptive ODE solver, against
+a model error of ~1e-6 m). ``Surrogate`` is the per-step API for online use beside a real device;
+``simulate`` runs a whole trace (vectorised discretization, the same numbers).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from .tpmodel import TPModel
+
+
+def _expm_batch(M: np.ndarray) -> np.ndarray:
+    """expm of a stack of small matrices (K, p, p): scaling and squaring with a degree-16 Taylor polynomial.
+
+    Used for whole traces, where scipy's per-matrix overhead dominates; agrees with scipy.linalg.expm to ~1e-14
+    (tests). Scaling brings every norm below 1/4, where 16 terms leave a remainder below 1e-20.
+    """
+    norm = float(np.max(np.abs(M).sum(axis=-1))) if M.size else 0.0
+    squarings = max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
+    X = M / (2.0**squarings)
+    eye = np.broadcast_to(np.eye(M.shape[-1]), M.shape)
+    result, term = eye.copy(), eye.copy()
+    for k in range(1, 17):
+        term = term @ X / k
+        result = result + term
+    for _ in range(squarings):
+        result = result @ result
+    return result
+
+
+def transitions(model: TPModel, tau_hat: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ZOH transitions (Phi (K, n, n), Gamma (K, n)) of the frozen model at each delay of tau_hat (clamped), and
+    the weights there (K, R). Each distinct delay is evaluated once: a constant delay costs one exponential."""
+    n = model.states
+    tau_hat, _ = model.clamp(np.asarray(tau_hat, dtype=float))
+    values, inverse = np.unique(tau_hat, return_inverse=True)
+    W = model.weights(values)
+    S = np.tensordot(W, model.vertices, axes=([-1], [0]))
+    M = np.zeros((len(values), n + 1, n + 1))
+    M[:, :n, :] = S
+    E = _expm_batch(M * dt)
+    return E[inverse, :n, :n], E[inverse, :n, n], W[inverse]
+
+
+def _affine_scan(Phi: np.ndarray, g: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """States x_0..x_{K-1} of x_{k+1} = Phi_k x_k + g_k from x_0 = x0, and x_K.
+
+    A parallel prefix (Hillis-Steele) scan of the affine maps (Phi_k, g_k) with x0 folded into g_0: log2(K)
+    rounds of batched compositions (A2, b2) o (A1, b1) = (A2 A1, A2 b1 + b2) instead of K Python iterations.
+    With one transition for the whole block (a constant delay) the rounds are single matrix products. The maps
+    are contractions (stable surrogates), so the products are well conditioned; the result agrees with the
+    sequential recursion to rounding (tests).
+    """
+    K = len(Phi)
+    if K == 0:
+        return np.empty((0, len(x0))), x0.copy()
+    b = g.copy()
+    b[0] += Phi[0] @ x0
+    shift = 1
+    if np.all(Phi == Phi[0]):
+        power = Phi[0].copy()  # Phi^shift
+        while shift < K:
+            b[shift:] += b[:-shift] @ power.T
+            power = power @ power
+            shift *= 2
+    else:
+        A = Phi.copy()
+        while shift < K:
+            A_later = A[shift:]
+            b[shift:] += np.einsum("kij,kj->ki", A_later, b[:-shift])
+            A[shift:] = A_later @ A[:-shift]
+            shift *= 2
+    states = np.empty((K, len(x0)))
+    states[0] = x0
+    states[1:] = b[:-1]
+    return states, b[-1].copy()
+
+
+@dataclass(frozen=True)
+class SurrogateTrace:
+    """A simulated stretch: outputs y (K,) m at the control instants, weights (K, R) at tau_hat, how many
+    tau_hat were clamped into the domain, and the state after the last step (to continue from)."""
+
+    y: np.ndarray
+    weights: np.ndarray
+    clamped: int
+    x_end: np.ndarray
+
+
+def simulate(model: TPModel, u: np.ndarray, tau_hat: np.ndarray, dt: float,
+             x0: np.ndarray | None = None) -> SurrogateTrace:
+    """Whole-trace simulation from state x0 (default 0): y_k = C x_k + D u_k at the K control instants of u and
+    tau_hat. Sample k of u and tau_hat acts over [t_k, t_k+1); y_k is the output at t_k, as the device's x_k is.
+    """
+    u, tau_hat = np.asarray(u, dtype=float), np.asarray(tau_hat, dtype=float)
+    clamped, count = model.clamp(tau_hat)
+    Phi, Gamma, W = transitions(model, clamped, dt)
+    n = model.states
+    x = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float).copy()
+    states, x = _affine_scan(Phi, Gamma * u[:, None], x)
+    y = states @ model.C[0] + model.D[0, 0] * u
+    return SurrogateTrace(y, W, count, x)
+
+
+class Surrogate:
+    """The surrogate, one control step at a time (for online use beside a device).
+
+    ``step(u, tau_hat)`` applies force u (N) with scheduling delay tau_hat (s) over one control step dt (s) and
+    returns the output at the new instant (m); ``output`` is the current one. Delays outside the model's domain
+    are clamped and counted in ``clamped``.
+    """
+
+    def __init__(self, model: TPModel, dt: float, x0: np.ndarray | None = None) -> None:
+        self.model, self.dt = model, float(dt)
+        self.x = np.zeros(model.states) if x0 is None else np.asarray(x0, dtype=float).copy()
+        self.clamped = 0
+        self._cache: tuple[float, np.ndarray, np.ndarray] | None = None
+
+    @property
+    def output(self) -> float:
+        return float(self.model.C[0] @ self.x)
+
+    def step(self, u: float, tau_hat: float) -> float:
+        tau, count = self.model.clamp(float(tau_hat))
+        self.clamped += count
+        tau = float(tau)
+        if self._cache is None or self._cache[0] != tau:
+            A, B = self.model.system(tau)
+            n = self.model.states
+            M = np.zeros((n + 1, n + 1))
+            M[:n, :n], M[:n, n:] = A, B
+            E = scipy.linalg.expm(M * self.dt)
+            self._cache = (tau, E[:n, :n], E[:n, n])
+        _, Phi, Gamma = self._cache
+        self.x = Phi @ self.x + Gamma * float(u)
+        return self.output

@@ -1,0 +1,215 @@
+"""The TP surrogate beside the device, the delay estimators, the paper's validation scenarios (issue 4)."""
+
+import math
+import textwrap
+
+import numpy as np
+import pytest
+import scipy.linalg
+from scipy.integrate import solve_ivp
+
+from testbed import identify, load_experiment, metrics, record, run, surrogate, tpmodel
+from testbed.cli import main
+from testbed.config import shipped_experiment
+from testbed.estimator import Estimator
+from testbed.paper import TABLE2
+
+DT = 1e-3
+
+
+@pytest.fixture(scope="module")
+def model(paper_transform):
+    return paper_transform[0].model
+
+
+@pytest.fixture(scope="module")
+def table2(paper_transform, tmp_path_factory):
+    return run(load_experiment(shipped_experiment("table2_constant.toml")), tmp_path_factory.mktemp("table2"))
+
+
+def test_integration_error_is_far_below_the_model_error(model, table2):
+    """Against an adaptive ODE solver on the same piecewise-constant schedule: ~1e-15 m, vs ~1e-6 m of model error."""
+    rng = np.random.default_rng(0)
+    K = 400
+    tau_hat = rng.uniform(0.001, 0.07, K)
+    u = np.where((np.arange(K) // 100) % 2 == 0, 1.0, -1.0)
+    y = surrogate.simulate(model, u, tau_hat, DT).y
+    x = np.zeros(2)
+    ref = [0.0]
+    for k in range(K - 1):
+        A, B = model.system(tau_hat[k])
+        sol = solve_ivp(lambda t, z: A @ z + B[:, 0] * u[k], (0, DT), x, method="DOP853", rtol=1e-13, atol=1e-18)
+        x = sol.y[:, -1]
+        ref.append(float(model.C[0] @ x))
+    integration_error = np.max(np.abs(y - np.array(ref)))
+    model_error = min(r.summary["surrogate"]["max_abs_error"] for r in table2)
+    assert integration_error < 1e-13
+    assert integration_error < 1e-6 * model_error
+
+
+def test_batched_exponential_matches_scipy(model):
+    A, B = model.system(np.linspace(0, 0.07, 50))
+    M = np.zeros((50, 3, 3))
+    M[:, :2, :2], M[:, :2, 2:] = A, B
+    mine = surrogate._expm_batch(M * DT)
+    ref = np.array([scipy.linalg.expm(m * DT) for m in M])
+    assert np.max(np.abs(mine - ref)) < 1e-13
+
+
+def test_per_step_api_equals_the_whole_trace(model):
+    rng = np.random.default_rng(1)
+    u, tau_hat = rng.normal(size=300), rng.uniform(0.0, 0.07, 300)
+    whole = surrogate.simulate(model, u, tau_hat, DT).y
+    s = surrogate.Surrogate(model, DT)
+    stepped = [s.output] + [s.step(u[k], tau_hat[k]) for k in range(299)]
+    assert np.max(np.abs(np.array(stepped) - whole)) < 1e-16
+
+
+def test_on_a_grid_delay_the_exact_model_is_the_identified_one(paper_transform):
+    """The exact TP model at grid delay i runs like the OE model identified there (its own discrete simulation)."""
+    result, path = paper_transform
+    exact = tpmodel.load(path.parent / "tpmodel_exact.npz")
+    u = np.where(np.arange(1000) >= 100, 1.0, 0.0)
+    for i in (5, 60, 130):
+        tau = float(result.grid.delays[i])
+        y_tp = surrogate.simulate(exact, u, np.full(1000, tau), DT).y
+        y_oe = result.grid.models[i].simulate(u)  # B(q)/F(q) q^-1 u, the identification's own predictor
+        assert np.max(np.abs(y_tp - y_oe)) < 1e-9 * np.max(np.abs(y_oe))
+
+
+def test_estimators():
+    t = np.arange(100) * DT
+    tau = 0.0103 + 0.002 * np.sin(t)
+    h = DT / 3
+    assert np.array_equal(Estimator("exact").estimate(t, tau, h, DT), tau)
+    ts = Estimator("timestamp").estimate(t, tau, h, DT)
+    assert np.all(ts >= tau - 1e-12) and np.all(ts < tau + h)  # the age of the newest sample at t - tau
+    # by hand: t = 0.05, tau = 0.0103 + 0.002 sin(0.05) -> t - tau = 0.0395999..., floor(... / h) = 118
+    i = 50
+    assert ts[i] == pytest.approx(t[i] - 118 * h, abs=1e-15)
+    noisy = Estimator("exact", bias=0.001, noise=0.0005, seed=3).estimate(t, np.full(100, 0.02), h, DT)
+    assert np.mean(noisy) == pytest.approx(0.021, abs=3e-4)
+    big = Estimator("exact", noise=0.0005, seed=3).estimate(np.arange(20000) * DT, np.full(20000, 0.02), h, DT)
+    assert np.std(big) == pytest.approx(0.0005, rel=0.03)
+    q = Estimator("exact", quantization=0.001).estimate(t, tau, h, DT)
+    assert np.allclose(q / 0.001, np.round(q / 0.001)) and np.max(np.abs(q - tau)) <= 0.0005 + 1e-15
+    # low-pass: a delay step from 0.01 to 0.03 s seen through T = 0.02 s rises as 1 - exp(-t/T) per sample
+    step = np.where(np.arange(200) >= 1, 0.03, 0.01)
+    f = Estimator("exact", filter=0.02).estimate(np.arange(200) * DT, step, h, DT)
+    a = math.exp(-DT / 0.02)
+    assert f[0] == 0.01 and f[100] == pytest.approx(0.03 - 0.02 * a**100, rel=1e-12)
+
+
+def test_table2_runs_record_the_surrogate(table2):
+    r = table2[2]
+    assert r.experiment.delay.value == 0.04752
+    trace = record.load_trace(r.recording)
+    for key in ("x_surrogate", "tau_hat", "error_x", "weight_1", "weight_2", "weight_3"):
+        assert np.array_equal(trace[key], r.trace[key]), key
+    assert np.array_equal(trace["error_x"], trace["x_device"] - trace["x_surrogate"])
+    w = np.column_stack([trace[f"weight_{i}"] for i in (1, 2, 3)])
+    assert np.allclose(w.sum(axis=1), 1.0) and w.min() >= -1e-12
+    assert r.summary["surrogate"]["vertices"] == 3 and r.summary["surrogate"]["clamped"] == 0
+
+
+def test_error_norms_by_hand():
+    t = np.arange(1001) * DT
+    e = 1e-6 * np.sin(2 * np.pi * t)
+    n = metrics.error_norms(e, DT)
+    assert n["max_abs_error"] == pytest.approx(1e-6, rel=1e-6)
+    assert n["l2_error_samples"] == pytest.approx(1e-6 * math.sqrt(500), rel=1e-3)  # sum sin^2 over 1000 samples
+    assert n["l2_error_continuous"] == pytest.approx(1e-6 * math.sqrt(0.5), rel=1e-6)  # integral of sin^2 over 1 s
+
+
+def test_table2_errors_beside_the_paper(table2):
+    """Issue 4, point 5, measured: the testbed's surrogate errors against the paper's Table 2.
+
+    The paper's max errors are not all reached (README, "Table 2"): here within 15 % of them; the L2 errors are of
+    the paper's size. The floor is the identification itself: the L2-best two-state model of each exact step
+    response already has max errors 0.97, 0.98, 1.035 and 0.98 times the paper's.
+    """
+    for r in table2:
+        tau = r.experiment.delay.value
+        s = r.summary["surrogate"]
+        l2_paper, max_paper = TABLE2[tau]
+        assert s["max_abs_error"] < 1.15 * max_paper
+        assert 0.5 * l2_paper < s["l2_error_samples"] < 1.5 * l2_paper
+
+
+@pytest.mark.parametrize("name", ["fig10_sine_delay", "fig11_random_delay"])
+def test_varying_delay_scenarios(paper_transform, tmp_path, name):
+    exp = load_experiment(shipped_experiment(f"{name}.toml"), ["run.duration=1.0"])
+    (r,) = run(exp, tmp_path)
+    s = r.summary["surrogate"]
+    amplitude = np.max(np.abs(r.trace["x_device"]))
+    assert s["max_abs_error"] < 0.5 * amplitude  # follows "with reasonable accuracy", as in the paper's figures
+    assert r.summary["estimator"]["kind"] == "timestamp"
+    assert np.all(r.trace["tau_hat"] >= r.trace["tau"] - 1e-12)
+    again = run(exp)[0]  # same config and seed, same numbers
+    for key in r.trace:
+        assert np.array_equal(again.trace[key], r.trace[key]), key
+    # the count of clamped tau_hat is the number beyond the domain, counted here independently
+    assert s["clamped"] == int(np.sum((r.trace["tau_hat"] > 0.07) | (r.trace["tau_hat"] < 0.0)))
+
+
+def _surrogate_experiment(tmp_path, surrogate_table, delay="kind = 'constant'\nvalue = 0.02", estimator=""):
+    path = tmp_path / "s.toml"
+    path.write_text(textwrap.dedent(f"""
+        seed = 1
+        [run]
+        duration = 0.2
+        [input]
+        kind = "step"
+        time = 0.05
+        [delay]
+        {delay}
+        [surrogate]
+        {surrogate_table}
+        {estimator}
+    """))
+    return path
+
+
+def test_clamp_opt_in_counts(paper_transform, tmp_path):
+    path = _surrogate_experiment(tmp_path, "model = 'auto'\nclamp = true", "kind = 'constant'\nvalue = 0.075")
+    (r,) = run(load_experiment(path))
+    assert r.summary["surrogate"]["clamped"] == len(r.trace["t"])  # every tau_hat = 0.075 > 0.07
+
+
+BAD = [
+    ("model = 'missing/tpmodel.npz'", "", "", "no such TP model file"),
+    ("model = 'auto'", "kind = 'constant'\nvalue = 0.075", "", "outside the TP model's delay domain"),
+    ("model = 'auto'", "kind = 'constant'\nvalue = 0.02", "[estimator]\nkind = 'oracle'", "unknown estimator"),
+]
+
+
+@pytest.mark.parametrize("table, delay, estimator, expected", BAD, ids=[b[3] for b in BAD])
+def test_bad_surrogate_input_exits_2(paper_transform, tmp_path, capsys, table, delay, estimator, expected):
+    path = _surrogate_experiment(tmp_path, table, delay or "kind = 'constant'\nvalue = 0.02", estimator)
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert expected in err and err.count("\n") == 1 and "Traceback" not in err, err
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_corrupt_and_foreign_model_files_exit_2(paper_transform, tmp_path, capsys):
+    npz = paper_transform[1]
+    (tmp_path / "m.npz").write_bytes(npz.read_bytes()[:50])
+    (tmp_path / "m.json").write_text((npz.parent / "tpmodel.json").read_text())
+    (tmp_path / "f.npz").write_bytes(b"")
+    (tmp_path / "f.json").write_text('{"format": "somebody-else"}')
+    for name, expected in (("m.npz", "corrupt"), ("f.npz", "not a testbed TP model")):
+        path = _surrogate_experiment(tmp_path, f"model = '{tmp_path / name}'")
+        assert main(["run", str(path), "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err
+        assert expected in err and err.count("\n") == 1, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_model_file_is_used_as_is(paper_transform, tmp_path):
+    path = _surrogate_experiment(tmp_path, f"model = '{paper_transform[1]}'")
+    exp = load_experiment(path)
+    (r,) = run(exp)
+    assert r.summary["surrogate"]["model_hash"] == paper_transform[0].model.content_hash
+    assert exp.config["surrogate"]["model_hash"] == paper_transform[0].model.content_hash
