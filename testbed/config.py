@@ -15,6 +15,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .errors import ConfigError
+from .provenance import package_file
 
 
 def _type_name(tp: Any) -> str:
@@ -201,15 +202,7 @@ def apply_override(raw: dict, key: str, value: Any) -> None:
 
 def shipped_experiment(name: str) -> Path:
     """Path of an experiment shipped with the package (``experiments/<name>``)."""
-    from importlib import resources
-
-    try:
-        path = Path(str(resources.files("testbed.experiments") / name))
-        if path.is_file():
-            return path
-    except (ModuleNotFoundError, TypeError):
-        pass
-    path = Path(__file__).resolve().parent.parent / "experiments" / name
-    if not path.is_file():
+    path = package_file("testbed.experiments", "experiments", name)
+    if path is None:
         raise ConfigError(f"experiments/{name}: not shipped with this package")
     return path

@@ -19,9 +19,8 @@ from __future__ import annotations
 import copy
 import math
 import time as _time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
-from importlib import resources
 from pathlib import Path
 from typing import Callable
 
@@ -32,6 +31,7 @@ from .errors import ConfigError
 from .inputs import OperatorInput
 from .plant import ImpedanceParams
 from .profiles import DelayProfile
+from .provenance import package_file
 
 #: shortest delay, in physics steps, that the cubic read of the buffer resolves exactly (see module docstring)
 SAMPLES_PER_DELAY = 3
@@ -46,15 +46,9 @@ TRACE_KEYS = ("t", "x_device", "v_device", "f_operator", "f_wall", "tau")
 
 def scene_path(name: str = "haptic_slider.xml") -> Path:
     """Path of an MJCF scene: installed package data, or ``assets/mjcf/`` of a source checkout."""
-    try:
-        path = Path(str(resources.files("testbed.mjcf") / name))
-        if path.is_file():
-            return path
-    except (ModuleNotFoundError, TypeError):
-        pass
-    path = Path(__file__).resolve().parent.parent / "assets" / "mjcf" / name
-    if not path.is_file():
-        raise ConfigError(f"scene {name!r}: not found in the package data nor in {path.parent}")
+    path = package_file("testbed.mjcf", "assets/mjcf", name)
+    if path is None:
+        raise ConfigError(f"scene {name!r}: not found in the package data nor in assets/mjcf")
     return path
 
 
@@ -172,7 +166,7 @@ def plan_delays(lo: float, hi: float, environment: Environment, device: DeviceCo
 
 @lru_cache(maxsize=64)
 def _compiled(params: ImpedanceParams, environment: Environment, plan: PhysicsPlan, interp: str,
-              tau0: float, record_steps: int) -> mujoco.MjModel:
+              record_steps: int) -> mujoco.MjModel:
     spec = mujoco.MjSpec.from_file(str(scene_path()))
     for name in SENSORS:  # MuJoCo records the sensors of the last record_steps physics steps in mjData.history
         spec.sensor(name).nsample = max(int(record_steps), 0)
@@ -185,7 +179,7 @@ def _compiled(params: ImpedanceParams, environment: Environment, plan: PhysicsPl
     wall = spec.actuator("wall")
     if plan.delayed:
         wall.nsample = max(plan.nsample, 1)
-        wall.delay = tau0
+        wall.delay = plan.capacity  # set per run (and per step when it varies) on model.actuator_delay
         wall.interp = INTERPOLATIONS.index(interp)
     else:
         # F_e = gain * ctrl + bias0 + bias1 * length; length = gear * x = -x, so bias1 = -k gives F_e = k x
@@ -204,9 +198,10 @@ def build_model(params: ImpedanceParams, environment: Environment, plan: Physics
 
     record_steps: how many physics steps of sensor samples MuJoCo keeps in its history buffers (0: none).
     """
-    return copy.copy(_compiled(params, environment, plan, interp, float(tau0), int(record_steps)))
-
-
+    model = copy.copy(_compiled(params, environment, plan, interp, int(record_steps)))
+    if plan.delayed:
+        model.actuator_delay[model.actuator("wall").id] = tau0
+    return model
 
 
 @dataclass(frozen=True)
@@ -223,7 +218,7 @@ class DeviceRun:
     stopped: str | None
     plan: PhysicsPlan
     wall_time: float
-    steps: int = field(default=0)
+    steps: int = 0
 
 
 def control_times(duration: float, control_dt: float) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""Provenance of outputs: package versions, content hashes and atomic file writes (temporary name, then rename)."""
+"""Provenance of outputs and inputs: package versions, content hashes, atomic file writes (temporary name, then
+rename), and the package's own data files (MJCF scenes, shipped experiments)."""
 
 from __future__ import annotations
 
@@ -61,3 +62,17 @@ def write_atomic(path: str | Path, data: bytes | str) -> Path:
 def write_json(path: str | Path, obj: Any) -> Path:
     """Write ``obj`` as indented JSON, atomically."""
     return write_atomic(path, json.dumps(obj, indent=2, sort_keys=True, allow_nan=True) + "\n")
+
+
+def package_file(package: str, checkout_dir: str, name: str) -> Path | None:
+    """A data file shipped in ``package`` (installed), else in ``checkout_dir`` of a source checkout, or None."""
+    from importlib import resources
+
+    try:
+        path = Path(str(resources.files(package) / name))
+        if path.is_file():
+            return path
+    except (ModuleNotFoundError, TypeError):
+        pass
+    path = Path(__file__).resolve().parent.parent / checkout_dir / name
+    return path if path.is_file() else None
