@@ -192,7 +192,8 @@ class Chirp:
     def sample(self, t: np.ndarray, control_dt: float) -> np.ndarray:
         t = np.asarray(t, dtype=float)
         t1 = self.t1 if self.t1 is not None else max(float(t.max(initial=0.0)), self.t0 + control_dt)
-        wave = self.amplitude * scipy.signal.chirp(t - self.t0, self.f0, t1 - self.t0, self.f1, method=self.method, phi=-90)
+        wave = self.amplitude * scipy.signal.chirp(t - self.t0, self.f0, t1 - self.t0, self.f1, method=self.method,
+                                                   phi=-90)  # a sine: the force starts from 0
         return np.where((t >= self.t0 - 1e-9) & (t <= t1 + 1e-9), wave, 0.0)
 
 

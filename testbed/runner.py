@@ -99,7 +99,7 @@ def _scene_geometry(exp: Experiment) -> dict:
 
 
 @functools.lru_cache(maxsize=8)
-def _model_for(spec) -> "TPModel":
+def _model_for(spec):
     from . import tpmodel
     from .transform import build_or_load
 

@@ -139,14 +139,13 @@ def _config(raw: dict, source: str) -> TransformConfig:
         raise ConfigError(f"seed = {seed!r}: expected an integer >= 0")
     plant = build_dataclass(ImpedanceParams, raw.get("plant", {}), "plant")
     device = build_dataclass(DeviceConfig, raw.get("device", {}), "device")
-    table = dict(raw.get("transform", {}))
     if not isinstance(raw.get("transform", {}), dict):
         raise ConfigError("transform: expected a table")
+    table = dict(raw.get("transform", {}))
     excitation_table = table.pop("excitation", {"kind": "prbs", "amplitude": 1.0, "hold": 0.05, "seed": 1})
     settings = build_dataclass(TransformSettings, table, "transform")
     seeds: dict[str, int] = {}
     excitation = kinded("transform.excitation", excitation_table, _inputs.KINDS, seeds, seed)
-    grid = settings.grid()
     t = np.arange(int(round(settings.duration / device.control_dt)) + 1) * device.control_dt
     u = excitation.sample(t, device.control_dt)
     if not np.std(u) > 0:
@@ -383,7 +382,8 @@ def transform(config: TransformConfig, *, progress: Progress | None = None) -> T
 
 def write_outputs(result: TransformResult, out_dir: str | Path, *, figures: bool = False) -> list[Path]:
     """Write ``tpmodel.npz`` / ``tpmodel.json`` (the model), ``tpmodel_exact.*`` (all singular values kept) and,
-    with ``figures``, the PNGs (Figs. 5, 6, 7 and the singular values) into ``out_dir``. Figures are drawn before anything is written; every file is written atomically."""
+    with ``figures``, the PNGs (Figs. 5, 6, 7 and the singular values) into ``out_dir``. Figures are drawn
+    before anything is written; every file is written atomically."""
     from . import figures as _figures
     from . import paper
     from .provenance import write_atomic

@@ -47,9 +47,9 @@ def test_verify_cli_exit_codes(paper_transform, tmp_path, capsys):
                            versions=meta["versions"], control_dt=1e-3)
     assert main(["verify", str(bent)]) == 1
     out = capsys.readouterr().out
-    line = next(l for l in out.splitlines() if l.startswith("x_device"))
+    line = next(row for row in out.splitlines() if row.startswith("x_device"))
     assert "1e-06" in line and "t = 0.500 s" in line and "DEVIATES" in line
-    assert "x_surrogate" in out and "ok" in next(l for l in out.splitlines() if l.startswith("x_surrogate"))
+    assert "x_surrogate" in out and "ok" in next(row for row in out.splitlines() if row.startswith("x_surrogate"))
 
 
 def test_verify_refuses_unreadable_truncated_and_foreign_files(tmp_path, capsys, monkeypatch):

@@ -8,7 +8,7 @@ import pytest
 import scipy.linalg
 from scipy.integrate import solve_ivp
 
-from testbed import identify, load_experiment, metrics, record, run, surrogate, tpmodel
+from testbed import load_experiment, metrics, record, run, surrogate, tpmodel
 from testbed.cli import main
 from testbed.config import shipped_experiment
 from testbed.estimator import Estimator

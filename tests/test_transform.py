@@ -200,3 +200,21 @@ def test_corrupt_json_model_file(tmp_path):
     (tmp_path / "tpmodel.npz").write_bytes(b"PK")
     with pytest.raises(ModelFileError, match="corrupt TP model file"):
         tpmodel.load(tmp_path)
+
+
+def test_progress_bar_only_on_a_terminal(monkeypatch):
+    import io
+
+    from testbed import cli
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    for stream, shown in ((Terminal(), True), (io.StringIO(), False)):
+        monkeypatch.setattr(cli.sys, "stderr", stream)
+        bar = cli._Bar()
+        bar("identify", 68, 137)
+        bar("identify", 137, 137)
+        text = stream.getvalue()
+        assert ("137/137" in text and "#" * 30 in text) == shown and (text == "") != shown
