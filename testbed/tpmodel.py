@@ -17,6 +17,7 @@ clamped to the nearest end and flagged (``DomainWarning``, or counted by ``clamp
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import warnings
@@ -129,8 +130,9 @@ class TPModel:
         n = self.states
         return [control.ss(S[:, :n], S[:, n:], self.C, self.D) for S in self.vertices]
 
-    @property
+    @functools.cached_property
     def content_hash(self) -> str:
+        """sha256 of the arrays and metadata (timings excepted), computed once."""
         return model_hash(self)
 
 
