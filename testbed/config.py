@@ -18,10 +18,6 @@ from .errors import ConfigError
 from .provenance import package_file
 
 
-def _type_name(tp: Any) -> str:
-    return {float: "a number", int: "an integer", str: "a string", bool: "true or false"}.get(tp, str(tp))
-
-
 def _check_type(where: str, key: str, value: Any, annotation: str) -> Any:
     """Check a TOML value against a dataclass field annotation (as a string); return the coerced value."""
     ann = annotation.replace(" ", "")

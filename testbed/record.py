@@ -28,6 +28,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from .errors import RecordingError
+from .provenance import temporary_path
 
 LAYOUT_VERSION = 1
 APPLICATION_ID = "testbed"
@@ -65,11 +66,6 @@ def _changes(values: np.ndarray) -> np.ndarray | None:
     return np.unique(np.concatenate([[0, n - 1], changed, changed - 1]))
 
 
-def _atomic_target(path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
-
-
 def blueprint(trace_keys: set[str]) -> rrb.Blueprint:
     """The default layout: position (device and surrogate overlaid), forces, delay, weights, 3D scene."""
     plots = [rrb.TimeSeriesView(name="Position x (m)", origin="/",
@@ -105,7 +101,7 @@ class RecordingWriter:
                  scene: Mapping[str, Any] | None = None) -> None:
         self.path = Path(path)
         self.name = name
-        self.tmp = _atomic_target(self.path)
+        self.tmp = temporary_path(self.path)
         self.control_dt = control_dt
         self.scene = scene
         self._pending: list[dict[str, np.ndarray]] = []

@@ -82,11 +82,10 @@ def summarize(exp: Experiment, dev: _device.DeviceRun, trace: dict[str, np.ndarr
     return summary
 
 
-def _scene_geometry(exp: Experiment) -> dict:
+def _scene_geometry(exp: Experiment, plan: _device.PhysicsPlan) -> dict:
     """Handle and wall boxes for the 3D view, from the compiled scene (m)."""
     import mujoco
 
-    plan = _device.plan_physics(exp.delay, exp.environment, exp.device)
     model = _device.build_model(exp.plant, exp.environment, plan, interp=exp.device.interp)
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
@@ -183,7 +182,7 @@ def run_one(exp: Experiment, out_dir: str | Path | None = None) -> RunResult:
     if out is not None and exp.output.record:
         out.mkdir(parents=True, exist_ok=True)
         writer = _record.RecordingWriter(out / f"{exp.name}.rrd", name=exp.name, control_dt=exp.device.control_dt,
-                                         keys=keys, scene=_scene_geometry(exp) if exp.output.scene else None)
+                                         keys=keys, scene=_scene_geometry(exp, plan) if exp.output.scene else None)
 
     def on_block(block):
         if stage is not None:
