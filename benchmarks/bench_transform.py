@@ -5,7 +5,8 @@
 The transformation proper (the paper's settings: 137 identifications, HOSVD, CNO hull) is timed as
 ``timings["transform_s"]`` of ``testbed.transform.transform`` (target <= 5 s on the 2-core machine); the
 diagnostics around it (validation at the midpoints, exact roots) are printed apart. The plain loop does the same
-137 identifications the obvious way: one ``device.simulate`` per delay, then a cold-started ``identify.oe``.
+137 identifications the obvious way: one ``device.simulate`` per delay, then a cold-started ``identify.oe`` (same
+criterion and static gain).
 Runs are interleaved and the medians printed.
 """
 
@@ -25,10 +26,12 @@ from testbed import device, identify, profiles, transform  # noqa: E402
 def plain_loop(config) -> float:
     s = config.settings
     start = time.perf_counter()
+    gain = transform.resolve_static_gain(config)
     for tau in s.grid():
         run = device.simulate(config.plant, device.Environment(), config.device, profiles.Constant(float(tau)),
                               config.excitation, s.duration)
-        identify.oe(run.trace["x_device"], run.trace["f_operator"], s.nb, s.nf, s.nk, config.device.control_dt)
+        identify.oe(run.trace["x_device"], run.trace["f_operator"], s.nb, s.nf, s.nk, config.device.control_dt,
+                    static_gain=gain, norm=s.error_norm)
     return time.perf_counter() - start
 
 

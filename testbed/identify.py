@@ -9,9 +9,10 @@ The model is the output-error (OE) model of the paper's eq. (17), in the MATLAB 
 
 with q^-1 the one-sample delay and Ts (s) the sample time. Units of ``b`` are [y]/[u], ``f`` is dimensionless.
 
-``oe`` minimises the simulation error e = y - B/F u (for OE the one-step predictor *is* the simulated output)
-with Levenberg-Marquardt (``scipy.optimize.least_squares(method="lm")``, MINPACK ``lmder``) and the analytic
-Jacobian of filtered signals::
+``oe`` minimises the simulation error e = y - B/F u (for OE the one-step predictor *is* the simulated output),
+in the least-squares sense or in any p-norm p >= 2, optionally with the static gain B(1)/F(1) fixed, with the
+analytic Jacobian of filtered signals (Levenberg-Marquardt, ``scipy.optimize.least_squares(method="lm")``,
+MINPACK ``lmder``, for least squares; Gauss-Newton on the weighted normal equations for p > 2)::
 
     d y_hat / d b_i = q^-(nk+i-1) u / F        d y_hat / d f_i = -q^-i y_hat / F
 
@@ -371,6 +372,42 @@ def _start(init: object, nb: int, nf: int) -> tuple[np.ndarray, np.ndarray]:
     return np.array(b0, dtype=float), _stabilise(np.array(f0, dtype=float))
 
 
+def _p_norm_newton(theta: np.ndarray, p: float, error, jacobian, tol: float, max_iter: int
+                   ) -> tuple[np.ndarray, int, bool]:
+    """Minimise V(theta) = sum |e(theta)|^p (p > 2) by Gauss-Newton on the p-norm, with step halving.
+
+    The step solves the weighted normal equations (p - 1) J^T W J d = -J^T W e, W = diag(|e|^(p-2)) (Newton's
+    step without the second derivatives of e, exact at a zero-residual optimum), as the least-squares problem
+    sqrt(p - 1) W^(1/2) J d = -W^(1/2) e / sqrt(p - 1); a step that does not lower V is halved. Returns
+    (theta, Jacobian evaluations, converged): converged when V decreased by at most tol (relative, as
+    MINPACK's ftol) or the step is below tol relative to every parameter, or when no halving lowers V any more
+    (V is at its floating-point floor).
+    """
+    def cost(th: np.ndarray) -> tuple[float, np.ndarray]:
+        with np.errstate(over="ignore", invalid="ignore"):
+            e = error(th)
+            v = float(np.sum(np.abs(e) ** p))
+        return (v if math.isfinite(v) else math.inf), e
+
+    v, e = cost(theta)
+    root = math.sqrt(p - 1.0)
+    for step in range(1, max_iter + 1):
+        w = np.abs(e) ** ((p - 2.0) / 2.0)
+        d = -np.linalg.lstsq(root * w[:, None] * jacobian(theta), w * e / root, rcond=None)[0]
+        for _ in range(30):
+            v_new, e_new = cost(theta + d)
+            if v_new < v:
+                break
+            d = 0.5 * d
+        else:
+            return theta, step, True  # no descent left at floating-point resolution: a stationary point
+        decrease = (v - v_new) / v
+        theta, v, e = theta + d, v_new, e_new
+        if decrease <= tol or np.all(np.abs(d) <= tol * np.maximum(np.abs(theta), tol)):
+            return theta, step, True
+    return theta, max_iter, False
+
+
 def oe(
     y: object,
     u: object,
@@ -380,13 +417,23 @@ def oe(
     Ts: float,
     *,
     init: OEModel | tuple[object, object] | None = None,
+    static_gain: float | None = None,
+    norm: float = 2.0,
     max_iter: int = 100,
     tol: float = 1e-10,
 ) -> OEModel:
     """Output-error estimate of y(t) = B(q)/F(q) u(t - nk) + e(t) from samples y, u (1-D, same length).
 
-    Minimises sum (y - B/F u)^2 (simulated from zero initial conditions) by Levenberg-Marquardt with the analytic
-    Jacobian of filtered signals. ``nb >= 1``, ``nf >= 1``, ``nk >= 0`` (samples); ``Ts`` (s) is only stored.
+    Minimises sum |y - B/F u|^norm (simulated from zero initial conditions) with the analytic Jacobian of
+    filtered signals: Levenberg-Marquardt for least squares. ``nb >= 1``, ``nf >= 1``, ``nk >= 0`` (samples); ``Ts`` (s) is only
+    stored.
+
+    ``norm`` (>= 2) is p of the prediction-error criterion l(e) = |e|^p (Ljung's V_N = sum l(e)): 2 is least
+    squares (maximum likelihood under Gaussian noise); a larger p leans toward the worst-case error (p -> inf is
+    minimax). A p > 2 fit is Gauss-Newton on the p-norm (``_p_norm_newton``), started from ``init`` when given,
+    otherwise from the least-squares fit.
+    ``static_gain`` ([y]/[u]), when given, constrains the model's static gain B(1)/F(1) to it exactly: the last
+    numerator coefficient is eliminated, b_nb = static_gain F(1) - (b1 + ... + b_(nb-1)), a linear constraint.
     Start: ``init`` (an OEModel, whose nk and Ts are ignored, or a tuple (b, f), e.g. the model of a
     neighbouring delay) when given, otherwise an instrumental-variable estimate (see ``_iv_start``); roots of
     the starting F on or outside the unit circle are reflected inside (1/conj(z)).
@@ -407,6 +454,14 @@ def oe(
     max_iter = _integer(max_iter, "max_iter", 1)
     if isinstance(tol, bool) or not isinstance(tol, numbers.Real) or not np.finfo(float).eps <= tol < 1:
         raise IdentificationError(f"tol = {tol!r} must be a number in [machine epsilon, 1)")
+    if static_gain is not None:
+        if isinstance(static_gain, bool) or not isinstance(static_gain, numbers.Real) or not math.isfinite(
+                static_gain):
+            raise IdentificationError(f"static_gain = {static_gain!r} must be a finite number ([y]/[u])")
+        static_gain = float(static_gain)
+    if isinstance(norm, bool) or not isinstance(norm, numbers.Real) or not 2 <= norm < math.inf:
+        raise IdentificationError(f"norm = {norm!r} must be a finite number >= 2 (p of the criterion sum |e|^p)")
+    norm = float(norm)
     y, u = _data(y, u, nb + nf, nk + max(nb, nf), nb + nf)
 
     if init is None:
@@ -415,17 +470,28 @@ def oe(
         b0, f0 = _start(init, nb, nf)
 
     n = y.size
-    p = nb + nf
+    fixed = static_gain is not None
+    p = nb + nf - fixed  # free parameters: (b1 .. b_nb, f) or, with a static gain, (b1 .. b_(nb-1), f)
     last: dict[str, object] = {}
 
+    def coefficients(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        f = theta[nb - fixed:]
+        if not fixed:
+            return theta[:nb], f
+        b = np.empty(nb)
+        b[:-1] = theta[: nb - 1]
+        b[-1] = static_gain * (1.0 + f.sum()) - b[:-1].sum()
+        return b, f
+
     def simulate(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        den = np.r_[1.0, theta[nb:]]
+        b, f = coefficients(theta)
+        den = np.r_[1.0, f]
         with np.errstate(over="ignore", invalid="ignore"):
             u_f = lfilter([1.0], den, u)  # u / F
             y_hat = np.zeros(n)
             for i in range(nb):  # B q^-nk (u / F)
                 s = nk + i
-                y_hat[s:] += theta[i] * u_f[: n - s]
+                y_hat[s:] += b[i] * u_f[: n - s]
         return den, u_f, y_hat
 
     def residual(theta: np.ndarray) -> np.ndarray:
@@ -443,29 +509,46 @@ def oe(
             den, u_f, y_hat = simulate(theta)
         with np.errstate(over="ignore", invalid="ignore"):
             w_f = lfilter([1.0], den, y_hat)  # y_hat / F
-        jac = np.zeros((n, p), order="F")
+        full = np.zeros((n, nb + nf), order="F")
         for i in range(nb):  # d y_hat / d b_(i+1) = q^-(nk+i) u / F
             s = nk + i
-            jac[s:, i] = u_f[: n - s]
+            full[s:, i] = u_f[: n - s]
         for i in range(1, nf + 1):  # d y_hat / d f_i = -q^-i y_hat / F
-            jac[i:, nb + i - 1] = -w_f[: n - i]
+            full[i:, nb + i - 1] = -w_f[: n - i]
+        if fixed:  # chain rule through b_nb = static_gain (1 + sum f) - sum(b_1 .. b_(nb-1))
+            jac = np.empty((n, p), order="F")
+            jac[:, : nb - 1] = full[:, : nb - 1] - full[:, nb - 1 : nb]
+            jac[:, nb - 1 :] = full[:, nb:] + static_gain * full[:, nb - 1 : nb]
+        else:
+            jac = full
         if not np.all(np.isfinite(jac)):
             np.nan_to_num(jac, copy=False, nan=0.0, posinf=_BLOWUP, neginf=-_BLOWUP)
         return jac
 
-    result = scipy.optimize.least_squares(
-        residual,
-        np.r_[b0, f0],
-        jac=jacobian,
-        method="lm",
-        x_scale="jac",
-        ftol=tol,
-        xtol=tol,
-        gtol=tol,
-        max_nfev=max_iter,
-    )
-    b, f = result.x[:nb].copy(), result.x[nb:].copy()
-    _, _, y_hat = simulate(result.x)
+    theta = np.r_[b0[: nb - 1], f0] if fixed else np.r_[b0, f0]
+    iterations, status = 0, 1
+    # a p > 2 criterion is refined from the least-squares optimum, or straight from a warm start (a neighbour's
+    # model is already near this one's p-norm optimum)
+    if norm == 2 or init is None:
+        result = scipy.optimize.least_squares(
+            residual,
+            theta,
+            jac=jacobian,
+            method="lm",
+            x_scale="jac",
+            ftol=tol,
+            xtol=tol,
+            gtol=tol,
+            max_nfev=max_iter,
+        )
+        theta, status = result.x, result.status
+        iterations += int(result.njev if result.njev is not None else result.nfev)
+    if norm != 2:
+        theta, steps, done = _p_norm_newton(theta, norm, lambda th: simulate(th)[2] - y, jacobian, tol, max_iter)
+        iterations += steps
+        status = 1 if done else 0
+    b, f = (c.copy() for c in coefficients(theta))
+    _, _, y_hat = simulate(theta)
     error = y - y_hat
     finite = bool(np.all(np.isfinite(error)))
     loss = float(np.mean(error**2)) if finite else math.inf
@@ -478,8 +561,8 @@ def oe(
         Ts=Ts,
         fit_percent=fit,
         loss=loss,
-        iterations=int(result.njev if result.njev is not None else result.nfev),
-        converged=bool(result.status > 0 and finite and stable),
+        iterations=iterations,
+        converged=bool(status > 0 and finite and stable),
     )
 
 
@@ -530,7 +613,9 @@ def discrete_model(model: OEModel) -> control.StateSpace:
 def d2c(Ad: object, Bd: object, Ts: float) -> tuple[np.ndarray, np.ndarray]:
     """Zero-order-hold inverse: (Ac, Bc) with expm([[Ac, Bc], [0, 0]] Ts) = [[Ad, Bd], [0, I]].
 
-    Computed as logm([[Ad, Bd], [0, I]]) / Ts (principal logarithm); Ac in 1/s, Bc in [x]/([u] s) when Bd is in
+    Computed as logm([[Ad, Bd], [0, I]]) / Ts (principal logarithm); for n = 2 in closed form (``_log2x2`` for
+    Ac, then Bc = Gamma^-1 Bd with Gamma = integral_0^Ts expm(Ac t) dt), the same logarithm about thirty
+    times faster. Ac in 1/s, Bc in [x]/([u] s) when Bd is in
     [x]/[u]. ``Bd`` may be (n,) or (n, m); Bc has the same shape. C and D are unchanged by the conversion.
 
     Raises IdentificationError for a discrete pole with |z| < NEAR_ZERO_POLE (infinitely fast: log|z| -> -inf;
@@ -565,6 +650,13 @@ def d2c(Ad: object, Bd: object, Ts: float) -> tuple[np.ndarray, np.ndarray]:
             )
 
     m = bd2.shape[1]
+    if n == 2:  # closed form, about 30 times faster than logm (the transform converts hundreds of models)
+        ac = _log2x2(ad) / Ts
+        block = np.zeros((4, 4))
+        block[:2, :2], block[:2, 2:] = ac * Ts, np.eye(2)
+        gamma = Ts * scipy.linalg.expm(block)[:2, 2:]  # integral_0^Ts expm(Ac t) dt = Ts I + O(Ts^2)
+        bc = np.linalg.solve(gamma, bd2)
+        return ac, (bc.reshape(n) if vector else bc)
     augmented = np.zeros((n + m, n + m))
     augmented[:n, :n] = ad
     augmented[:n, n:] = bd2
@@ -580,6 +672,29 @@ def d2c(Ad: object, Bd: object, Ts: float) -> tuple[np.ndarray, np.ndarray]:
     ac = real[:n, :n] / Ts
     bc = real[:n, n:] / Ts
     return ac, (bc.reshape(n) if vector else bc)
+
+
+def _log2x2(a: np.ndarray) -> np.ndarray:
+    """Principal logarithm of a real 2x2 matrix whose eigenvalues are not on the closed negative real axis.
+
+    Interpolation on the spectrum: log A = mu I + beta (A - s I), with s = tr(A)/2 the eigenvalues' mean,
+    mu = log(det A)/2 the mean of their logarithms and beta their divided difference, written without
+    cancellation: with q = (s^2 - det A)/s^2, beta = atanh(sqrt q)/(s sqrt q) for real eigenvalues (q > 0),
+    atan2(y, s)/y with y = sqrt(det A - s^2) for a complex pair, and the series (1 + q/3 + q^2/5)/s near a
+    double eigenvalue (also right for a Jordan block: f(A) = f(s) I + f'(s)(A - s I)).
+    """
+    s = 0.5 * (a[0, 0] + a[1, 1])
+    det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+    q = (s * s - det) / (s * s) if s != 0 else -math.inf
+    if abs(q) < 1e-6:
+        beta = (1.0 + q / 3.0 + q * q / 5.0) / s
+    elif q > 0:
+        x = math.sqrt(q)
+        beta = math.atanh(x) / (x * s)
+    else:
+        y = math.sqrt(det - s * s)
+        beta = math.atan2(y, s) / y
+    return 0.5 * math.log(det) * np.eye(2) + beta * (a - s * np.eye(2))
 
 
 def continuous_model(model: OEModel) -> control.StateSpace:

@@ -87,7 +87,8 @@ class PRBS:
 
     Each bit holds for ``hold`` seconds (default: one control step). ``order`` is the register length (the
     sequence repeats after 2**order - 1 bits; default: the shortest that covers the run). The seed picks the
-    register's initial state, that is the phase of the sequence. Zero before ``start`` (s).
+    register's initial state, that is the phase of the sequence: seeds that differ modulo 2**order - 1 give
+    different phases. Zero before ``start`` (s).
     """
 
     amplitude: float = 1.0
@@ -115,11 +116,11 @@ class PRBS:
         nbits = int(max(index.max(initial=0), 0)) + 1
         order = self.order or max(2, int(np.ceil(np.log2(nbits + 1))))
         order = min(order, 32)
-        # initial register state from the seed: any nonzero state of `order` bits
-        state = np.random.default_rng(self.seed).integers(0, 2, size=order)
-        if not state.any():
-            state[0] = 1
+        # the register's initial state is the binary form of 1 + seed mod (2**order - 1): never all zero, and
+        # distinct seeds below the period give distinct phases (a random draw of `order` bits would repeat)
         period = 2**order - 1
+        code = 1 + self.seed % period
+        state = np.array([(code >> i) & 1 for i in range(order)], dtype=np.int8)
         bits, _ = scipy.signal.max_len_seq(order, state=state, length=min(nbits, period))
         levels = np.where(bits[np.mod(np.clip(index, 0, None), len(bits))] > 0, self.amplitude, -self.amplitude)
         return np.where(index >= 0, levels + self.offset, 0.0)

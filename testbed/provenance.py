@@ -31,6 +31,21 @@ def _versions() -> dict[str, str]:
     return out
 
 
+@functools.lru_cache(maxsize=1)
+def code_hash() -> str:
+    """sha256 of the package's own source (every ``testbed/*.py``, by name and bytes) and of the MJCF scene:
+    what, beside the configuration and the versions, decides the numbers. Cache keys include it, so that a
+    cached TP model never outlives a change of the code that built it (the version number alone would)."""
+    here = Path(__file__).resolve().parent
+    parts: list[bytes] = []
+    for path in sorted(here.glob("*.py")):
+        parts += [path.name.encode(), path.read_bytes()]
+    scene = package_file("testbed.mjcf", "assets/mjcf", "haptic_slider.xml")
+    if scene is not None:
+        parts += [scene.name.encode(), scene.read_bytes()]
+    return content_hash(*parts)
+
+
 def canonical_json(obj: Any) -> str:
     """JSON with sorted keys and no whitespace: the form that hashes are taken of."""
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=True)

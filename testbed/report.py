@@ -101,7 +101,10 @@ def _numbers(model: TPModel, exact: TPModel, results: dict[str, list[RunResult]]
                   "kept": model.kept, "rank": model.rank, "vertices": model.n_vertices,
                   "vertex_systems": model.vertices.tolist(), "C": model.C.tolist(), "D": model.D.tolist(),
                   "hull_properties": md["hull_properties"], "exact_hull_properties": md["exact_hull_properties"],
-                  "realization": md["realization"]},
+                  "realization": md["realization"],
+                  "identification": {key: md["config"]["transform"][key] for key in ("nb", "nf", "nk", "error_norm",
+                                                                                     "static_gain", "excitation")},
+                  "static_gain": md.get("static_gain")},
         "singular_values": {"testbed": md["singular_values"], "paper": list(paper.SINGULAR_VALUES)},
         "gamma": {"testbed": md["gamma"], "testbed_model": md["hull_properties"].get("gamma"),
                   "testbed_exact_model": md["exact_hull_properties"].get("gamma"), "paper": paper.GAMMA,
@@ -170,6 +173,17 @@ def _fmt(x: Any) -> str:
     return str(x)
 
 
+def _identification_line(model: dict[str, Any]) -> str:
+    i = model["identification"]
+    x = i["excitation"]
+    gain = model["static_gain"]
+    return (f"OE models nb = {i['nb']}, nf = {i['nf']}, nk = {i['nk']}, criterion sum |e|^{i['error_norm']:g}, "
+            f"excitation {x['kind']} of {x.get('amplitude', '?')} N"
+            + (f" held over {x['hold']:g} s bits" if x.get("hold") else "")
+            + (f"; static gain fixed to {gain:.10g} m/N ({i['static_gain']})." if gain is not None
+               else "; static gain free."))
+
+
 def _markdown(n: dict[str, Any], pngs: list[str]) -> str:
     sv_t, sv_p = n["singular_values"]["testbed"], n["singular_values"]["paper"]
     g = n["gamma"]
@@ -192,8 +206,11 @@ def _markdown(n: dict[str, Any], pngs: list[str]) -> str:
                      f"{_fmt(sv_p[i]) if i < len(sv_p) else '-'} |")
     lines += [
         "",
-        "The testbed's tensor has rank 5, not 6: its realization (observable canonical form) has A[1,1] = 0 at every "
-        "delay. Singular values depend on the realization; the paper's is not given in full.",
+        f"The testbed's tensor has rank {n['model']['rank']}, not 6: its realization (observable canonical form) "
+        "has A[1,1] = 0 at every delay"
+        + (f", and every model's static gain is fixed to the device's measured {n['model']['static_gain']:.10g} m/N, "
+           "so beta2 = gain * a2 at every delay" if n["model"]["static_gain"] is not None else "")
+        + ". Singular values depend on the realization; the paper's is not given in full.",
         "",
         "## Table 1: gamma",
         "",
@@ -249,6 +266,8 @@ def _markdown(n: dict[str, Any], pngs: list[str]) -> str:
         + ", ".join(f"{c:.3f}" for c in hp["column_max"]) + f" (on {hp['fine_grid_points']} delays).",
         "",
         "## Faithfulness of the identification",
+        "",
+        _identification_line(n["model"]),
         "",
         f"Dominant identified poles within {100 * n['poles']['max_dominant_pole_error']:.2f} % of the exact "
         f"rightmost roots over all {n['poles']['points']} grid delays; lowest fit "

@@ -2,6 +2,9 @@
 
 1. At every delay of a grid, excite the MuJoCo device (constant delay in its native buffer) with an operator
    force and identify an output-error model (``identify.oe``), warm-started from the neighbouring delay.
+   Optionally every model's static gain is fixed to one measured on the device: a pure delay does not change
+   a stable loop's static gain, and the constraint (beta_n = gain a_n, linear in the slice entries) survives the
+   HOSVD truncation and the hull exactly, so the TP model's static gain is right at every delay.
 2. Convert it to continuous time in one realization for the whole grid (observable canonical form, so C and D
    are constant): each delay gives a slice S^D_i = [A_i | B_i] (paper eq. 23).
 3. HOSVD of S^D over the delay mode: all singular values, the rank, truncation by count or tolerance.
@@ -16,6 +19,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,10 +35,22 @@ from .device import DeviceConfig, Environment, plan_delays, simulate_grid
 from .errors import ConfigError, IdentificationError
 from .config import apply_override, build_dataclass, kinded, parse_override, read_toml, shipped_experiment, to_table
 from .plant import ImpedanceParams, delay_margin, impedance_roots
-from .provenance import canonical_json, content_hash, versions
+from .provenance import canonical_json, code_hash, content_hash, versions
 from .tpmodel import TPModel
 
 Progress = Callable[[str, int, int], None]
+
+STATIC_GAINS = ("free", "measured")
+"""Named ways to set the identified models' static gain (``TransformSettings.static_gain``)."""
+
+MAX_ERROR_NORM = 64.0
+"""Largest p of the OE criterion sum |e|^p: beyond it |e|^(p/2) under- or overflows for errors far from 1."""
+
+STATIC_TEST_DURATION = 4.0
+"""s: length of the static test (a constant 1 N push) that measures the device's static gain."""
+
+STATIC_TEST_RTOL = 1e-9
+"""The static test has settled when the position moved by less than this (relative) over its last second."""
 
 
 @dataclass(frozen=True)
@@ -42,7 +58,10 @@ class TransformSettings:
     """Settings of the transformation (units SI).
 
     lo, hi, points: the delay grid, s (equidistant, points >= 2). duration: excitation per delay, s.
-    nb, nf, nk: OE orders (nf states; nk samples of input delay). keep: singular values kept (None: all, or
+    nb, nf, nk: OE orders (nf states; nk samples of input delay). error_norm: p of the OE criterion sum |e|^p
+    (2: least squares; see ``identify.oe``). static_gain: "free" (each model's own), "measured" (every model
+    constrained to the static gain of a static test on the device, ``measure_static_gain``) or a number (m/N)
+    to constrain them to. keep: singular values kept (None: all, or
     those above ``tol``). hull: "cno" | "mvs" | "snnn"; hull_seed: CNO's random starts. sn_tol: the constant
     function counts as in the span of the kept weighting functions when its RMS residual is below this (then
     R = keep vertices; else SN appends a column). validation: identify at the grid midpoints for gamma.
@@ -57,6 +76,8 @@ class TransformSettings:
     nb: int = 2
     nf: int = 2
     nk: int = 1
+    error_norm: float = 2.0
+    static_gain: str | float = "free"
     keep: int | None = None
     tol: float | None = None
     hull: str = "cno"
@@ -80,6 +101,19 @@ class TransformSettings:
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ConfigError(f"{key} = {value!r}: an OE order must be an integer >= {low}")
+        if not 2 <= self.error_norm <= MAX_ERROR_NORM:
+            raise ConfigError(f"error_norm = {self.error_norm!r}: must be in [2, {MAX_ERROR_NORM:g}] (p of the "
+                              "criterion sum |e|^p; 2 is least squares)")
+        gain = self.static_gain
+        if isinstance(gain, str):
+            if gain not in STATIC_GAINS:
+                raise ConfigError(f"static_gain = {gain!r}: must be a number (m/N) or one of "
+                                  f"{', '.join(STATIC_GAINS)}")
+        elif isinstance(gain, bool) or not isinstance(gain, (int, float)) or not (math.isfinite(gain) and gain > 0):
+            raise ConfigError(f"static_gain = {gain!r}: must be a finite number > 0 (m/N) or one of "
+                              f"{', '.join(STATIC_GAINS)}")
+        else:
+            object.__setattr__(self, "static_gain", float(gain))
         if self.keep is not None and self.keep < 1:
             raise ConfigError(f"keep = {self.keep!r}: must be >= 1")
         if self.keep is not None and self.tol is not None:
@@ -111,10 +145,11 @@ class TransformConfig:
 
     @property
     def settings_hash(self) -> str:
-        """Hash of everything that determines the model: the resolved config and the simulator's version."""
+        """Hash of everything that determines the model: the resolved config, the simulator's version and the
+        package's source (``provenance.code_hash``)."""
         v = versions()
         return content_hash(canonical_json({"config": {k: v for k, v in self.config.items() if k != "name"},
-                                            "mujoco": v["mujoco"], "testbed": v["testbed"]}))
+                                            "mujoco": v["mujoco"], "testbed": v["testbed"], "code": code_hash()}))
 
 
 _TOP = ("name", "description", "seed", "plant", "device", "transform")
@@ -202,13 +237,45 @@ class GridIdentification:
         return out
 
 
+def measure_static_gain(config: TransformConfig) -> float:
+    """The device's static gain (m/N), measured as a lab would: push the handle with a constant 1 N at the grid's
+    smallest delay for STATIC_TEST_DURATION s and divide the settled position by the force.
+
+    One test serves every delay: a stable loop whose only dependence on the delay is a pure delay e^(-s tau)
+    has the same static gain at every delay (e^0 = 1). Raises IdentificationError when the position has not
+    settled (moved by more than STATIC_TEST_RTOL, relative, over the last second).
+    """
+    tau = float(config.settings.lo)
+    _, u, X = simulate_grid(config.plant, config.device, np.array([tau]), _inputs.Step(amplitude=1.0, time=0.0),
+                            STATIC_TEST_DURATION, nthread=1)
+    x = X[0]
+    last_second = x[-int(round(1.0 / config.device.control_dt)) - 1:]
+    drift = float(np.max(np.abs(last_second - x[-1])))
+    if not (math.isfinite(x[-1]) and x[-1] != 0 and drift <= STATIC_TEST_RTOL * abs(x[-1])):
+        raise IdentificationError(
+            f"transform.static_gain = \"measured\": the static test (1 N for {STATIC_TEST_DURATION:g} s at tau = "
+            f"{tau:.6g} s) did not settle (last-second drift {drift:.3g} m at x = {x[-1]:.6g} m); give the gain "
+            "as a number (m/N) or use \"free\"")
+    return float(x[-1] / u[-1])
+
+
+def resolve_static_gain(config: TransformConfig) -> float | None:
+    """The static gain (m/N) every identified model is constrained to, or None for "free"."""
+    gain = config.settings.static_gain
+    if gain == "free":
+        return None
+    return measure_static_gain(config) if gain == "measured" else float(gain)
+
+
 def identify_delays(config: TransformConfig, delays: np.ndarray, *, start: list | None = None,
-                    progress: Progress | None = None, stage: str = "identify") -> GridIdentification:
+                    static_gain: float | None = None, progress: Progress | None = None,
+                    stage: str = "identify") -> GridIdentification:
     """Simulate the device at each delay (one batch) and identify an OE model there.
 
-    Each delay is warm-started from the previous one's model (``start[i]`` overrides that). A delay whose
-    identification raises, does not converge or fits below ``min_fit`` percent is reported, with its value,
-    in one IdentificationError after all were tried.
+    Each delay is warm-started from the previous one's model (``start[i]`` overrides that). ``static_gain``
+    (m/N; see ``resolve_static_gain``) constrains every model's static gain; the criterion is
+    ``settings.error_norm``. A delay whose identification raises, does not converge or fits below ``min_fit``
+    percent is reported, with its value, in one IdentificationError after all were tried.
     """
     s = config.settings
     margin = delay_margin(config.plant).tau_star
@@ -220,7 +287,8 @@ def identify_delays(config: TransformConfig, delays: np.ndarray, *, start: list 
     for i, tau in enumerate(delays):
         init = start[i] if start is not None else previous
         try:
-            model = _identify.oe(X[i], u, s.nb, s.nf, s.nk, config.device.control_dt, init=init)
+            model = _identify.oe(X[i], u, s.nb, s.nf, s.nk, config.device.control_dt, init=init,
+                                 static_gain=static_gain, norm=s.error_norm)
             if not model.converged and (model.stable or tau < margin):
                 why = "unstable estimate" if not model.stable else "did not converge"
                 raise IdentificationError(f"{why} (fit {model.fit_percent:.1f} %)")
@@ -285,7 +353,8 @@ def transform(config: TransformConfig, *, progress: Progress | None = None) -> T
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     grid = s.grid()
-    ident = identify_delays(config, grid, progress=progress)
+    gain = resolve_static_gain(config)
+    ident = identify_delays(config, grid, static_gain=gain, progress=progress)
     timings["identification_s"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
@@ -308,8 +377,8 @@ def transform(config: TransformConfig, *, progress: Progress | None = None) -> T
     validation = None
     if s.validation:
         mids = 0.5 * (grid[1:] + grid[:-1])
-        validation = identify_delays(config, mids, start=list(ident.models[:-1]), progress=progress,
-                                     stage="validate")
+        validation = identify_delays(config, mids, start=list(ident.models[:-1]), static_gain=gain,
+                                     progress=progress, stage="validate")
     timings["validation_s"] = time.perf_counter() - t3
 
     t4 = time.perf_counter()
@@ -359,6 +428,8 @@ def transform(config: TransformConfig, *, progress: Progress | None = None) -> T
         "plant": {"m": config.plant.m, "b": config.plant.b, "k": config.plant.k},
         "delay_margin": delay_margin(config.plant).tau_star,
         "realization": "observable canonical form: A = [[-a1, 1], [-a2, 0]], B = [beta1, beta2], C = [1, 0], D = 0",
+        "static_gain": gain,
+        "static_gain_source": s.static_gain if isinstance(s.static_gain, str) else "given",
         "singular_values": full.singular_values.tolist(),
         "rank_tolerance": _hosvd.numerical_tol(full.singular_values, (len(grid), ident.SD[0].size)),
         "gamma": gamma,

@@ -10,6 +10,7 @@ import control
 import numpy as np
 import pytest
 import scipy.linalg
+import scipy.optimize
 from scipy.signal import cont2discrete, lfilter
 
 from testbed.errors import IdentificationError
@@ -148,6 +149,86 @@ def test_arx_is_exact_on_arx_data():
     np.testing.assert_allclose(a, a_true, atol=5e-3)
 
 
+# ------------------------------------------------------------------- static-gain constraint and p-norms
+
+# a third-order system seen through a second-order model: the fit is a compromise, so criteria differ
+THIRD = dict(b=np.array([1e-3, 5e-4, 2e-4]), f=_poly([0.97 + 0.02j, 0.97 - 0.02j, 0.5]))
+
+
+def _gain(b, f) -> float:
+    return float(np.sum(b) / (1.0 + np.sum(f)))
+
+
+def _misspecified(seed: int = 11, n: int = 600):
+    u = np.repeat(_binary(n // 50, seed=seed), 50)  # held bits, as the transform's excitation
+    return lfilter(np.r_[0.0, THIRD["b"]], np.r_[1.0, THIRD["f"]], u), u
+
+
+def test_static_gain_constraint_is_exact_and_keeps_exact_recovery():
+    u = _binary(N, seed=5)
+    y = lfilter(np.r_[0.0, REAL["b"]], np.r_[1.0, REAL["f"]], u)
+    truth = _gain(REAL["b"], REAL["f"])  # 1e-3 / 0.0005 = 2, by hand
+    assert truth == pytest.approx(2.0, rel=1e-12)
+    model = oe(y, u, 2, 2, 1, TS, static_gain=truth)
+    np.testing.assert_allclose(model.b, REAL["b"], rtol=1e-8)
+    np.testing.assert_allclose(model.f, REAL["f"], atol=1e-10)
+    wrong = oe(y, u, 2, 2, 1, TS, static_gain=1.1 * truth)  # a wrong gain is imposed, not ignored
+    assert _gain(wrong.b, wrong.f) == pytest.approx(1.1 * truth, rel=1e-12)
+    assert wrong.loss > 1e-10 and wrong.converged
+
+
+def test_constrained_fit_is_the_constrained_least_squares_optimum():
+    """Against Nelder-Mead on another elimination of the constraint B(1) = gain F(1): f2 = B(1)/gain - 1 - f1."""
+    y, u = _misspecified()
+    gain = 0.9 * _gain(THIRD["b"], THIRD["f"])
+    model = oe(y, u, 2, 2, 1, TS, static_gain=gain)
+    free = oe(y, u, 2, 2, 1, TS)
+
+    def full(z):
+        b1, b2, f1 = z * np.r_[free.b, free.f[0]]  # z = 1: the free fit, with f2 from the constraint
+        return np.array([b1, b2]), np.array([f1, (b1 + b2) / gain - 1.0 - f1])
+
+    def loss(z):
+        b, f = full(z)
+        if np.any(np.abs(np.roots(np.r_[1.0, f])) >= 1):
+            return math.inf
+        return float(np.mean((y - lfilter(np.r_[0.0, b], np.r_[1.0, f], u)) ** 2)) / free.loss
+
+    reference = scipy.optimize.minimize(loss, np.ones(3), method="Nelder-Mead",
+                                        options={"xatol": 1e-12, "fatol": 1e-14, "maxiter": 20000, "maxfev": 20000})
+    b_ref, f_ref = full(reference.x)
+    assert model.loss <= reference.fun * free.loss * (1 + 1e-6)
+    np.testing.assert_allclose(np.r_[model.b, model.f], np.r_[b_ref, f_ref], rtol=1e-4)
+    assert model.loss > free.loss  # a constraint the free optimum does not meet costs fit
+
+
+def test_p_norm_fit_is_the_p_norm_optimum():
+    """norm = 4 minimises sum e^4 (checked against Nelder-Mead on that criterion), which the least-squares fit
+    does not: each fit is best in its own criterion."""
+    y, u = _misspecified(seed=12)
+    l2 = oe(y, u, 2, 2, 1, TS)
+    l4 = oe(y, u, 2, 2, 1, TS, norm=4)
+
+    def criterion(b, f, p):
+        if np.any(np.abs(np.roots(np.r_[1.0, f])) >= 1):
+            return math.inf
+        return float(np.sum(np.abs(y - lfilter(np.r_[0.0, b], np.r_[1.0, f], u)) ** p))
+
+    scale = np.abs(np.r_[l2.b, l2.f])
+    reference = scipy.optimize.minimize(
+        lambda z: criterion(z[:2] * scale[:2], z[2:] * scale[2:], 4) / criterion(l2.b, l2.f, 4), np.ones(4),
+        method="Nelder-Mead", options={"xatol": 1e-12, "fatol": 1e-15, "maxiter": 20000, "maxfev": 20000})
+    best = criterion(reference.x[:2] * scale[:2], reference.x[2:] * scale[2:], 4)
+    assert criterion(l4.b, l4.f, 4) <= best * (1 + 1e-6)
+    assert criterion(l4.b, l4.f, 4) < 0.99 * criterion(l2.b, l2.f, 4)
+    assert criterion(l2.b, l2.f, 2) < criterion(l4.b, l4.f, 2)
+    assert l4.converged and l4.loss == pytest.approx(criterion(l4.b, l4.f, 2) / len(y), rel=1e-9)
+    # on exact data every norm finds the system itself
+    u = _binary(N, seed=6)
+    exact = oe(lfilter(np.r_[0.0, COMPLEX["b"]], np.r_[1.0, COMPLEX["f"]], u), u, 2, 2, 1, TS, norm=4)
+    np.testing.assert_allclose(exact.f, COMPLEX["f"], atol=1e-8)
+
+
 # ------------------------------------------------------------------------------------------------ noise
 
 
@@ -259,6 +340,29 @@ def test_d2c_inverts_zoh_of_hand_system():
     assert b_back.shape == (2,)
     np.testing.assert_allclose(a_back, ac, atol=1e-7)
     np.testing.assert_allclose(b_back, bc[:, 0], atol=1e-10)
+
+
+def test_closed_form_2x2_logarithm_by_hand():
+    """The n = 2 fast path of d2c against logarithms known in closed form, and scipy's logm elsewhere."""
+    from testbed.identify import _log2x2
+
+    np.testing.assert_allclose(_log2x2(np.diag([math.exp(-1), math.exp(-2)])), np.diag([-1.0, -2.0]), atol=1e-15)
+    theta, r = 0.3, 0.9  # a scaled rotation: log = log(r) I + theta J
+    rot = r * np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]])
+    np.testing.assert_allclose(_log2x2(rot), [[math.log(r), -theta], [theta, math.log(r)]], atol=1e-15)
+    z = 0.97  # a Jordan block: log [[z, 1], [0, z]] = [[log z, 1/z], [0, log z]]
+    np.testing.assert_allclose(_log2x2(np.array([[z, 1.0], [0.0, z]])), [[math.log(z), 1 / z], [0, math.log(z)]],
+                               rtol=1e-15)
+    for eps in (1e-9, 1e-5, 1e-3):  # nearly double real and nearly double complex eigenvalues
+        for a in (np.array([[z, 1.0], [0.0, z + eps]]), np.array([[z, 1.0], [-eps**2, z]])):
+            np.testing.assert_allclose(_log2x2(a), np.real(scipy.linalg.logm(a)), rtol=1e-9, atol=1e-12)
+    ad = np.array([[1.94, 1.0], [-0.9413, 0.0]])
+    bd = np.array([1e-3, 5e-4])
+    ac, bc = d2c(ad, bd, TS)  # the augmented-matrix logarithm, the general path's definition
+    augmented = np.block([[ad, bd[:, None]], [np.zeros((1, 2)), np.ones((1, 1))]])
+    reference = np.real(scipy.linalg.logm(augmented)) / TS
+    np.testing.assert_allclose(ac, reference[:2, :2], rtol=1e-10)
+    np.testing.assert_allclose(bc, reference[:2, 2], rtol=1e-8)
 
 
 def test_d2c_first_order_by_hand():
@@ -378,6 +482,19 @@ def test_bad_signals():
         oe(np.full(N, 2.0), u, 2, 2, 1, TS)
     with pytest.raises(IdentificationError, match=r"init has nb=1, nf=2"):
         oe(y, u, 2, 2, 1, TS, init=([0.1], [0.1, 0.2]))
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(norm=1.5), r"norm = 1.5 must be a finite number >= 2"),
+    (dict(norm=math.inf), r"norm = inf must be"),
+    (dict(norm=True), r"norm = True must be"),
+    (dict(static_gain=math.nan), r"static_gain = nan must be a finite number"),
+    (dict(static_gain="2"), r"static_gain = '2' must be a finite number"),
+])
+def test_bad_criterion_settings(kwargs, message):
+    y, u = _data()
+    with pytest.raises(IdentificationError, match=message):
+        oe(y, u, 2, 2, 1, TS, **kwargs)
 
 
 def test_no_excitation():

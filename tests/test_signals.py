@@ -71,6 +71,10 @@ def test_prbs_is_a_maximum_length_sequence():
     corr = [np.dot(s, np.roll(s, lag)) for lag in range(period)]
     assert corr[0] == period and all(c == -1 for c in corr[1:])
     assert not np.array_equal(inputs.PRBS(2.0, seed=4, order=order).sample(t, DT), u)
+    # every seed below the period is its own phase: 31 seeds of a 5-bit register, 31 distinct sequences
+    short = np.arange(31) * DT
+    phases = {inputs.PRBS(1.0, seed=seed, order=5).sample(short, DT).tobytes() for seed in range(31)}
+    assert len(phases) == 31
     held = inputs.PRBS(1.0, seed=3, hold=0.005).sample(t, DT)
     changes = np.flatnonzero(np.diff(held)) + 1
     assert len(changes) > 10 and np.all(changes % 5 == 0)  # bits of 5 ms

@@ -122,18 +122,20 @@ def test_error_norms_by_hand():
 
 
 def test_table2_errors_beside_the_paper(table2):
-    """Issue 4, point 5, measured: the testbed's surrogate errors against the paper's Table 2.
+    """Issue 4, point 5: with the paper's model (2 states, CNO, 3 vertices) the max errors at the four Table 2
+    delays are no larger than the paper's (the published numbers, ``paper.TABLE2``).
 
-    The paper's max errors are not all reached (README, "Table 2"): here within 15 % of them; the L2 errors are of
-    the paper's size. The floor is the identification itself: the L2-best two-state model of each exact step
-    response already has max errors 0.97, 0.98, 1.035 and 0.98 times the paper's.
+    What gets there (README, "Table 2"): every model's static gain fixed to the device's measured one, and the
+    OE criterion sum |e|^4. The L2 errors are reported beside the paper's; they are not a target, and one of
+    them (0.04752 s) is slightly above the paper's.
     """
     for r in table2:
         tau = r.experiment.delay.value
         s = r.summary["surrogate"]
+        assert s["vertices"] == 3 and s["kept"] == 3 and s["hull"] == "cno"
         l2_paper, max_paper = TABLE2[tau]
-        assert s["max_abs_error"] < 1.15 * max_paper
-        assert 0.5 * l2_paper < s["l2_error_samples"] < 1.5 * l2_paper
+        assert s["max_abs_error"] <= max_paper, tau
+        assert s["l2_error_samples"] < 1.5 * l2_paper, tau
 
 
 @pytest.mark.parametrize("name", ["fig10_sine_delay", "fig11_random_delay"])

@@ -60,11 +60,35 @@ def test_singular_values_rank_and_truncation_errors(paper_transform):
     sv = np.array(md["singular_values"])
     X = result.grid.SD.reshape(137, -1)
     assert sv == pytest.approx(np.linalg.svd(X, compute_uv=False), rel=1e-12)  # all of them
-    assert result.model.rank == 5 == int(np.sum(sv > md["rank_tolerance"]))  # A[1,1] = 0: six entries, rank 5
+    # six entries, rank 4: A[1,1] = 0 in the canonical form, and the static gain fixed to the device's makes
+    # beta2 = gain * a2 at every delay, one more linear relation between the columns of the unfolding
+    assert result.model.rank == 4 == int(np.sum(sv > md["rank_tolerance"]))
     assert result.model.kept == 3
-    for k in range(1, 5):  # Eckart-Young: no slice is off by more than the discarded singular values
+    for k in range(1, 4):  # Eckart-Young: no slice is off by more than the discarded singular values
         assert md["on_grid_error"][str(k)] <= math.sqrt(np.sum(sv[k:] ** 2)) * (1 + 1e-9)
-    assert md["on_grid_error"]["5"] < 1e-9 * sv[0]
+    assert md["on_grid_error"]["4"] < 1e-9 * sv[0]
+
+
+def test_static_gain_is_the_springs_at_every_delay(paper_transform):
+    """A delayed spring's static deflection is F / k at any delay: the static test measures 1/k, and the TP
+    model (truncated and hulled) keeps that gain exactly, on and off the grid."""
+    result, _ = paper_transform
+    k = ImpedanceParams().k
+    assert result.model.metadata["static_gain"] == pytest.approx(1 / k, rel=1e-9)
+    taus = np.linspace(0.0, 0.07, 701)
+    for model in (result.model, result.exact):
+        A, B = model.system(taus)
+        gains = np.array([-(model.C @ np.linalg.solve(a, b.reshape(-1, 1)))[0, 0] for a, b in zip(A, B)])
+        assert np.max(np.abs(gains * k - 1)) < 1e-9
+    for system in result.model.vertex_systems():  # every vertex too: the constraint is linear in [A | B]
+        assert -(system.C @ np.linalg.solve(system.A, system.B))[0, 0] == pytest.approx(1 / k, rel=1e-9)
+
+
+def test_a_static_test_that_does_not_settle_is_refused():
+    """Close to the margin the loop rings for seconds (Re(lambda_1) = -0.076 1/s at 0.0695 s): no static gain."""
+    config = transform.load_config(overrides=["transform.lo=0.0695", "transform.hi=0.07", "transform.points=2"])
+    with pytest.raises(IdentificationError, match="static test .* did not settle"):
+        transform.measure_static_gain(config)
 
 
 def test_hull_of_the_paper_model(paper_transform):
@@ -76,7 +100,7 @@ def test_hull_of_the_paper_model(paper_transform):
         warnings.simplefilter("error")
         W = model.weights(fine)
     assert W.min() >= -1e-12 and np.max(np.abs(W.sum(axis=1) - 1)) < 1e-12
-    assert np.all(W.max(axis=0) > 0.7)  # close to normal (measured: 0.91, 0.75, 0.90)
+    assert np.all(W.max(axis=0) > 0.7)  # close to normal (measured: 0.91, 0.77, 0.89)
     props = model.metadata["hull_properties"]
     assert np.allclose(props["column_max"], W.max(axis=0), atol=1e-9)
     systems = model.vertex_systems()
@@ -125,7 +149,7 @@ def test_gamma_definition_on_an_exactly_linear_family():
 
 def test_gamma_table_of_the_paper_model(paper_transform):
     md = paper_transform[0].model.metadata
-    assert set(md["gamma"]) == {"1", "2", "3", "4", "5"}
+    assert set(md["gamma"]) == {str(k) for k in range(1, paper_transform[0].model.rank + 1)}
     assert md["gamma"]["1"] > md["gamma"]["3"]  # truncating harder costs accuracy off the grid
     assert 0 < md["hull_properties"]["gamma"] < 1.0  # S entries reach 2000: a tight fit off the grid too
 
@@ -176,6 +200,10 @@ BAD = [
     (["transform.keep=7"], "transform.keep"),
     (["transform.excitation.amplitude=0.0"], "no energy"),
     (["transform.hull='round'"], "hull = 'round'"),
+    (["transform.error_norm=1"], "transform.error_norm = 1.0: must be in [2, 64]"),
+    (["transform.static_gain='guess'"], "transform.static_gain = 'guess': must be a number (m/N) or one of"),
+    (["transform.static_gain=-1"], "transform.static_gain = -1: must be a finite number > 0"),
+    (["transform.lo=0.0695", "transform.hi=0.07"], "static test (1 N for 4 s at tau = 0.0695 s) did not settle"),
 ]
 
 
