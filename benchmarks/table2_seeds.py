@@ -1,0 +1,47 @@
+"""Robustness of the Table 2 max errors to the identification's excitation seed (README, "Identification").
+
+    python benchmarks/table2_seeds.py [--seeds 1 2 3 4 5 6 7 8]
+
+For each seed of the PRBS excitation, builds the paper's TP model (experiments/paper_transform.toml, diagnostics
+off) and prints the max errors of the surrogate at the four Table 2 delays as ratios to the paper's, with the
+vertex count and the dominant-pole error; then the worst ratio per delay over the seeds. About 3 s per seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from testbed import inputs, surrogate, transform  # noqa: E402
+from testbed.device import simulate_grid  # noqa: E402
+from testbed.paper import TABLE2  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=list(range(1, 9)))
+    args = parser.parse_args()
+    delays = np.array(sorted(TABLE2))
+    paper = np.array([TABLE2[tau][1] for tau in delays])
+    base = transform.load_config()
+    _, u, X = simulate_grid(base.plant, base.device, delays, inputs.Step(amplitude=1.0, time=0.1), 1.0)
+    ratios = []
+    print("seed  vertices  pole error   max error / paper at " + "  ".join(f"{tau:g} s" for tau in delays))
+    for seed in args.seeds:
+        config = transform.load_config(overrides=[f"transform.excitation.seed={seed}", "transform.validation=false"])
+        model = transform.transform(config).model
+        errors = [np.max(np.abs(surrogate.simulate(model, u, np.full(u.shape, tau), config.device.control_dt).y - x))
+                  for tau, x in zip(delays, X)]
+        ratios.append(np.array(errors) / paper)
+        print(f"{seed:4d}  {model.n_vertices:8d}  {100 * model.metadata['max_dominant_pole_error']:8.2f} %   "
+              + "  ".join(f"{r:9.3f}" for r in ratios[-1]))
+    print("worst                              " + "  ".join(f"{r:9.3f}" for r in np.max(ratios, axis=0)))
+
+
+if __name__ == "__main__":
+    main()
