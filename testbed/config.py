@@ -1,5 +1,6 @@
 """TOML configuration helpers shared by experiments and transform files: reading files, checking keys and types
-against frozen dataclasses, kinded tables (``kind = ...``), derived seeds, dotted overrides.
+against frozen dataclasses, kinded tables (``kind = ...``), derived seeds, dotted overrides; and the value checks
+that the frozen dataclasses share (``finite``, ``seed_value``).
 
 Every failure is a ``ConfigError`` whose message names the key (the caller prefixes the file).
 """
@@ -8,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import tomllib
 from pathlib import Path
 from typing import Any, Mapping
@@ -16,6 +18,20 @@ import numpy as np
 
 from .errors import ConfigError
 from .provenance import package_file
+
+
+def finite(name: str, value: object, unit: str | None = None) -> float:
+    """``value`` as a float, or ConfigError naming ``name`` when it is a bool, not a real number or not finite."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+        raise ConfigError(f"{name} = {value!r}: must be a finite number" + (f" ({unit})" if unit else ""))
+    return float(value)
+
+
+def seed_value(name: str, value: object) -> int:
+    """``value`` as an int, or ConfigError naming ``name`` when it is not an integer >= 0 (a bool is not)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < 0:
+        raise ConfigError(f"{name} = {value!r}: must be an integer >= 0")
+    return int(value)
 
 
 def _check_type(where: str, key: str, value: Any, annotation: str) -> Any:

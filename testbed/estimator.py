@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.signal
 
+from .config import finite, seed_value
 from .errors import ConfigError
 
 KINDS = ("exact", "timestamp")
@@ -41,15 +42,11 @@ class Estimator:
         if self.kind not in KINDS:
             raise ConfigError(f"estimator.kind = {self.kind!r}: unknown estimator, must be one of {', '.join(KINDS)}")
         for key in ("bias", "noise", "quantization", "filter"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ConfigError(f"estimator.{key} = {value!r}: must be a finite number (s)")
-            object.__setattr__(self, key, float(value))
+            object.__setattr__(self, key, finite(f"estimator.{key}", getattr(self, key), "s"))
         for key in ("noise", "quantization", "filter"):
             if getattr(self, key) < 0:
                 raise ConfigError(f"estimator.{key} = {getattr(self, key)!r}: must be >= 0 (s)")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ConfigError(f"estimator.seed = {self.seed!r}: must be an integer >= 0")
+        object.__setattr__(self, "seed", seed_value("estimator.seed", self.seed))
 
     def estimate(self, t: np.ndarray, tau: np.ndarray, physics_dt: float, control_dt: float) -> np.ndarray:
         """tau_hat at the control instants t (s), given the true delay tau there and the physics step (s)."""

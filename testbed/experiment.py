@@ -24,8 +24,8 @@ from typing import Any, Mapping
 
 from . import inputs as _inputs
 from . import profiles as _profiles
-from .config import (apply_override, build_dataclass, derive_seed, kinded, parse_override, read_toml, set_dotted,
-                     shipped_experiment, to_table)
+from .config import (apply_override, build_dataclass, derive_seed, kinded, parse_override, read_toml, seed_value,
+                     set_dotted, shipped_experiment, to_table)
 from .device import DeviceConfig, Environment, plan_physics
 from .errors import ConfigError
 from .estimator import Estimator
@@ -159,8 +159,8 @@ def _build_unprefixed(raw: dict, source: str) -> Experiment:
     raw = copy.deepcopy(raw)
     for key, value in raw.items():
         if key in _TOP_KEYS:
-            if _TOP_KEYS[key] is int and (isinstance(value, bool) or not isinstance(value, int) or value < 0):
-                raise ConfigError(f"{key} = {value!r}: expected an integer >= 0")
+            if _TOP_KEYS[key] is int:
+                seed_value(key, value)
             if _TOP_KEYS[key] is str and not isinstance(value, str):
                 raise ConfigError(f"{key} = {value!r}: expected a string")
         elif key not in _SECTIONS:

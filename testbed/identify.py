@@ -425,8 +425,8 @@ def oe(
     """Output-error estimate of y(t) = B(q)/F(q) u(t - nk) + e(t) from samples y, u (1-D, same length).
 
     Minimises sum |y - B/F u|^norm (simulated from zero initial conditions) with the analytic Jacobian of
-    filtered signals: Levenberg-Marquardt for least squares. ``nb >= 1``, ``nf >= 1``, ``nk >= 0`` (samples); ``Ts`` (s) is only
-    stored.
+    filtered signals: Levenberg-Marquardt for least squares. ``nb >= 1``, ``nf >= 1``, ``nk >= 0`` (samples);
+    ``Ts`` (s) is only stored.
 
     ``norm`` (>= 2) is p of the prediction-error criterion l(e) = |e|^p (Ljung's V_N = sum l(e)): 2 is least
     squares (maximum likelihood under Gaussian noise); a larger p leans toward the worst-case error (p -> inf is
@@ -544,7 +544,8 @@ def oe(
         theta, status = result.x, result.status
         iterations += int(result.njev if result.njev is not None else result.nfev)
     if norm != 2:
-        theta, steps, done = _p_norm_newton(theta, norm, lambda th: simulate(th)[2] - y, jacobian, tol, max_iter)
+        # ``residual`` caches the simulation of the accepted step, which ``jacobian`` then reuses
+        theta, steps, done = _p_norm_newton(theta, norm, residual, jacobian, tol, max_iter)
         iterations += steps
         status = 1 if done else 0
     b, f = (c.copy() for c in coefficients(theta))

@@ -13,13 +13,12 @@ from typing import Union
 import numpy as np
 import scipy.signal
 
+from .config import finite, seed_value
 from .errors import ConfigError
 
 
 def _finite(key: str, value: float) -> float:
-    if isinstance(value, bool) or not np.isfinite(float(value)):
-        raise ConfigError(f"input.{key} = {value!r}: must be a finite number")
-    return float(value)
+    return finite(f"input.{key}", value)
 
 
 def _positive(key: str, value: float) -> float:
@@ -30,9 +29,7 @@ def _positive(key: str, value: float) -> float:
 
 
 def _seed(value: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-        raise ConfigError(f"input.seed = {value!r}: must be an integer >= 0")
-    return int(value)
+    return seed_value("input.seed", value)
 
 
 @dataclass(frozen=True)

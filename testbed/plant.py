@@ -16,6 +16,7 @@ import control
 import numpy as np
 from numpy.typing import ArrayLike
 
+from testbed.config import finite
 from testbed.errors import ConfigError
 
 __all__ = [
@@ -34,16 +35,6 @@ __all__ = [
 # --------------------------------------------------------------------------------------------------------------
 
 
-def _check_real(name: str, value: object, unit: str) -> float:
-    """``value`` as a float, or ConfigError naming ``name`` when it is a bool, not a real number or not finite."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise ConfigError(f"{name} = {value!r}: must be a real number ({unit})")
-    number = float(value)
-    if not math.isfinite(number):
-        raise ConfigError(f"{name} = {value!r}: must be finite ({unit})")
-    return number
-
-
 @dataclass(frozen=True)
 class ImpedanceParams:
     """Parameters of the impedance loop m x'' = F_h - b x' - k x(t - tau).
@@ -58,9 +49,9 @@ class ImpedanceParams:
     k: float = 2000.0
 
     def __post_init__(self) -> None:
-        m = _check_real("m", self.m, "kg")
-        b = _check_real("b", self.b, "N s/m")
-        k = _check_real("k", self.k, "N/m")
+        m = finite("m", self.m, "kg")
+        b = finite("b", self.b, "N s/m")
+        k = finite("k", self.k, "N/m")
         if not m > 0.0:
             raise ConfigError(f"m = {self.m!r}: must be > 0 (kg)")
         if not b >= 0.0:

@@ -13,6 +13,7 @@ from typing import Union
 
 import numpy as np
 
+from .config import seed_value
 from .errors import ConfigError
 
 
@@ -102,8 +103,7 @@ class Uniform:
         object.__setattr__(self, "hi", _check_delay("delay.hi", self.hi))
         if self.hi < self.lo:
             raise ConfigError(f"delay.hi = {self.hi!r}: must be >= delay.lo = {self.lo!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise ConfigError(f"delay.seed = {self.seed!r}: must be an integer >= 0")
+        object.__setattr__(self, "seed", seed_value("delay.seed", self.seed))
 
     @property
     def constant(self) -> bool:

@@ -33,7 +33,8 @@ from . import identify as _identify
 from . import inputs as _inputs
 from .device import DeviceConfig, Environment, plan_delays, simulate_grid
 from .errors import ConfigError, IdentificationError
-from .config import apply_override, build_dataclass, kinded, parse_override, read_toml, shipped_experiment, to_table
+from .config import (apply_override, build_dataclass, kinded, parse_override, read_toml, seed_value,
+                     shipped_experiment, to_table)
 from .plant import ImpedanceParams, delay_margin, impedance_roots
 from .provenance import canonical_json, code_hash, content_hash, versions
 from .tpmodel import TPModel
@@ -170,8 +171,8 @@ def _config(raw: dict, source: str) -> TransformConfig:
             raise ConfigError(f"{key}: unknown key or table (allowed: {', '.join(_TOP)})")
     name = raw.get("name") or Path(source).stem
     seed = raw.get("seed")
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
-        raise ConfigError(f"seed = {seed!r}: expected an integer >= 0")
+    if seed is not None:
+        seed_value("seed", seed)
     plant = build_dataclass(ImpedanceParams, raw.get("plant", {}), "plant")
     device = build_dataclass(DeviceConfig, raw.get("device", {}), "device")
     if not isinstance(raw.get("transform", {}), dict):
