@@ -3,8 +3,9 @@
     python benchmarks/table2_seeds.py [--seeds 1 2 3 4 5 6 7 8]
 
 For each seed of the PRBS excitation, builds the paper's TP model (experiments/paper_transform.toml, diagnostics
-off) and prints the max errors of the surrogate at the four Table 2 delays as ratios to the paper's, with the
-vertex count and the dominant-pole error; then the worst ratio per delay over the seeds. About 3 s per seed.
+off) and prints the max errors of the surrogate in the runs of experiments/table2_constant.toml as ratios to the
+paper's, with the vertex count and the dominant-pole error; then the worst ratio per delay over the seeds. About
+3 s per seed.
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from testbed import inputs, surrogate, transform  # noqa: E402
+from testbed import load_experiment, surrogate, transform  # noqa: E402
+from testbed.config import shipped_experiment  # noqa: E402
 from testbed.device import simulate_grid  # noqa: E402
 from testbed.paper import TABLE2  # noqa: E402
 
@@ -26,10 +28,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=list(range(1, 9)))
     args = parser.parse_args()
-    delays = np.array(sorted(TABLE2))
+    table2 = load_experiment(shipped_experiment("table2_constant.toml"))  # the validation runs' input and delays
+    delays = np.array([r.delay.value for r in table2.runs()])
     paper = np.array([TABLE2[tau][1] for tau in delays])
-    base = transform.load_config()
-    _, u, X = simulate_grid(base.plant, base.device, delays, inputs.Step(amplitude=1.0, time=0.1), 1.0)
+    _, u, X = simulate_grid(table2.plant, table2.device, delays, table2.input, table2.duration)
     ratios = []
     print("seed  vertices  pole error   max error / paper at " + "  ".join(f"{tau:g} s" for tau in delays))
     for seed in args.seeds:

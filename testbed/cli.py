@@ -103,7 +103,6 @@ class _Bar:
 
     def __init__(self) -> None:
         self.live = sys.stderr.isatty()
-        self.stage = None
 
     def __call__(self, stage: str, done: int, total: int) -> None:
         if not self.live:

@@ -109,6 +109,16 @@ def _points(where: str, table: dict) -> tuple[tuple[float, ...], tuple[float, ..
     return tuple(float(p[0]) for p in points), tuple(float(p[1]) for p in points)
 
 
+def require_seed(where: str, body: dict, why: str, seeds: dict, top_seed: int | None) -> None:
+    """Give a random component's table a seed: its own, else one derived from the top-level seed (recorded in
+    ``seeds`` under ``where``); with neither, a ConfigError saying why it needs one."""
+    if "seed" in body:
+        return
+    if top_seed is None:
+        raise ConfigError(f"{where}.seed: required {why} (or set the top-level seed): runs must be reproducible")
+    body["seed"] = seeds[where] = derive_seed(top_seed, where)
+
+
 def kinded(where: str, table: Any, kinds: dict[str, type], seeds: dict, top_seed: int | None) -> Any:
     if not isinstance(table, dict):
         raise ConfigError(f"{where}: expected a table with a 'kind' key")
@@ -117,13 +127,8 @@ def kinded(where: str, table: Any, kinds: dict[str, type], seeds: dict, top_seed
         raise ConfigError(f"{where}.kind = {kind!r}: must be one of {', '.join(kinds)}")
     cls = kinds[kind]
     body = {k: v for k, v in table.items() if k != "kind"}
-    random = kind in ("uniform", "prbs") or (kind == "multisine" and body.get("phases") == "random")
-    if random and "seed" not in body:
-        if top_seed is None:
-            raise ConfigError(f"{where}.seed: required for kind = {kind!r} (or set the top-level seed): "
-                              "runs must be reproducible")
-        body["seed"] = derive_seed(top_seed, where)
-        seeds[where] = body["seed"]
+    if kind in ("uniform", "prbs") or (kind == "multisine" and body.get("phases") == "random"):
+        require_seed(where, body, f"for kind = {kind!r}", seeds, top_seed)
     if kind == "table":
         times, values = _points(where, body)
         rest = {k: v for k, v in body.items() if k != "points"}

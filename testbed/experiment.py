@@ -24,7 +24,7 @@ from typing import Any, Mapping
 
 from . import inputs as _inputs
 from . import profiles as _profiles
-from .config import (apply_override, build_dataclass, derive_seed, kinded, parse_override, read_toml, seed_value,
+from .config import (apply_override, build_dataclass, kinded, parse_override, read_toml, require_seed, seed_value,
                      set_dotted, shipped_experiment, to_table)
 from .device import DeviceConfig, Environment, plan_physics
 from .errors import ConfigError
@@ -198,11 +198,8 @@ def _build_unprefixed(raw: dict, source: str) -> Experiment:
     estimator = None
     if "estimator" in raw or surrogate is not None:
         table = dict(raw.get("estimator", {}))
-        if table.get("noise", 0) and "seed" not in table:
-            if top_seed is None:
-                raise ConfigError("estimator.seed: required with noise > 0 (or set the top-level seed): runs must "
-                                  "be reproducible")
-            table["seed"] = derive_seed(top_seed, "estimator")
+        if table.get("noise", 0):
+            require_seed("estimator", table, "with noise > 0", seeds, top_seed)
         estimator = build_dataclass(Estimator, table, "estimator")
     for where, seed in seeds.items():  # write the derived seeds back: the resolved config says what was drawn
         section = raw

@@ -91,3 +91,25 @@ def traces(panels: Iterable[Mapping], title: str, *, xlabel: str = "t (s)") -> b
     axes[-1, 0].set_xlabel(xlabel)
     axes[0, 0].set_title(title)
     return _png(fig)
+
+
+def transform_figures(model, exact) -> dict[str, bytes]:
+    """The transformation's figures, by file name: the pole excursion (Fig. 5, from ``model.metadata
+    ["identified"]``), the singular values beside the paper's, and the weighting functions of the exact model
+    (Fig. 6) and of ``model`` (Fig. 7). ``model``, ``exact``: ``tpmodel.TPModel``."""
+    from . import paper
+
+    ident = model.metadata["identified"]
+    delays = np.array([i["tau"] for i in ident])
+    identified = [np.array([complex(*p) for p in i["poles"]]) for i in ident]
+    roots = [np.array([complex(*p) for p in i["exact_poles"]]) for i in ident]
+    return {
+        "fig5_poles.png": poles(delays, identified, roots),
+        "singular_values.png": singular_values(model.singular_values, model.kept, paper=paper.SINGULAR_VALUES),
+        "fig6_weights_exact.png": weights(exact.grid, exact.weights_table,
+                                          f"{exact.hull.upper()} weighting functions, exact model "
+                                          f"({exact.kept} singular values) (Fig. 6)"),
+        "fig7_weights_truncated.png": weights(model.grid, model.weights_table,
+                                              f"{model.hull.upper()} weighting functions, {model.kept} singular "
+                                              "values kept (Fig. 7)"),
+    }

@@ -31,18 +31,16 @@ def _versions() -> dict[str, str]:
     return out
 
 
-@functools.lru_cache(maxsize=1)
-def code_hash() -> str:
-    """sha256 of the package's own source (every ``testbed/*.py``, by name and bytes) and of the MJCF scene:
-    what, beside the configuration and the versions, decides the numbers. Cache keys include it, so that a
-    cached TP model never outlives a change of the code that built it (the version number alone would)."""
+@functools.lru_cache(maxsize=8)
+def code_hash(*data_files: Path) -> str:
+    """sha256 of the package's own source (every ``testbed/*.py``, by name and bytes) and of ``data_files``
+    (e.g. the MJCF scene): what, beside the configuration and the versions, decides the numbers. Cache keys
+    include it, so that a cached TP model never outlives a change of the code that built it (the version number
+    alone would)."""
     here = Path(__file__).resolve().parent
     parts: list[bytes] = []
-    for path in sorted(here.glob("*.py")):
+    for path in [*sorted(here.glob("*.py")), *data_files]:
         parts += [path.name.encode(), path.read_bytes()]
-    scene = package_file("testbed.mjcf", "assets/mjcf", "haptic_slider.xml")
-    if scene is not None:
-        parts += [scene.name.encode(), scene.read_bytes()]
     return content_hash(*parts)
 
 

@@ -282,9 +282,18 @@ def load_trace(path: str | Path) -> dict[str, np.ndarray]:
 
     ``t`` is rebuilt as step * control_dt from the stored config, exactly as the run computed it.
     """
+    return load_recording(path)[1]
+
+
+def load_recording(path: str | Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """(``load_metadata``, ``load_trace``) of one recording, read once."""
     path = Path(path)
     chunks = _chunks(path)
     meta = _meta_from(chunks, path)
+    return meta, _trace_from(chunks, meta, path)
+
+
+def _trace_from(chunks, meta: dict[str, Any], path: Path) -> dict[str, np.ndarray]:
     control_dt = float(meta["config"].get("device", {}).get("control_dt", 1e-3))
     by_entity = {entity: key for key, entity in SERIES.items()}
     parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}

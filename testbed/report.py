@@ -11,15 +11,14 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
 
 from . import figures, paper
 from .config import shipped_experiment
 from .experiment import load_experiment
 from .provenance import versions, write_atomic, write_json
 from .runner import RunResult, run
-from .tpmodel import TPModel, load
-from .transform import load_config, model_directory
+from .tpmodel import TPModel
+from .transform import cached_models, load_config
 
 EXPERIMENTS = ("fig4_step_delays", "table2_constant", "fig10_sine_delay", "fig11_random_delay")
 
@@ -39,8 +38,7 @@ def build(out_dir: str | Path, *, say: Say = _stderr) -> dict[str, Any]:
     say("[1/3] TP model: paper_transform.toml (reused from the cache when its settings hash matches)")
     t0 = time.perf_counter()
     config = load_config()
-    source = model_directory(config)
-    model, exact = load(source), load(source / "tpmodel_exact")
+    source, model, exact = cached_models(config)
     (out / "tpmodel").mkdir(parents=True, exist_ok=True)
     for name in ("tpmodel.npz", "tpmodel.json", "tpmodel_exact.npz", "tpmodel_exact.json"):
         shutil.copyfile(source / name, out / "tpmodel" / name)
@@ -56,7 +54,7 @@ def build(out_dir: str | Path, *, say: Say = _stderr) -> dict[str, Any]:
 
     say("[3/3] figures, report.md, report.json")
     t0 = time.perf_counter()
-    numbers = _numbers(model, exact, results)
+    numbers = _numbers(model, results)
     pngs = _figures(model, exact, results)
     timings["figures_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
@@ -72,7 +70,7 @@ def build(out_dir: str | Path, *, say: Say = _stderr) -> dict[str, Any]:
 # ------------------------------------------------------------------------------------------------ numbers
 
 
-def _numbers(model: TPModel, exact: TPModel, results: dict[str, list[RunResult]]) -> dict[str, Any]:
+def _numbers(model: TPModel, results: dict[str, list[RunResult]]) -> dict[str, Any]:
     md = model.metadata
     table2 = []
     for r in results["table2_constant"]:
@@ -122,22 +120,7 @@ def _numbers(model: TPModel, exact: TPModel, results: dict[str, list[RunResult]]
 
 
 def _figures(model: TPModel, exact: TPModel, results: dict[str, list[RunResult]]) -> dict[str, bytes]:
-    md = model.metadata
-    ident = md["identified"]
-    delays = np.array([i["tau"] for i in ident])
-    poles = [np.array([complex(*p) for p in i["poles"]]) for i in ident]
-    roots = [np.array([complex(*p) for p in i["exact_poles"]]) for i in ident]
-    out = {
-        "fig5_poles.png": figures.poles(delays, poles, roots),
-        "singular_values.png": figures.singular_values(model.singular_values, model.kept,
-                                                       paper=paper.SINGULAR_VALUES),
-        "fig6_weights_exact.png": figures.weights(exact.grid, exact.weights_table,
-                                                  f"{exact.hull.upper()} weighting functions, exact model "
-                                                  f"({exact.kept} singular values) (Fig. 6)"),
-        "fig7_weights_truncated.png": figures.weights(model.grid, model.weights_table,
-                                                      f"{model.hull.upper()} weighting functions, "
-                                                      f"{model.kept} singular values kept (Fig. 7)"),
-    }
+    out = figures.transform_figures(model, exact)
     fig4 = results["fig4_step_delays"]
     out["fig4_step_delays.png"] = figures.traces(
         [{"ylabel": "x (m)", "lines": [(r.trace["t"], r.trace["x_device"], f"tau = {r.experiment.delay.value:g} s")

@@ -15,7 +15,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from .tpmodel import TPModel
 
@@ -117,8 +116,9 @@ class Surrogate:
     """The surrogate, one control step at a time (for online use beside a device).
 
     ``step(u, tau_hat)`` applies force u (N) with scheduling delay tau_hat (s) over one control step dt (s) and
-    returns the output at the new instant (m); ``output`` is the current one. Delays outside the model's domain
-    are clamped and counted in ``clamped``.
+    returns the output at the new instant (m); ``output`` is the current one, C x (the next force is not known
+    yet, so a feedthrough D u cannot be added: the identified models are strictly proper, D = 0, for nk >= 1).
+    Delays outside the model's domain are clamped and counted in ``clamped``.
     """
 
     def __init__(self, model: TPModel, dt: float, x0: np.ndarray | None = None) -> None:
@@ -136,12 +136,8 @@ class Surrogate:
         self.clamped += count
         tau = float(tau)
         if self._cache is None or self._cache[0] != tau:
-            A, B = self.model.system(tau)
-            n = self.model.states
-            M = np.zeros((n + 1, n + 1))
-            M[:n, :n], M[:n, n:] = A, B
-            E = scipy.linalg.expm(M * self.dt)
-            self._cache = (tau, E[:n, :n], E[:n, n])
+            Phi, Gamma, _ = transitions(self.model, np.array([tau]), self.dt)
+            self._cache = (tau, Phi[0], Gamma[0])
         _, Phi, Gamma = self._cache
         self.x = Phi @ self.x + Gamma * float(u)
         return self.output

@@ -183,7 +183,7 @@ def save(model: TPModel, path: str | Path) -> tuple[Path, Path]:
     buffer = io.BytesIO()
     np.savez(buffer, **_arrays(model))
     header = _header(model)
-    header["content_hash"] = _hash(_arrays(model), header)
+    header["content_hash"] = model.content_hash
     write_atomic(npz, buffer.getvalue())
     write_json(js, header)
     return npz, js
@@ -217,9 +217,11 @@ def load(path: str | Path) -> TPModel:
     try:
         meta = {k: v for k, v in header.items()
                 if k not in ("format", "format_version", "hull", "rank", "kept", "vertices", "states", "domain")}
-        return TPModel(grid=arrays["grid"], weights_table=arrays["weights"], vertices=arrays["vertices"],
-                       C=arrays["C"], D=arrays["D"], hull=str(header["hull"]),
-                       singular_values=arrays["singular_values"], rank=int(header["rank"]),
-                       kept=int(header["kept"]), metadata=meta)
+        model = TPModel(grid=arrays["grid"], weights_table=arrays["weights"], vertices=arrays["vertices"],
+                        C=arrays["C"], D=arrays["D"], hull=str(header["hull"]),
+                        singular_values=arrays["singular_values"], rank=int(header["rank"]),
+                        kept=int(header["kept"]), metadata=meta)
     except (KeyError, TypeError, ValueError) as err:
         raise ModelFileError(f"{js}: incomplete TP model header ({err})") from None
+    model.__dict__["content_hash"] = expected  # just checked: the cached_property need not hash it again
+    return model

@@ -19,6 +19,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -31,7 +32,7 @@ from . import hosvd as _hosvd
 from . import hull as _hull
 from . import identify as _identify
 from . import inputs as _inputs
-from .device import DeviceConfig, Environment, plan_delays, simulate_grid
+from .device import DeviceConfig, Environment, control_times, plan_delays, scene_path, simulate_grid
 from .errors import ConfigError, IdentificationError
 from .config import (apply_override, build_dataclass, kinded, parse_override, read_toml, seed_value,
                      shipped_experiment, to_table)
@@ -144,13 +145,14 @@ class TransformConfig:
     config: Mapping[str, Any] = field(default_factory=dict, compare=False, hash=False, repr=False)
     source: str | None = field(default=None, compare=False)
 
-    @property
+    @functools.cached_property
     def settings_hash(self) -> str:
         """Hash of everything that determines the model: the resolved config, the simulator's version and the
-        package's source (``provenance.code_hash``)."""
+        package's source and scene (``provenance.code_hash``)."""
         v = versions()
         return content_hash(canonical_json({"config": {k: v for k, v in self.config.items() if k != "name"},
-                                            "mujoco": v["mujoco"], "testbed": v["testbed"], "code": code_hash()}))
+                                            "mujoco": v["mujoco"], "testbed": v["testbed"],
+                                            "code": code_hash(scene_path())}))
 
 
 _TOP = ("name", "description", "seed", "plant", "device", "transform")
@@ -182,8 +184,10 @@ def _config(raw: dict, source: str) -> TransformConfig:
     settings = build_dataclass(TransformSettings, table, "transform")
     seeds: dict[str, int] = {}
     excitation = kinded("transform.excitation", excitation_table, _inputs.KINDS, seeds, seed)
-    t = np.arange(int(round(settings.duration / device.control_dt)) + 1) * device.control_dt
-    u = excitation.sample(t, device.control_dt)
+    if settings.duration < device.control_dt:
+        raise ConfigError(f"transform.duration = {settings.duration!r}: shorter than one control step "
+                          f"({device.control_dt:g} s)")
+    u = excitation.sample(control_times(settings.duration, device.control_dt), device.control_dt)
     if not np.std(u) > 0:
         raise ConfigError("transform.excitation: the operator force has no energy (it is constant): nothing to "
                           "identify from")
@@ -280,7 +284,7 @@ def identify_delays(config: TransformConfig, delays: np.ndarray, *, start: list 
     """
     s = config.settings
     margin = delay_margin(config.plant).tau_star
-    t, u, X = simulate_grid(config.plant, config.device, delays, config.excitation, s.duration, nthread=s.nthread,
+    _, u, X = simulate_grid(config.plant, config.device, delays, config.excitation, s.duration, nthread=s.nthread,
                             progress=(lambda i, n: progress(f"{stage}: simulate", i, n)) if progress else None)
     models, slices, failures = [], [], []
     previous = None
@@ -319,21 +323,13 @@ def identify_delays(config: TransformConfig, delays: np.ndarray, *, start: list 
 
 @dataclass(frozen=True)
 class TransformResult:
-    """What ``transform`` produced: the TP model to save, the exact (all singular values) TP model, the
-    identifications on and off the grid, and the errors table (also in ``model.metadata``)."""
+    """What ``transform`` produced: the TP model to save, the exact (all singular values) TP model, and the
+    identifications on and off the grid; the errors table and the exact roots are in ``model.metadata``."""
 
     model: TPModel
     exact: TPModel
     grid: GridIdentification
     validation: GridIdentification | None
-    exact_poles: list[np.ndarray]
-
-
-def tp_from_weights(SD: np.ndarray, grid: np.ndarray, W: np.ndarray, C, D, hull: str, hos: _hosvd.HOSVD,
-                    rank: int, kept: int, metadata: dict | None = None) -> TPModel:
-    """A TP model from hull weights W on the grid: vertices by least squares (``hull.vertices``)."""
-    return TPModel(grid=grid, weights_table=W, vertices=_hull.vertices(SD, W), C=C, D=D, hull=hull,
-                   singular_values=hos.singular_values, rank=rank, kept=kept, metadata=metadata or {})
 
 
 def _spectral_errors(S: np.ndarray, S_hat: np.ndarray) -> np.ndarray:
@@ -397,11 +393,13 @@ def transform(config: TransformConfig, *, progress: Progress | None = None) -> T
     timings["exact_roots_s"] = time.perf_counter() - t4
 
     def model_with(weights: np.ndarray, keep_count: int) -> TPModel:
-        return tp_from_weights(ident.SD, grid, weights, ident.C, ident.D, s.hull, full, rank, keep_count)
+        """The TP model of hull weights on the grid; vertices by least squares (``hull.vertices``)."""
+        return TPModel(grid=grid, weights_table=weights, vertices=_hull.vertices(ident.SD, weights), C=ident.C,
+                       D=ident.D, hull=s.hull, singular_values=full.singular_values, rank=rank, kept=keep_count)
 
     model = model_with(W, kept)
-    W_exact = W if kept == rank else _hull.hull(full.U, s.hull, seed=s.hull_seed, sn_tol=s.sn_tol)
-    exact = model_with(W_exact, rank)
+    exact = model if kept == rank else model_with(_hull.hull(full.U, s.hull, seed=s.hull_seed, sn_tol=s.sn_tol),
+                                                  rank)
 
     gamma, on_grid = {}, {}
     for k in range(1, rank + 1):
@@ -437,19 +435,18 @@ def transform(config: TransformConfig, *, progress: Progress | None = None) -> T
         "gamma_definition": "max over the grid midpoints (each identified independently) of ||S(tau) - "
                             "S_hat(tau)||_2, S = [A | B], for the HOSVD truncated to the kept count",
         "on_grid_error": on_grid,
-        "hull_properties": hull_report(model),
-        "exact_hull_properties": hull_report(exact),
+        "hull_properties": (props := hull_report(model)),
+        "exact_hull_properties": props if exact is model else hull_report(exact),
         "sn": "in span (R = kept)" if model.n_vertices == kept else "appended (R = kept + 1)",
         "identified": identified,
         "max_dominant_pole_error": worst,
-        "failed": [],
         "versions": versions(),
         "timings": timings,
     }
     model = dataclasses.replace(model, metadata=metadata)
     exact = dataclasses.replace(exact, metadata={**metadata, "hull_properties": metadata["exact_hull_properties"]})
     timings["total_s"] = time.perf_counter() - t0
-    return TransformResult(model, exact, ident, validation, exact_poles)
+    return TransformResult(model, exact, ident, validation)
 
 
 def write_outputs(result: TransformResult, out_dir: str | Path, *, figures: bool = False) -> list[Path]:
@@ -457,23 +454,11 @@ def write_outputs(result: TransformResult, out_dir: str | Path, *, figures: bool
     with ``figures``, the PNGs (Figs. 5, 6, 7 and the singular values) into ``out_dir``. Figures are drawn
     before anything is written; every file is written atomically."""
     from . import figures as _figures
-    from . import paper
     from .provenance import write_atomic
     from .tpmodel import save
 
     out = Path(out_dir)
-    pngs: dict[str, bytes] = {}
-    if figures:
-        model, exact = result.model, result.exact
-        pngs["fig5_poles.png"] = _figures.poles(result.grid.delays, result.grid.poles(), result.exact_poles)
-        pngs["singular_values.png"] = _figures.singular_values(model.singular_values, model.kept,
-                                                               paper=paper.SINGULAR_VALUES)
-        pngs["fig6_weights_exact.png"] = _figures.weights(
-            exact.grid, exact.weights_table, f"{exact.hull.upper()} weighting functions, exact model "
-                                             f"({exact.kept} singular values) (Fig. 6)")
-        pngs["fig7_weights_truncated.png"] = _figures.weights(
-            model.grid, model.weights_table, f"{model.hull.upper()} weighting functions, {model.kept} singular "
-                                             f"values kept (Fig. 7)")
+    pngs = _figures.transform_figures(result.model, result.exact) if figures else {}
     written = list(save(result.model, out / "tpmodel"))
     written += list(save(result.exact, out / "tpmodel_exact"))  # all singular values: Fig. 6, Table 1
     for name, data in pngs.items():
@@ -494,27 +479,27 @@ def cache_entry(config: TransformConfig) -> Path:
     return cache_dir() / "tpmodels" / config.settings_hash[:16]
 
 
-def model_directory(config: TransformConfig, *, directory: str | Path | None = None,
-                    progress: Progress | None = None) -> Path:
-    """A directory holding the TP models of ``config`` (``tpmodel.*``, ``tpmodel_exact.*``): ``directory``
-    (default: the cache entry of its settings hash) when a model built with the same settings is there, else
-    built and written there (atomically). A damaged entry is rebuilt."""
+def cached_models(config: TransformConfig, *, directory: str | Path | None = None,
+                  progress: Progress | None = None) -> tuple[Path, TPModel, TPModel]:
+    """The TP models of ``config`` and the directory holding them (``tpmodel.*``, ``tpmodel_exact.*``):
+    ``directory`` (default: the cache entry of its settings hash) when models built with the same settings are
+    there, else built and written there (atomically). A damaged entry is rebuilt. Returns (directory, model,
+    exact model), each loaded once."""
     from .errors import ModelFileError
     from .tpmodel import load
 
     where = Path(directory) if directory is not None else cache_entry(config)
     try:
-        if load(where).metadata.get("settings_hash") == config.settings_hash and load(where / "tpmodel_exact"):
-            return where
+        model = load(where)
+        if model.metadata.get("settings_hash") == config.settings_hash:
+            return where, model, load(where / "tpmodel_exact")
     except ModelFileError:
         pass
     write_outputs(transform(config, progress=progress), where)
-    return where
+    return where, load(where), load(where / "tpmodel_exact")
 
 
 def build_or_load(config: TransformConfig, *, directory: str | Path | None = None,
                   progress: Progress | None = None) -> TPModel:
-    """The TP model of ``config``, reused from ``model_directory`` or built there."""
-    from .tpmodel import load
-
-    return load(model_directory(config, directory=directory, progress=progress))
+    """The TP model of ``config``, reused from its cache entry (or ``directory``) or built there."""
+    return cached_models(config, directory=directory, progress=progress)[1]

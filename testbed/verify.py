@@ -54,8 +54,7 @@ def verify(path: str | Path, *, rtol: float = RTOL, atol: float = ATOL) -> Verif
     if not (rtol >= 0 and atol >= 0):
         raise ConfigError(f"--rtol {rtol}, --atol {atol}: tolerances must be >= 0")
     path = Path(path)
-    meta = record.load_metadata(path)
-    recorded = record.load_trace(path)
+    meta, recorded = record.load_recording(path)
     try:
         exp = from_config(meta["config"], str(path))
     except (ConfigError, ModelFileError) as err:
