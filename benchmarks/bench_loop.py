@@ -29,9 +29,10 @@ import mujoco
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from testbed import device, load_experiment  # noqa: E402
-from testbed.config import shipped_experiment  # noqa: E402
-from testbed.runner import run_one  # noqa: E402
+from testbed import load_experiment  # noqa: E402
+from testbed.physics import device  # noqa: E402
+from testbed.config.schema import shipped_experiment  # noqa: E402
+from testbed.execution.runner import run_one  # noqa: E402
 
 
 def clocks():

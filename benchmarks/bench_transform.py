@@ -20,7 +20,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from testbed import device, identify, profiles, transform  # noqa: E402
+from testbed.physics import device  # noqa: E402
+from testbed.ident import identify  # noqa: E402
+from testbed.physics import profiles  # noqa: E402
+from testbed.tp import transform  # noqa: E402
 
 
 def plain_loop(config) -> float:

@@ -1,16 +1,18 @@
 """testbed: a MuJoCo haptic testbed for force feedback under network delay.
 
-Data flows one way, one module per stage:
+The data flows one way, one package per stage (each module's docstring says its one job):
 
-- ``plant``: impedance parameters, delay margin, characteristic roots of the delayed loop;
-- ``profiles``, ``inputs``: delay profiles tau(t) and operator forces F_h(t);
-- ``device``: the MuJoCo slider behind MuJoCo's native delay buffer, stepped at the control rate;
-- ``identify``: output-error identification and its continuous-time canonical realization;
-- ``transform``, ``hosvd``, ``hull``, ``tpmodel``: the extended TP model transformation and its model file;
-- ``estimator``, ``surrogate``: the estimated delay and the TP surrogate beside the device;
-- ``experiment``, ``config``, ``runner``, ``metrics``: TOML experiments, headless runs, error norms;
-- ``record``: every Rerun call (write, blueprint, read back); ``verify``: regression checks on recordings;
-- ``report``, ``figures``, ``paper``: the paper's validation reproduced, its figures, its printed numbers.
+- ``physics``: the plant and its delayed loop (``plant``, ``dde``), delay profiles and operator inputs
+  (``profiles``, ``inputs``), the MuJoCo device behind MuJoCo's native delay buffer (``device``);
+- ``ident``: output-error identification and its continuous-time realization (``identify``);
+- ``tp``: the extended TP model transformation (``transform``), HOSVD (``hosvd``), hulls (``hull``), the model
+  file (``tpmodel``);
+- ``online``: what runs beside the device: the delay estimate (``estimator``), the TP surrogate (``surrogate``);
+- ``config``: TOML helpers and checks (``schema``), experiments (``experiment``);
+- ``execution``: headless runs (``runner``), error norms (``metrics``), regression checks (``verify``);
+- ``io``: every Rerun call (``record``), provenance, hashes and atomic writes (``provenance``);
+- ``report``: the paper's validation reproduced (``report``), its figures (``figures``), its numbers (``paper``);
+- ``cli``: the ``testbed`` command, a thin layer over this API.
 
 Quick use::
 
@@ -18,10 +20,41 @@ Quick use::
     exp = testbed.load_experiment("experiments/table2_constant.toml")
     results = testbed.run(exp, out_dir="runs/table2")
     results[0].trace["x_device"], results[0].trace["x_surrogate"], results[0].summary["surrogate"]
+
+The public names are imported on first use, so that ``import testbed`` (and ``testbed --help``) stays fast.
 """
 
-from .experiment import Experiment, load_experiment
-from .runner import RunResult, run
+from __future__ import annotations
 
-__all__ = ["Experiment", "RunResult", "load_experiment", "run"]
+import importlib
+from typing import Any
+
+from testbed import _compat
+
 __version__ = "0.1.0"
+
+#: public name -> module that defines it
+_PUBLIC = {
+    "Experiment": "testbed.config.experiment",
+    "load_experiment": "testbed.config.experiment",
+    "RunResult": "testbed.execution.runner",
+    "run": "testbed.execution.runner",
+}
+
+__all__ = sorted(_PUBLIC)
+
+_compat.install()
+
+
+def __getattr__(name: str) -> Any:
+    if name in _PUBLIC:
+        value = getattr(importlib.import_module(_PUBLIC[name]), name)
+        globals()[name] = value
+        return value
+    if name in _compat.ALIASES:
+        return importlib.import_module(f"testbed.{name}")
+    raise AttributeError(f"module 'testbed' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_PUBLIC, *_compat.ALIASES])

@@ -1,5 +1,5 @@
 """``python -m testbed``: the command-line interface."""
 
-from .cli import main
+from testbed.cli import main
 
 raise SystemExit(main())

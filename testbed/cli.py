@@ -11,7 +11,7 @@ import json
 import sys
 from typing import Sequence
 
-from .errors import ConfigError, TestbedError
+from testbed.errors import ConfigError, TestbedError
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, exit 2, like every other bad input
@@ -27,7 +27,7 @@ def _float(text: str) -> float:
 
 
 def _params(args):
-    from .plant import ImpedanceParams
+    from testbed.physics.plant import ImpedanceParams
 
     return ImpedanceParams(m=args.m, b=args.b, k=args.k)
 
@@ -40,7 +40,7 @@ def _add_params(parser: argparse.ArgumentParser) -> None:
 
 
 def _margin(args) -> int:
-    from .plant import delay_margin
+    from testbed.physics.plant import delay_margin
 
     margin = delay_margin(_params(args))
     if args.json:
@@ -51,7 +51,7 @@ def _margin(args) -> int:
 
 
 def _roots(args) -> int:
-    from .plant import impedance_roots
+    from testbed.physics.plant import impedance_roots
 
     if args.count < 1:
         raise ConfigError(f"--count {args.count}: must be >= 1")
@@ -70,8 +70,8 @@ def _roots(args) -> int:
 def _run(args) -> int:
     from pathlib import Path
 
-    from .experiment import load_experiment
-    from .runner import run
+    from testbed.config.experiment import load_experiment
+    from testbed.execution.runner import run
 
     exp = load_experiment(args.experiment, args.set)
     out = Path(args.out) if args.out else Path(exp.output.dir) / exp.name
@@ -118,7 +118,7 @@ class _Bar:
 def _transform(args) -> int:
     from pathlib import Path
 
-    from .transform import load_config, transform, write_outputs
+    from testbed.tp.transform import load_config, transform, write_outputs
 
     config = load_config(args.config, args.set)
     out = Path(args.out)
@@ -142,7 +142,7 @@ def _transform(args) -> int:
 def _report(args) -> int:
     import time
 
-    from .report import build
+    from testbed.report.report import build
 
     start = time.perf_counter()
     numbers = build(args.out)
@@ -154,7 +154,7 @@ def _report(args) -> int:
 
 
 def _verify(args) -> int:
-    from .verify import verify
+    from testbed.execution.verify import verify
 
     result = verify(args.recording, rtol=args.rtol, atol=args.atol)
     for d in result.deviations:
@@ -204,7 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="report", help="output directory (default: report)")
     p.set_defaults(handler=_report)
 
-    from .verify import ATOL, RTOL
+    from testbed.execution.verify import ATOL, RTOL
 
     p = sub.add_parser("verify", help="re-run the scenario stored in a recording and compare trace by trace")
     p.add_argument("recording", help="a .rrd written by testbed run or report")

@@ -8,7 +8,7 @@ import pytest
 
 os.environ["TESTBED_CACHE"] = tempfile.mkdtemp(prefix="testbed-cache-")
 
-from testbed import transform as _transform  # noqa: E402
+from testbed.tp import transform as _transform  # noqa: E402
 
 
 @pytest.fixture(scope="session")

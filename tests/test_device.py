@@ -7,9 +7,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from testbed import device, inputs, profiles
+from testbed.physics import device
+from testbed.physics import inputs
+from testbed.physics import profiles
 from testbed.errors import ConfigError
-from testbed.plant import ImpedanceParams, impedance_roots
+from testbed.physics.plant import ImpedanceParams, impedance_roots
 
 P = ImpedanceParams()
 

@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 from reference import solve_delayed, step_force, undelayed_step
-from testbed import device, inputs, profiles
-from testbed.plant import ImpedanceParams
+from testbed.physics import device
+from testbed.physics import inputs
+from testbed.physics import profiles
+from testbed.physics.plant import ImpedanceParams
 
 P = ImpedanceParams(1.0, 100.0, 2000.0)
 T = np.arange(1001) * 1e-3

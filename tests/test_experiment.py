@@ -9,7 +9,7 @@ import pytest
 from testbed import load_experiment
 from testbed.cli import main
 from testbed.errors import ConfigError
-from testbed.experiment import from_config, shipped_experiment
+from testbed.config.experiment import from_config, shipped_experiment
 
 GOOD = """
 name = "probe"

@@ -14,7 +14,7 @@ import scipy.optimize
 from scipy.signal import cont2discrete, lfilter
 
 from testbed.errors import IdentificationError
-from testbed.identify import OEModel, arx, continuous_model, d2c, discrete_model, nrmse_fit, oe
+from testbed.ident.identify import OEModel, arx, continuous_model, d2c, discrete_model, nrmse_fit, oe
 
 TS = 1e-3  # s
 N = 2000
@@ -344,7 +344,7 @@ def test_d2c_inverts_zoh_of_hand_system():
 
 def test_closed_form_2x2_logarithm_by_hand():
     """The n = 2 fast path of d2c against logarithms known in closed form, and scipy's logm elsewhere."""
-    from testbed.identify import _log2x2
+    from testbed.ident.identify import _log2x2
 
     np.testing.assert_allclose(_log2x2(np.diag([math.exp(-1), math.exp(-2)])), np.diag([-1.0, -2.0]), atol=1e-15)
     theta, r = 0.3, 0.9  # a scaled rotation: log = log(r) I + theta J

@@ -16,7 +16,7 @@ import pytest
 import scipy.optimize
 import scipy.special
 
-from testbed import plant
+from testbed.physics import plant
 from testbed.errors import ConfigError
 
 PAPER = plant.ImpedanceParams(m=1.0, b=100.0, k=2000.0)

@@ -10,9 +10,10 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
-from testbed import load_experiment, record, run
+from testbed import load_experiment, run
+from testbed.io import record
 from testbed.errors import RecordingError
-from testbed.experiment import from_config, shipped_experiment
+from testbed.config.experiment import from_config, shipped_experiment
 
 
 @pytest.fixture(scope="module")

@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from testbed import record
+from testbed.io import record
 from testbed.cli import main
-from testbed.experiment import from_config
-from testbed.runner import run_one
-from testbed.verify import ATOL, RTOL, verify
+from testbed.config.experiment import from_config
+from testbed.execution.runner import run_one
+from testbed.execution.verify import ATOL, RTOL, verify
 
 DATA = Path(__file__).parent / "data"
 GOLDEN = sorted(DATA.glob("*.rrd"))

@@ -5,7 +5,7 @@ import json
 import pytest
 
 from testbed.cli import main
-from testbed.paper import TABLE2
+from testbed.report.paper import TABLE2
 
 FIGURES = ("fig4_step_delays.png", "fig5_poles.png", "fig6_weights_exact.png", "fig7_weights_truncated.png",
            "fig9_constant_delay.png", "fig10_sine_delay.png", "fig11_random_delay.png", "singular_values.png")

@@ -11,9 +11,10 @@ import pytest
 from scipy.optimize import brentq
 
 from reference import solve_delayed, step_force, undelayed_step
-from testbed import load_experiment, record, run
+from testbed import load_experiment, run
+from testbed.io import record
 from testbed.cli import main
-from testbed.experiment import shipped_experiment
+from testbed.config.experiment import shipped_experiment
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from testbed import inputs, profiles
+from testbed.physics import inputs
+from testbed.physics import profiles
 from testbed.errors import ConfigError
 
 DT = 1e-3

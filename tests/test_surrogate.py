@@ -8,11 +8,15 @@ import pytest
 import scipy.linalg
 from scipy.integrate import solve_ivp
 
-from testbed import load_experiment, metrics, record, run, surrogate, tpmodel
+from testbed import load_experiment, run
+from testbed.execution import metrics
+from testbed.io import record
+from testbed.online import surrogate
+from testbed.tp import tpmodel
 from testbed.cli import main
-from testbed.config import shipped_experiment
-from testbed.estimator import Estimator
-from testbed.paper import TABLE2
+from testbed.config.schema import shipped_experiment
+from testbed.online.estimator import Estimator
+from testbed.report.paper import TABLE2
 
 DT = 1e-3
 

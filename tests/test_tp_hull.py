@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from testbed.errors import ConfigError
-from testbed.hosvd import hosvd, rank, reconstruct
-from testbed.hull import cno, hull, mvs, ones_in_span, properties, sn, snnn, vertices
+from testbed.tp.hosvd import hosvd, rank, reconstruct
+from testbed.tp.hull import cno, hull, mvs, ones_in_span, properties, sn, snnn, vertices
 
 M = 137
 P = np.linspace(0.0, 1.0, M)

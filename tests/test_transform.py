@@ -7,10 +7,12 @@ import warnings
 import numpy as np
 import pytest
 
-from testbed import hull, tpmodel, transform
+from testbed.tp import hull
+from testbed.tp import tpmodel
+from testbed.tp import transform
 from testbed.cli import main
 from testbed.errors import IdentificationError, ModelFileError
-from testbed.plant import ImpedanceParams, impedance_roots
+from testbed.physics.plant import ImpedanceParams, impedance_roots
 
 SMALL = ["transform.points=12", "transform.duration=1.0"]
 

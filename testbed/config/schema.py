@@ -16,8 +16,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .errors import ConfigError
-from .provenance import package_file
+from testbed.errors import ConfigError
+from testbed.io.provenance import package_file
 
 
 def finite(name: str, value: object, unit: str | None = None) -> float:

@@ -13,8 +13,8 @@ from typing import Union
 
 import numpy as np
 
-from .config import seed_value
-from .errors import ConfigError
+from testbed.config.schema import seed_value
+from testbed.errors import ConfigError
 
 
 def _check_delay(name: str, value: float) -> float:

@@ -22,14 +22,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from . import inputs as _inputs
-from . import profiles as _profiles
-from .config import (apply_override, build_dataclass, kinded, parse_override, read_toml, require_seed, seed_value,
+from testbed.physics import inputs as _inputs
+from testbed.physics import profiles as _profiles
+from testbed.config.schema import (apply_override, build_dataclass, kinded, parse_override, read_toml, require_seed, seed_value,
                      set_dotted, shipped_experiment, to_table)
-from .device import DeviceConfig, Environment, plan_physics
-from .errors import ConfigError
-from .estimator import Estimator
-from .plant import ImpedanceParams
+from testbed.physics.device import DeviceConfig, Environment, plan_physics
+from testbed.errors import ConfigError
+from testbed.online.estimator import Estimator
+from testbed.physics.plant import ImpedanceParams
 
 __all__ = ["Experiment", "OutputConfig", "RunConfig", "SurrogateConfig", "SurrogateSpec", "from_config",
            "load_experiment", "parse_override", "shipped_experiment"]
@@ -249,7 +249,8 @@ def _build_unprefixed(raw: dict, source: str) -> Experiment:
 
 def _surrogate(table: Any, source: str, delay: _profiles.DelayProfile) -> SurrogateSpec:
     """Resolve the [surrogate] table: the transform config or the model file, and check the delay domain."""
-    from . import tpmodel, transform
+    from testbed.tp import tpmodel
+    from testbed.tp import transform
 
     cfg = build_dataclass(SurrogateConfig, table if isinstance(table, dict) else {"model": table}, "surrogate",
                           skip=("model_hash",))

@@ -26,7 +26,7 @@ from scipy.optimize import minimize
 from scipy.spatial import ConvexHull, QhullError
 
 from testbed.errors import ConfigError
-from testbed.hosvd import check_tensor
+from testbed.tp.hosvd import check_tensor
 
 __all__ = [
     "HULL_KINDS",

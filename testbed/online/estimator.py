@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.signal
 
-from .config import finite, seed_value
-from .errors import ConfigError
+from testbed.config.schema import finite, seed_value
+from testbed.errors import ConfigError
 
 KINDS = ("exact", "timestamp")
 

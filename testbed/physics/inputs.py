@@ -13,8 +13,8 @@ from typing import Union
 import numpy as np
 import scipy.signal
 
-from .config import finite, seed_value
-from .errors import ConfigError
+from testbed.config.schema import finite, seed_value
+from testbed.errors import ConfigError
 
 
 def _finite(key: str, value: float) -> float:

@@ -15,14 +15,14 @@ from typing import Any, Callable
 
 import numpy as np
 
-from . import device as _device
-from . import metrics as _metrics
-from . import record as _record
-from . import surrogate as _surrogate
-from .experiment import Experiment
-from .inputs import Step
-from .plant import delay_margin
-from .provenance import versions, write_json
+from testbed.physics import device as _device
+from testbed.execution import metrics as _metrics
+from testbed.io import record as _record
+from testbed.online import surrogate as _surrogate
+from testbed.config.experiment import Experiment
+from testbed.physics.inputs import Step
+from testbed.physics.plant import delay_margin
+from testbed.io.provenance import versions, write_json
 
 @dataclass(frozen=True)
 class RunResult:
@@ -99,8 +99,8 @@ def _scene_geometry(exp: Experiment, plan: _device.PhysicsPlan) -> dict:
 
 @functools.lru_cache(maxsize=8)
 def _model_for(spec):
-    from . import tpmodel
-    from .transform import build_or_load
+    from testbed.tp import tpmodel
+    from testbed.tp.transform import build_or_load
 
     if spec.transform is not None:
         return build_or_load(spec.transform)

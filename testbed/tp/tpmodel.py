@@ -29,8 +29,8 @@ from typing import Any, Mapping
 import control
 import numpy as np
 
-from .errors import ModelFileError
-from .provenance import canonical_json, content_hash, write_atomic, write_json
+from testbed.errors import ModelFileError
+from testbed.io.provenance import canonical_json, content_hash, write_atomic, write_json
 
 FORMAT = "testbed.tpmodel"
 FORMAT_VERSION = 1

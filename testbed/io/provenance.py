@@ -12,6 +12,9 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+#: the ``testbed`` package directory (this file is ``testbed/io/provenance.py``)
+PACKAGE_DIR = Path(__file__).resolve().parent.parent
+
 PACKAGES = ("testbed", "mujoco", "numpy", "scipy", "control", "rerun-sdk", "matplotlib")
 
 
@@ -33,13 +36,15 @@ def _versions() -> dict[str, str]:
 
 @functools.lru_cache(maxsize=8)
 def code_hash(*data_files: Path) -> str:
-    """sha256 of the package's own source (every ``testbed/*.py``, by name and bytes) and of ``data_files``
+    """sha256 of the package's own source (every ``testbed/**/*.py``, by path and bytes) and of ``data_files``
     (e.g. the MJCF scene): what, beside the configuration and the versions, decides the numbers. Cache keys
     include it, so that a cached TP model never outlives a change of the code that built it (the version number
     alone would)."""
-    here = Path(__file__).resolve().parent
+    here = PACKAGE_DIR
     parts: list[bytes] = []
-    for path in [*sorted(here.glob("*.py")), *data_files]:
+    for path in sorted(here.rglob("*.py")):
+        parts += [path.relative_to(here).as_posix().encode(), path.read_bytes()]
+    for path in data_files:
         parts += [path.name.encode(), path.read_bytes()]
     return content_hash(*parts)
 
@@ -93,5 +98,5 @@ def package_file(package: str, checkout_dir: str, name: str) -> Path | None:
             return path
     except (ModuleNotFoundError, TypeError):
         pass
-    path = Path(__file__).resolve().parent.parent / checkout_dir / name
+    path = PACKAGE_DIR.parent / checkout_dir / name
     return path if path.is_file() else None

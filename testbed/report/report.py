@@ -12,13 +12,14 @@ from pathlib import Path
 from typing import Any, Callable
 
 
-from . import figures, paper
-from .config import shipped_experiment
-from .experiment import load_experiment
-from .provenance import versions, write_atomic, write_json
-from .runner import RunResult, run
-from .tpmodel import TPModel
-from .transform import cached_models, load_config
+from testbed.report import figures
+from testbed.report import paper
+from testbed.config.schema import shipped_experiment
+from testbed.config.experiment import load_experiment
+from testbed.io.provenance import versions, write_atomic, write_json
+from testbed.execution.runner import RunResult, run
+from testbed.tp.tpmodel import TPModel
+from testbed.tp.transform import cached_models, load_config
 
 EXPERIMENTS = ("fig4_step_delays", "table2_constant", "fig10_sine_delay", "fig11_random_delay")
 

@@ -97,7 +97,7 @@ def transform_figures(model, exact) -> dict[str, bytes]:
     """The transformation's figures, by file name: the pole excursion (Fig. 5, from ``model.metadata
     ["identified"]``), the singular values beside the paper's, and the weighting functions of the exact model
     (Fig. 6) and of ``model`` (Fig. 7). ``model``, ``exact``: ``tpmodel.TPModel``."""
-    from . import paper
+    from testbed.report import paper
 
     ident = model.metadata["identified"]
     delays = np.array([i["tau"] for i in ident])

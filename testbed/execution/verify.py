@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import record
-from .errors import ConfigError, ModelFileError, RecordingError
-from .experiment import from_config
-from .runner import run_one
+from testbed.io import record
+from testbed.errors import ConfigError, ModelFileError, RecordingError
+from testbed.config.experiment import from_config
+from testbed.execution.runner import run_one
 
 #: defaults of ``testbed verify``: same code, same machine -> identical traces; these leave room for rounding only
 RTOL = 1e-9

@@ -28,17 +28,17 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from . import hosvd as _hosvd
-from . import hull as _hull
-from . import identify as _identify
-from . import inputs as _inputs
-from .device import DeviceConfig, Environment, control_times, plan_delays, scene_path, simulate_grid
-from .errors import ConfigError, IdentificationError
-from .config import (apply_override, build_dataclass, kinded, parse_override, read_toml, seed_value,
+from testbed.tp import hosvd as _hosvd
+from testbed.tp import hull as _hull
+from testbed.ident import identify as _identify
+from testbed.physics import inputs as _inputs
+from testbed.physics.device import DeviceConfig, Environment, control_times, plan_delays, scene_path, simulate_grid
+from testbed.errors import ConfigError, IdentificationError
+from testbed.config.schema import (apply_override, build_dataclass, kinded, parse_override, read_toml, seed_value,
                      shipped_experiment, to_table)
-from .plant import ImpedanceParams, delay_margin, impedance_roots
-from .provenance import canonical_json, code_hash, content_hash, versions
-from .tpmodel import TPModel
+from testbed.physics.plant import ImpedanceParams, delay_margin, impedance_roots
+from testbed.io.provenance import canonical_json, code_hash, content_hash, versions
+from testbed.tp.tpmodel import TPModel
 
 Progress = Callable[[str, int, int], None]
 
@@ -453,9 +453,9 @@ def write_outputs(result: TransformResult, out_dir: str | Path, *, figures: bool
     """Write ``tpmodel.npz`` / ``tpmodel.json`` (the model), ``tpmodel_exact.*`` (all singular values kept) and,
     with ``figures``, the PNGs (Figs. 5, 6, 7 and the singular values) into ``out_dir``. Figures are drawn
     before anything is written; every file is written atomically."""
-    from . import figures as _figures
-    from .provenance import write_atomic
-    from .tpmodel import save
+    from testbed.report import figures as _figures
+    from testbed.io.provenance import write_atomic
+    from testbed.tp.tpmodel import save
 
     out = Path(out_dir)
     pngs = _figures.transform_figures(result.model, result.exact) if figures else {}
@@ -485,8 +485,8 @@ def cached_models(config: TransformConfig, *, directory: str | Path | None = Non
     ``directory`` (default: the cache entry of its settings hash) when models built with the same settings are
     there, else built and written there (atomically). A damaged entry is rebuilt. Returns (directory, model,
     exact model), each loaded once."""
-    from .errors import ModelFileError
-    from .tpmodel import load
+    from testbed.errors import ModelFileError
+    from testbed.tp.tpmodel import load
 
     where = Path(directory) if directory is not None else cache_entry(config)
     try:

@@ -27,8 +27,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .errors import RecordingError
-from .provenance import temporary_path
+from testbed.errors import RecordingError
+from testbed.io.provenance import temporary_path
 
 LAYOUT_VERSION = 1
 APPLICATION_ID = "testbed"

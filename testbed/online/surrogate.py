@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .tpmodel import TPModel
+from testbed.tp.tpmodel import TPModel
 
 
 def _expm_batch(M: np.ndarray) -> np.ndarray:

@@ -27,11 +27,11 @@ from typing import Callable
 import mujoco
 import numpy as np
 
-from .errors import ConfigError
-from .inputs import OperatorInput
-from .plant import ImpedanceParams
-from .profiles import DelayProfile
-from .provenance import package_file
+from testbed.errors import ConfigError
+from testbed.io.provenance import package_file
+from testbed.physics.inputs import OperatorInput
+from testbed.physics.plant import ImpedanceParams
+from testbed.physics.profiles import DelayProfile
 
 #: shortest delay, in physics steps, that the cubic read of the buffer resolves exactly (see module docstring)
 SAMPLES_PER_DELAY = 3

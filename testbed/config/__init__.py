@@ -1,0 +1,1 @@
+"""Configuration: TOML reading and checks, and experiments loaded from TOML files."""

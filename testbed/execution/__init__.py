@@ -1,0 +1,1 @@
+"""Execution of experiments: headless runs, their metrics, and regression checks of recordings."""

@@ -1,0 +1,1 @@
+"""Identification: output-error models of the delayed loop from device samples, and their realizations."""

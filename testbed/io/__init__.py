@@ -1,0 +1,1 @@
+"""Input and output: every Rerun call (recordings), provenance, hashes and atomic writes."""

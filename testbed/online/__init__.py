@@ -1,0 +1,1 @@
+"""What runs online beside the device: the delay estimate and the TP surrogate."""

@@ -1,0 +1,1 @@
+"""Physics: the plant and its delayed loop, delay profiles, operator inputs, and the MuJoCo device loop."""

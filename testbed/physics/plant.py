@@ -1,0 +1,143 @@
+"""The plant and its delayed loop: impedance parameters, the non-delayed LTI model, the analytic delay margin and
+the loop's rightmost characteristic roots (computed by ``testbed.physics.dde``).
+The loop is m x'' = F_h - b x' - k x(t - tau): a virtual mass-damper handle against a remote spring seen through
+a feedback delay tau.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import control
+import numpy as np
+
+from testbed.config.schema import finite
+from testbed.errors import ConfigError
+from testbed.physics.dde import characteristic_roots
+
+__all__ = [
+    "ImpedanceParams",
+    "state_space",
+    "delay_matrices",
+    "DelayMargin",
+    "delay_margin",
+    "characteristic_roots",
+    "impedance_roots",
+]
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Impedance parameters and models
+# --------------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ImpedanceParams:
+    """Parameters of the impedance loop m x'' = F_h - b x' - k x(t - tau).
+
+    m: virtual mass of the handle (kg), > 0. b: virtual damping (N s/m), >= 0.
+    k: stiffness of the remote environment (N/m), >= 0. Ints are stored as floats; bools, non-numbers and
+    non-finite values raise ``ConfigError`` naming the field.
+    """
+
+    m: float = 1.0
+    b: float = 100.0
+    k: float = 2000.0
+
+    def __post_init__(self) -> None:
+        m = finite("m", self.m, "kg")
+        b = finite("b", self.b, "N s/m")
+        k = finite("k", self.k, "N/m")
+        if not m > 0.0:
+            raise ConfigError(f"m = {self.m!r}: must be > 0 (kg)")
+        if not b >= 0.0:
+            raise ConfigError(f"b = {self.b!r}: must be >= 0 (N s/m)")
+        if not k >= 0.0:
+            raise ConfigError(f"k = {self.k!r}: must be >= 0 (N/m)")
+        object.__setattr__(self, "m", m)
+        object.__setattr__(self, "b", b)
+        object.__setattr__(self, "k", k)
+
+
+def state_space(params: ImpedanceParams) -> control.StateSpace:
+    """Non-delayed model (tau = 0) with state [x' (m/s), x (m)], input F_h (N), output x (m).
+
+    A = [[-b/m, -k/m], [1, 0]], B = [[1/m], [0]], C = [[0, 1]], D = [[0]].
+    """
+    m, b, k = params.m, params.b, params.k
+    a = np.array([[-b / m, -k / m], [1.0, 0.0]])
+    bm = np.array([[1.0 / m], [0.0]])
+    c = np.array([[0.0, 1.0]])
+    d = np.array([[0.0]])
+    return control.StateSpace(a, bm, c, d)
+
+
+def delay_matrices(params: ImpedanceParams) -> tuple[np.ndarray, np.ndarray]:
+    """(A0, A1) of z' = A0 z(t) + A1 z(t - tau) + B u for z = [x' (m/s), x (m)].
+
+    A0 = [[-b/m, 0], [1, 0]] (damping acts now), A1 = [[0, -k/m], [0, 0]] (the spring force arrives late).
+    """
+    m, b, k = params.m, params.b, params.k
+    a0 = np.array([[-b / m, 0.0], [1.0, 0.0]])
+    a1 = np.array([[0.0, -k / m], [0.0, 0.0]])
+    return a0, a1
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Analytic delay margin
+# --------------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DelayMargin:
+    """Delay margin of the impedance loop.
+
+    tau_star: the loop is asymptotically stable exactly for 0 <= tau < tau_star (s).
+    omega_c: frequency (rad/s) of the characteristic root on the imaginary axis at tau = tau_star.
+    """
+
+    tau_star: float
+    omega_c: float
+
+
+def delay_margin(params: ImpedanceParams) -> DelayMargin:
+    """Analytic delay margin of m s^2 + b s + k e^{-s tau} = 0.
+
+    On s = j w the magnitude condition m^2 w^4 + b^2 w^2 - k^2 = 0 has the single positive root
+    w_c^2 = (-b^2 + sqrt(b^4 + 4 m^2 k^2)) / (2 m^2), evaluated without cancellation as
+    w_c^2 = (k/m) * 2 / (beta + hypot(beta, 2)) with beta = b^2 / (m k) (or the same in 1/beta for
+    heavy damping); the phase condition gives
+    tau* = atan2(b w_c, m w_c^2) / w_c = atan2(b, m w_c) / w_c. Every crossing moves a root pair to the right,
+    so for b > 0, k > 0 the loop is asymptotically stable exactly for tau < tau*.
+    (m=1 kg, b=100 N s/m, k=2000 N/m: w_c = 19.6256161 rad/s, tau* = 0.0701636 s.)
+
+    Edge cases (both return tau_star = 0, so that "tau < tau_star" never claims asymptotic stability):
+    - b = 0, k > 0: at tau = 0 the roots are +-j sqrt(k/m) (undamped), any tau > 0 pushes them right;
+      the formula gives omega_c = sqrt(k/m), tau_star = 0.
+    - k = 0: the characteristic function is s (m s + b) for every tau (the delayed term vanishes), so the
+      root s = 0 is always there: marginally, never asymptotically, stable. Returns tau_star = 0, omega_c = 0.
+      (As k -> 0+ the margin grows without bound, tau* ~ pi b / (2 k); k = 0 itself is not that limit.)
+    """
+    m, b, k = params.m, params.b, params.k
+    if k == 0.0:
+        return DelayMargin(tau_star=0.0, omega_c=0.0)
+    # ratio = w_c^2 m / k = 2 / (beta + sqrt(beta^2 + 4)) = 2 gamma / (1 + sqrt(1 + 4 gamma^2)), gamma = 1/beta:
+    # the first form for light damping, the second for heavy damping (no overflow of beta or b^2)
+    if b * b <= m * k:
+        beta = (b / m) * (b / k)
+        ratio = 2.0 / (beta + math.hypot(beta, 2.0))
+    else:
+        gamma = (m / b) * (k / b)
+        ratio = 2.0 * gamma / (1.0 + math.hypot(1.0, 2.0 * gamma))
+    omega_c = math.sqrt(k / m) * math.sqrt(ratio)
+    if omega_c == 0.0:  # underflow for k / b vanishingly small: the margin is beyond float range
+        return DelayMargin(tau_star=math.inf, omega_c=0.0)
+    tau_star = math.atan2(b, m * omega_c) / omega_c
+    return DelayMargin(tau_star=tau_star, omega_c=omega_c)
+
+
+def impedance_roots(params: ImpedanceParams, tau: float, count: int = 6) -> np.ndarray:
+    """Rightmost ``count`` roots (rad/s) of m s^2 + b s + k e^{-s tau} = 0 for delay tau (s)."""
+    a0, a1 = delay_matrices(params)
+    return characteristic_roots(a0, a1, tau, count)
