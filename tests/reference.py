@@ -76,6 +76,45 @@ def solve_delayed(m: float, b: float, k: float, *, tau, force, t_end: float, int
     return sol
 
 
+def solve_wall(m: float, b: float, k: float, x_wall: float, c: float, *, tau: float, force, t_end: float,
+               breakpoints=()) -> tuple[Solution, list[float]]:
+    """Event-located method of steps for the unilateral wall at a constant delay tau (s).
+
+    m x'' + b x' + F_e(t - tau) = force(t), F_e = max(0, k (x - x_wall) + c v) while x > x_wall, else 0.
+    F_e(t) has a kink (or, with contact damping c > 0, a jump) where contact begins (x = x_wall) and where it
+    ends (k (x - x_wall) + c v = 0 with x > x_wall, or x = x_wall); the delayed term has them tau later. Each
+    piece locates those events by root finding (``solve_ivp`` events) and every later piece is cut at
+    event + tau, so DOP853 only ever integrates a smooth right-hand side. Returns the solution and the event
+    times (s).
+    """
+    sol = Solution()
+
+    def fe(z: np.ndarray) -> float:
+        return 0.0 if z[0] <= x_wall else max(0.0, k * (z[0] - x_wall) + c * z[1])
+
+    def contact(t, z):
+        return z[0] - x_wall
+
+    def release(t, z):
+        return k * (z[0] - x_wall) + c * z[1] if z[0] > x_wall else -1.0
+
+    cuts = sorted({float(p) for p in breakpoints if 0 < p < t_end} | {t_end})
+    a, z0, events = 0.0, np.zeros(2), []
+    while a < t_end - 1e-15:
+        end = min([q for q in cuts if q > a + 1e-15] + [a + tau])
+        fa = force(0.5 * (a + end))
+        piece = solve_ivp(lambda t, z: np.array([z[1], (fa - b * z[1] - fe(sol(t - tau))) / m]), (a, end), z0,
+                          method="DOP853", rtol=1e-13, atol=1e-17, dense_output=True, events=[contact, release])
+        sol.add(a, piece.sol)
+        for e in (float(e) for times in piece.t_events for e in times):
+            if a < e < end:
+                events.append(e)
+                if e + tau < t_end:
+                    bisect.insort(cuts, e + tau)
+        a, z0 = end, piece.y[:, -1]
+    return sol, events
+
+
 def step_force(amplitude: float, time: float):
     return lambda t: amplitude if t >= time else 0.0
 

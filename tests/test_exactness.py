@@ -6,7 +6,7 @@ Reference: the method of steps in tests/reference.py (scipy DOP853 at rtol 1e-13
 import numpy as np
 import pytest
 
-from reference import solve_delayed, step_force, undelayed_step
+from reference import solve_delayed, solve_wall, step_force, undelayed_step
 from testbed.physics import device
 from testbed.physics import inputs
 from testbed.physics import profiles
@@ -80,7 +80,7 @@ def test_random_delay_per_control_step_matches_method_of_steps():
 
 
 def test_unilateral_wall_free_flight_then_delayed_contact():
-    """Before contact the handle is a free mass-damper (closed form); after it, the method of steps."""
+    """Before contact the handle is a free mass-damper (closed form); after it, the event-located reference."""
     x_wall, tau = 2e-4, 0.02
     run = simulate(profiles.Constant(tau), environment=device.Environment("wall", x_wall, 20.0))
     x = run.trace["x_device"]
@@ -91,9 +91,26 @@ def test_unilateral_wall_free_flight_then_delayed_contact():
     before = T <= T[np.argmax(x > x_wall) - 2] + tau
     assert np.max(np.abs(x[before] - free[before])) < 1e-10
     assert np.max(np.abs(run.trace["f_wall"][before])) < 1e-20
-    ref = solve_delayed(P.m, P.b, P.k, tau=lambda t: tau, force=step_force(1.0, 0.1), t_end=1.0,
-                        interval=tau, breakpoints=[0.1], wall=(x_wall, 20.0))
-    # the contact is a kink in the force, which the cubic read of the buffer rounds off: not 1e-9 here
+    ref, events = solve_wall(P.m, P.b, P.k, x_wall, 20.0, tau=tau, force=step_force(1.0, 0.1), t_end=1.0,
+                             breakpoints=[0.1])
+    assert len(events) >= 1 and abs(events[0] - T[np.argmax(x > x_wall)]) < 1e-3  # contact entry located
+    # measured 3.5e-8 m: with contact damping the force jumps by c v at contact, a jump the sampled channel
+    # places within one physics step (docs/device.md, "The unilateral wall")
     assert np.max(np.abs(x - ref.x(T))) < 1e-7
-    # a wall pushes, never pulls: the commands are >= 0; the cubic read rings below 0 by a hair at contact onset
-    assert run.trace["f_wall"].min() > -1e-4 * run.trace["f_wall"].max()
+    assert run.trace["f_wall"].min() >= 0.0  # a wall pushes, never pulls
+
+
+def test_unilateral_wall_repeated_contacts_match_the_event_located_reference():
+    """A 2 Hz square wave makes and breaks contact every half period (8 events in 1 s); without contact damping
+    the wall force has kinks only, which the cubic read of the buffer follows to 1.4e-8 m (bound 1e-7 m)."""
+    x_wall, tau = 2e-4, 0.01
+    operator = inputs.Square(1.0, 2.0)
+    run = simulate(profiles.Constant(tau), environment=device.Environment("wall", x_wall, 0.0), operator=operator)
+    edges = [0.25 * i for i in range(1, 4)]
+    assert np.all(operator.sample(np.array(edges) - 1e-9, 1e-3) != operator.sample(np.array(edges), 1e-3))
+    fh = operator.sample(T, 1e-3)
+    ref, events = solve_wall(P.m, P.b, P.k, x_wall, 0.0, tau=tau, force=lambda t: fh[min(int(t / 1e-3 + 1e-9), 1000)],
+                             t_end=1.0, breakpoints=edges)
+    assert len(events) >= 6  # contact made and broken at every push
+    assert np.max(np.abs(run.trace["x_device"] - ref.x(T))) < 1e-7
+    assert run.trace["f_wall"].min() >= 0.0

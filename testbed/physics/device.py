@@ -177,6 +177,12 @@ def _compiled(params: ImpedanceParams, environment: Environment, plan: PhysicsPl
     spec.joint("slide").damping = [params.b, 0.0, 0.0]  # linear viscous damping only
     spec.body("wall").pos = [environment.x_wall, 0.0, 0.0]
     wall = spec.actuator("wall")
+    if environment.kind == "wall":
+        # A wall pushes, never pulls: the delayed read of the buffer interpolates the force samples (a cubic
+        # through four of them) and rings below zero by a hair where contact begins or ends, so MuJoCo clamps the
+        # actuator's force after the delayed read (forcerange applies to the force the read produced).
+        wall.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        wall.forcerange = [0.0, np.inf]
     if plan.delayed:
         wall.nsample = max(plan.nsample, 1)
         wall.delay = plan.capacity  # set per run (and per step when it varies) on model.actuator_delay
