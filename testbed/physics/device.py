@@ -258,8 +258,8 @@ def simulate(params: ImpedanceParams, environment: Environment, device: DeviceCo
     data = mujoco.MjData(model)
     rows = np.empty((n + 1, len(SENSORS)))
     history = _SensorHistory(model, data, sub)
-    steps = _stepper(model, data, params, environment, plan, fh.tolist(),
-                     None if profile.constant else taus_phys.tolist())
+    steps, finish = _stepper(model, data, params, environment, plan, fh.tolist(),
+                             None if profile.constant else taus_phys.tolist())
     bound = device.position_bound
     stopped, last, sent, simulated = None, n, 0, 0
     start = _time.perf_counter()
@@ -275,7 +275,7 @@ def simulate(params: ImpedanceParams, environment: Environment, device: DeviceCo
             on_block(_slice(t, rows, tau_t, k0, k1))
             sent = k1
     else:
-        steps.finish(n)
+        finish(n)
         rows[n] = data.sensordata
         stopped, last = _check_bound(rows, n, n + 1, bound, device.control_dt)
     wall_time = _time.perf_counter() - start
@@ -341,9 +341,9 @@ class _SensorHistory:
                     raise RuntimeError("sensor history out of step with the loop: a bug in testbed.device")
 
 
-def _stepper(model, data, params, environment, plan, fh: list, taus: list | None):
-    """The hot loop, specialised: steps(k0, k1) advances control steps k0..k1-1; steps.finish(n) prepares and
-    forwards the last instant. Per physics step it writes the wall command from the remote side's position
+def _stepper(model, data, params, environment, plan, fh: list, taus: list | None) -> tuple[Callable, Callable]:
+    """The hot loop, specialised: returns ``(steps, finish)``; steps(k0, k1) advances control steps k0..k1-1,
+    finish(n) prepares and forwards the last instant. Per physics step it writes the wall command from the remote side's position
     (and the delay, if it varies) and calls mj_step; MuJoCo buffers, delays and records."""
     qpos, qvel, ctrl = data.qpos, data.qvel, data.ctrl
     delay = model.actuator_delay
@@ -392,8 +392,7 @@ def _stepper(model, data, params, environment, plan, fh: list, taus: list | None
         command()
         mujoco.mj_forward(model, data)
 
-    steps.finish = finish
-    return steps
+    return steps, finish
 
 
 def simulate_grid(params: ImpedanceParams, device: DeviceConfig, delays: np.ndarray, operator: OperatorInput,
