@@ -2,6 +2,10 @@
 
 Exit codes: 0 success; 1 a check found a deviation (``verify``); 2 bad input (one line on stderr, no traceback,
 nothing half-written).
+
+Start-up is kept short: this module imports only the standard library and ``testbed.errors`` at the top; every
+command imports what it needs inside its handler, so ``testbed --help`` and ``testbed <command> --help`` never
+load MuJoCo, Rerun, SciPy or Matplotlib (``benchmarks/bench_cli.py`` measures it).
 """
 
 from __future__ import annotations
@@ -11,7 +15,14 @@ import json
 import sys
 from typing import Sequence
 
+from testbed import __version__
 from testbed.errors import ConfigError, TestbedError
+
+#: ``testbed verify`` defaults, the same numbers as ``testbed.execution.verify.RTOL`` / ``ATOL`` (importing that
+#: module loads MuJoCo; ``tests/test_cli.py`` checks that the two agree)
+VERIFY_RTOL = 1e-9
+VERIFY_ATOL = 1e-12
+
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, exit 2, like every other bad input
@@ -73,6 +84,7 @@ def _run(args) -> int:
     from testbed.config.experiment import load_experiment
     from testbed.execution.runner import run
 
+    _refuse_other_kind(args.experiment, expected="experiment")
     exp = load_experiment(args.experiment, args.set)
     out = Path(args.out) if args.out else Path(exp.output.dir) / exp.name
     total = len(exp.runs())
@@ -98,6 +110,25 @@ def _run(args) -> int:
     return 0
 
 
+def _refuse_other_kind(path: str, *, expected: str) -> None:
+    """A transform configuration given to ``run`` (or an experiment given to ``transform``): one line that names
+    the command the file is for. Files that cannot be read are left to the loader, which says why."""
+    import tomllib
+
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError):
+        return
+    is_transform = isinstance(raw.get("transform"), dict)
+    if expected == "experiment" and is_transform:
+        raise ConfigError(f"{path}: a transform configuration (it has a [transform] table), not an experiment; "
+                          f"build its TP model with: testbed transform {path} --out DIR")
+    if expected == "transform" and not is_transform and any(k in raw for k in ("input", "delay", "run")):
+        raise ConfigError(f"{path}: an experiment (it has no [transform] table), not a transform configuration; "
+                          f"run it with: testbed run {path}")
+
+
 class _Bar:
     """A progress bar on stderr when it is a terminal; silent otherwise."""
 
@@ -120,6 +151,8 @@ def _transform(args) -> int:
 
     from testbed.tp.transform import load_config, transform, write_outputs
 
+    if args.config:
+        _refuse_other_kind(args.config, expected="transform")
     config = load_config(args.config, args.set)
     out = Path(args.out)
     bar = _Bar()
@@ -145,11 +178,19 @@ def _report(args) -> int:
     from testbed.report.report import build
 
     start = time.perf_counter()
-    numbers = build(args.out)
-    worst = max(row["max_ratio_to_paper"] for row in numbers["table2"])
-    print(f"report written to {args.out}/report.md in {time.perf_counter() - start:.1f} s "
-          f"(Table 2 max errors at most {worst:.3f} x the paper's)", file=sys.stderr)
+    numbers = build(args.out, progress=_Bar())
+    ratios = [row["max_ratio"] for row in numbers["table2"] if row["max_ratio"] is not None]
+    worst = f" (Table 2 max errors at most {max(ratios):.3f} x the paper's)" if ratios else ""
+    print(f"report written to {args.out}/report.md in {time.perf_counter() - start:.1f} s{worst}", file=sys.stderr)
     print(f"{args.out}/report.md")
+    return 0
+
+
+def _plot(args) -> int:
+    from testbed.report.plot import plot_recording
+
+    for path in plot_recording(args.recording, args.out):
+        print(path)
     return 0
 
 
@@ -171,8 +212,12 @@ def _verify(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="testbed", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    parser = _Parser(prog="testbed", description="A MuJoCo haptic testbed for force feedback under network delay: "
+                     "the extended TP model transformation of the paper, run headless, recorded to Rerun.",
+                     epilog="Start with: testbed report --out report (the paper's validation, about half a minute). "
+                            "Each command has its own --help.")
+    parser.add_argument("--version", action="version", version=f"testbed {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
 
     p = sub.add_parser("run", help="run an experiment headless; writes <run>.rrd and <run>.json per run")
     p.add_argument("experiment", help="experiment TOML file")
@@ -200,17 +245,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--figures", action="store_true", help="also write PNG figures (Figs. 5, 6, 7, singular values)")
     p.set_defaults(handler=_transform)
 
-    p = sub.add_parser("report", help="the main job: build the TP model, run every paper experiment, write the report")
+    p = sub.add_parser("report", help="the main job: build the TP model, run every paper experiment, write the report",
+                       description="Build (or reuse from the cache) the paper's TP model, run every paper experiment "
+                                   "headless and write DIR/report.md, DIR/report.json, the figures and every run's "
+                                   "recording. A progress bar shows on a terminal.")
     p.add_argument("--out", default="report", help="output directory (default: report)")
     p.set_defaults(handler=_report)
 
-    from testbed.execution.verify import ATOL, RTOL
-
     p = sub.add_parser("verify", help="re-run the scenario stored in a recording and compare trace by trace")
     p.add_argument("recording", help="a .rrd written by testbed run or report")
-    p.add_argument("--rtol", type=_float, default=RTOL, help=f"relative tolerance (default {RTOL:g})")
-    p.add_argument("--atol", type=_float, default=ATOL, help=f"absolute tolerance, series units (default {ATOL:g})")
+    p.add_argument("--rtol", type=_float, default=VERIFY_RTOL, help=f"relative tolerance (default {VERIFY_RTOL:g})")
+    p.add_argument("--atol", type=_float, default=VERIFY_ATOL,
+                   help=f"absolute tolerance, series units (default {VERIFY_ATOL:g})")
     p.set_defaults(handler=_verify)
+
+    p = sub.add_parser("plot", help="PNG figures of a recording, without a display",
+                       description="Draw PNGs of any testbed recording from the recording alone: positions (device "
+                                   "and surrogate), error device - surrogate, forces, the delay and its estimate, "
+                                   "the TP weights. Needs no display and no viewer.")
+    p.add_argument("recording", help="a .rrd written by testbed run or report")
+    p.add_argument("--out", required=True, help="output directory for the PNGs")
+    p.set_defaults(handler=_plot)
 
     return parser
 

@@ -1,6 +1,10 @@
 """The paper's validation, reproduced headless: ``testbed report`` builds the TP model (or reuses the cached one
-with the same settings), runs every paper experiment, and writes ``report.md`` (tables beside the paper's),
-``report.json`` (every number), PNG figures (Figs. 4-7, 9-11, singular values) and every run's recording.
+with the same settings), runs every paper experiment, and writes ``report.json`` (every number) and
+``report.md`` (prose, tables and captions rendered from ``report.json`` alone), the PNG figures in the paper's
+order and every run's recording.
+
+Conventions of the whole report: SI units (positions m, delays s); error = device - surrogate; relative error =
+error / peak |x_device| of the same run.
 """
 
 from __future__ import annotations
@@ -8,55 +12,87 @@ from __future__ import annotations
 import shutil
 import sys
 import time
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
+import numpy as np
 
-from testbed.report import figures
-from testbed.report import paper
+from testbed.config.experiment import Experiment, load_experiment
 from testbed.config.schema import shipped_experiment
-from testbed.config.experiment import load_experiment
-from testbed.io.provenance import versions, write_atomic, write_json
 from testbed.execution.runner import RunResult, run
+from testbed.io.provenance import versions, write_atomic, write_json
+from testbed.physics.plant import ImpedanceParams, delay_margin, impedance_roots
+from testbed.report import figures, paper
+from testbed.report.markdown import render
 from testbed.tp.tpmodel import TPModel
-from testbed.tp.transform import cached_models, load_config
+from testbed.tp.transform import cache_entry, cached_models, load_config
 
 EXPERIMENTS = ("fig4_step_delays", "table2_constant", "fig10_sine_delay", "fig11_random_delay")
+#: frequencies (rad/s) at which the vertex systems' |G(j omega)| is tabulated, and the range of the figure
+OMEGA_TABLE = (1.0, 10.0, 30.0, 100.0)
+OMEGA_FIGURE = (0.1, 1000.0)
+#: the band of the loop's dominant dynamics (rad/s) over which |G| of the TP model is compared with the exact loop;
+#: above it a two-state model with a zero rolls off as 1/omega, the delayed loop as 1/(m omega^2)
+OMEGA_BAND = 100.0
+#: start of the delay zoom window of Figs. 10 and 11 (s)
+ZOOM_AT = 1.0
 
 Say = Callable[[str], None]
+Progress = Callable[[str, int, int], None]
 
 
 def _stderr(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
-def build(out_dir: str | Path, *, say: Say = _stderr) -> dict[str, Any]:
-    """Write the report into ``out_dir``; return the numbers of ``report.json``."""
+def build(out_dir: str | Path, *, say: Say = _stderr, progress: Progress | None = None) -> dict[str, Any]:
+    """Write the report into ``out_dir``; return the numbers of ``report.json``. ``say`` gets one line per stage;
+    ``progress(stage, done, total)`` (e.g. a progress bar) follows the transformation and the runs."""
     out = Path(out_dir)
     started = time.perf_counter()
     timings: dict[str, float] = {}
 
-    say("[1/3] TP model: paper_transform.toml (reused from the cache when its settings hash matches)")
-    t0 = time.perf_counter()
     config = load_config()
-    source, model, exact = cached_models(config)
+    entry = cache_entry(config)
+    say(f"[1/3] TP model {config.name}: looking for settings hash {config.settings_hash[:16]} in {entry}")
+    t0 = time.perf_counter()
+    calls = []
+
+    def transform_progress(stage: str, done: int, total: int) -> None:
+        calls.append(stage)  # called only while the model is being built
+        if progress is not None:
+            progress(stage, done, total)
+
+    source, model, exact = cached_models(config, progress=transform_progress)
+    built = bool(calls)
+    timings["tp_model_s"] = time.perf_counter() - t0
+    say(f"      {'built and cached' if built else 'reused from the cache'} in {timings['tp_model_s']:.1f} s: "
+        f"{source}")
     (out / "tpmodel").mkdir(parents=True, exist_ok=True)
     for name in ("tpmodel.npz", "tpmodel.json", "tpmodel_exact.npz", "tpmodel_exact.json"):
         shutil.copyfile(source / name, out / "tpmodel" / name)
-    timings["tp_model_s"] = time.perf_counter() - t0
 
     results: dict[str, list[RunResult]] = {}
+    experiments: dict[str, Experiment] = {}
     for i, name in enumerate(EXPERIMENTS):
         t0 = time.perf_counter()
-        exp = load_experiment(shipped_experiment(f"{name}.toml"))
-        say(f"[2/3] run {i + 1}/{len(EXPERIMENTS)}: {name} ({len(exp.runs())} run(s))")
-        results[name] = run(exp, out / "runs" / name)
+        exp = experiments[name] = load_experiment(shipped_experiment(f"{name}.toml"))
+        say(f"[2/3] experiment {i + 1}/{len(EXPERIMENTS)}: {name} ({len(exp.runs())} run(s))")
+
+        def run_progress(done: int, total: int, _result: RunResult, name: str = name) -> None:
+            if progress is not None:
+                progress(name, done, total)
+
+        results[name] = run(exp, out / "runs" / name, progress=run_progress)
         timings[f"{name}_s"] = time.perf_counter() - t0
 
     say("[3/3] figures, report.md, report.json")
     t0 = time.perf_counter()
-    numbers = _numbers(model, results)
-    pngs = _figures(model, exact, results)
+    numbers = numbers_of(model, results, experiments)
+    numbers["model"]["cache"] = {"entry": str(source), "built": built}
+    pngs = _figures(model, exact, results, numbers)
+    numbers["figures"] = _captions(numbers, pngs)
     timings["figures_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
     numbers["timings"] = timings
@@ -64,204 +100,224 @@ def build(out_dir: str | Path, *, say: Say = _stderr) -> dict[str, Any]:
     for name, data in pngs.items():
         write_atomic(out / name, data)
     write_json(out / "report.json", numbers)
-    write_atomic(out / "report.md", _markdown(numbers, sorted(pngs)))
+    write_atomic(out / "report.md", render(numbers))
     return numbers
 
 
 # ------------------------------------------------------------------------------------------------ numbers
 
 
-def _numbers(model: TPModel, results: dict[str, list[RunResult]]) -> dict[str, Any]:
-    md = model.metadata
-    table2 = []
-    for r in results["table2_constant"]:
-        tau = r.experiment.delay.value
+def _complex(values) -> list[list[float]]:
+    return [[float(np.real(v)), float(np.imag(v))] for v in values]
+
+
+def _tf(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """C (j omega I - A)^-1 B + D at every omega (rad/s), single input single output."""
+    n = A.shape[0]
+    return np.array([(C @ np.linalg.solve(1j * w * np.eye(n) - A, B) + D).item() for w in omega])
+
+
+def exact_response(plant: Mapping[str, float], tau: float, omega: np.ndarray) -> np.ndarray:
+    """The delayed loop's X(s)/F_h(s) = 1 / (m s^2 + b s + k e^(-s tau)) at s = j omega (m/N)."""
+    s = 1j * np.asarray(omega, dtype=float)
+    return 1.0 / (plant["m"] * s * s + plant["b"] * s + plant["k"] * np.exp(-s * tau))
+
+
+def system_facts(A, B, C, D, omega=OMEGA_TABLE) -> dict[str, Any]:
+    """What a realization does not change: poles (1/s), static gain -C A^-1 B + D (m/N), |G(j omega)| (m/N)."""
+    A, B, C, D = (np.atleast_2d(np.asarray(v, dtype=float)) for v in (A, B, C, D))
+    B = B.reshape(A.shape[0], 1)
+    poles = np.linalg.eigvals(A)
+    poles = poles[np.lexsort((-poles.imag, -poles.real))]
+    gain = float((D - C @ np.linalg.solve(A, B)).item()) if abs(np.linalg.det(A)) > 0 else None
+    return {"poles": _complex(poles), "static_gain": gain, "stable": bool(np.all(poles.real < 0)),
+            "magnitude": [float(abs(g)) for g in _tf(A, B, C, D, np.asarray(omega))]}
+
+
+def _vertices(model: TPModel) -> dict[str, Any]:
+    n = model.states
+    ours = [system_facts(S[:, :n], S[:, n:], model.C, model.D) for S in model.vertices]
+    theirs = [system_facts(np.array(S)[:, :2], np.array(S)[:, 2:], np.array([paper.C]), [[0.0]]) for S in paper.VERTICES]
+    return {"omega": list(OMEGA_TABLE), "testbed": ours, "paper": theirs,
+            "paper_C": [list(paper.C)], "testbed_matrices": model.vertices.tolist(), "paper_matrices": [list(map(list, S)) for S in paper.VERTICES]}
+
+
+def _tp_at(model: TPModel, plant: Mapping[str, float], taus) -> list[dict[str, Any]]:
+    """The TP model S(tau) at given delays against the delayed loop: dominant poles against the exact rightmost
+    roots, static gain against 1/k, and the largest relative |G| deviation over OMEGA_FIGURE."""
+    params = ImpedanceParams(**plant)
+    omega = np.geomspace(*OMEGA_FIGURE, 200)
+    rows = []
+    for tau in taus:
+        A, B = model.system(float(tau))
+        facts = system_facts(A, B, model.C, model.D)
+        roots = impedance_roots(params, float(tau), count=2)
+        poles = np.array([complex(*p) for p in facts["poles"]])
+        pole_error = max(float(np.min(np.abs(poles - r)) / abs(r)) for r in roots)
+        g_model, g_exact = _tf(A, B, model.C, model.D, omega), exact_response(plant, float(tau), omega)
+        band = omega <= OMEGA_BAND
+        ratio = np.abs(g_model) / np.abs(g_exact)
+        rows.append({"tau": float(tau), "poles": facts["poles"], "exact_roots": _complex(roots),
+                     "pole_error": pole_error, "static_gain": facts["static_gain"], "exact_static_gain": 1 / plant["k"],
+                     "max_relative_magnitude_error": float(np.max(np.abs(ratio[band] - 1))),
+                     "omega_band": [OMEGA_FIGURE[0], OMEGA_BAND], "omega_top": OMEGA_FIGURE[1],
+                     "magnitude_ratio_at_top": float(ratio[-1]), "omega_range": list(OMEGA_FIGURE)})
+    return rows
+
+
+def _experiment(name: str, exp: Experiment) -> dict[str, Any]:
+    cfg = exp.config
+    runs = len(exp.runs())
+    return {"name": name, "file": f"experiments/{name}.toml", "description": cfg.get("description", ""),
+            "plant": dict(cfg["plant"]), "environment": dict(cfg["environment"]), "input": dict(cfg["input"]),
+            "delay": dict(cfg["delay"]), "duration": cfg["run"]["duration"], "control_dt": cfg["device"]["control_dt"],
+            "estimator": dict(cfg["estimator"]) if "estimator" in cfg else None, "surrogate": "surrogate" in cfg,
+            "runs": runs, "swept": {k: list(v) for k, v in exp.sweep},
+            "seed": cfg.get("seed")}
+
+
+def _relative(error: float | None, peak: float) -> float | None:
+    return None if error is None or peak == 0 else error / peak
+
+
+def _table2(results: list[RunResult]) -> list[dict[str, Any]]:
+    rows = []
+    for r in results:
+        tau = float(r.experiment.delay.value)
         s = r.summary["surrogate"]
-        l2_paper, max_paper = paper.TABLE2[tau]
-        table2.append({"tau": tau, "max_abs_error": s["max_abs_error"], "paper_max_error": max_paper,
-                       "max_ratio_to_paper": s["max_abs_error"] / max_paper,
-                       "l2_error_samples": s["l2_error_samples"], "paper_l2_error": l2_paper,
-                       "l2_error_continuous": s["l2_error_continuous"], "rms_error": s["rms_error"]})
-    varying = {}
-    for name in ("fig10_sine_delay", "fig11_random_delay"):
-        r = results[name][0]
-        varying[name] = {**r.summary["surrogate"], "estimator": r.summary["estimator"],
-                         "duration": r.summary["simulated_time"]}
-    fig4 = [{"tau": r.experiment.delay.value, "status": r.summary["status"],
-             "overshoot_percent": r.summary["step"]["overshoot_percent"],
-             "settling_time": r.summary["step"]["settling_time"], "peak_abs_x": r.summary["peak_abs_x"],
-             "beyond_margin": r.summary["margin"]["beyond_margin"]} for r in results["fig4_step_delays"]]
+        x = r.trace["x_device"]
+        peak, norm = float(np.max(np.abs(x))), float(np.sqrt(np.sum(x * x)))
+        found = paper.table2_row(tau)
+        l2_paper, max_paper = found if found is not None else (None, None)
+        rows.append({
+            "tau": tau, "run": r.name, "peak_response": peak, "response_l2_samples": norm,
+            "max_abs_error": s["max_abs_error"], "paper_max_error": max_paper,
+            "max_ratio": s["max_abs_error"] / max_paper if max_paper else None,
+            "max_relative": _relative(s["max_abs_error"], peak),
+            "paper_max_relative": _relative(max_paper, peak),
+            "l2_error_samples": s["l2_error_samples"], "paper_l2_error": l2_paper,
+            "l2_ratio": s["l2_error_samples"] / l2_paper if l2_paper else None,
+            "l2_relative": _relative(s["l2_error_samples"], norm),
+            "l2_error_continuous": s["l2_error_continuous"], "rms_error": s["rms_error"]})
+    return rows
+
+
+def _varying(r: RunResult) -> dict[str, Any]:
+    s, tr = r.summary["surrogate"], r.trace
+    x = tr["x_device"]
+    peak, rms_x = float(np.max(np.abs(x))), float(np.sqrt(np.mean(x * x)))
+    diff = tr["tau_hat"] - tr["tau"]
+    return {"run": r.name, "max_abs_error": s["max_abs_error"], "rms_error": s["rms_error"],
+            "l2_error_samples": s["l2_error_samples"], "l2_error_continuous": s["l2_error_continuous"],
+            "peak_response": peak, "rms_response": rms_x, "max_relative": _relative(s["max_abs_error"], peak),
+            "rms_relative": _relative(s["rms_error"], rms_x), "clamped": s["clamped"], "samples": int(len(x)),
+            "domain": s["domain"], "estimator": r.summary.get("estimator"),
+            "delay": {"min": float(np.min(tr["tau"])), "max": float(np.max(tr["tau"]))},
+            "tau_hat_minus_tau": {"min": float(np.min(diff)), "max": float(np.max(diff)), "mean": float(np.mean(diff))},
+            "physics_step": r.summary["physics"]["dt"], "duration": r.summary["simulated_time"]}
+
+
+def _fig4(results: list[RunResult]) -> list[dict[str, Any]]:
+    rows = []
+    for r in results:
+        tau = float(r.experiment.delay.value)
+        past = bool(r.summary["margin"]["beyond_margin"])
+        step = r.summary.get("step") or {}
+        defined = not past and r.summary["status"] == "completed"
+        rightmost = impedance_roots(r.experiment.plant, tau, count=1)[0]
+        rows.append({"tau": tau, "status": r.summary["status"], "stop_reason": r.summary["stop_reason"],
+                     "past_margin": past, "peak_abs_x": r.summary["peak_abs_x"],
+                     "x_final": step.get("x_final"),
+                     "overshoot_percent": step.get("overshoot_percent") if defined else None,
+                     "settling_time": step.get("settling_time") if defined else None,
+                     "rise_time": step.get("rise_time") if defined else None,
+                     "growth_rate": float(rightmost.real), "settling_band": r.experiment.run.settling_band,
+                     "duration": r.summary["simulated_time"]})
+    return rows
+
+
+def numbers_of(model: TPModel, results: Mapping[str, list[RunResult]],
+               experiments: Mapping[str, Experiment]) -> dict[str, Any]:
+    """Every number of the report (what ``report.json`` holds, timings and versions aside)."""
+    md = model.metadata
+    plant = dict(md["plant"])
+    margin = delay_margin(ImpedanceParams(**plant))
+    table2 = _table2(results["table2_constant"])
+    s_max = float(np.max(np.abs(model.vertices)))
+    ident = md["config"]["transform"]
     return {
-        "delay_margin": md["delay_margin"],
-        "grid": {"lo": float(model.grid[0]), "hi": float(model.grid[-1]), "points": len(model.grid),
-                 "note": "the paper's '[0..0.7]' read as [0, 0.07] s: every delay it validates with lies below "
-                         "0.07 s and the loop is unstable beyond tau* = 0.0702 s"},
+        "paper": {"title": paper.TITLE, "plant": dict(paper.PLANT), "grid_text": paper.GRID_TEXT,
+                  "grid_points": paper.GRID_POINTS, "fig9_delay": paper.FIG9_DELAY, "poles_no_delay": list(paper.POLES_NO_DELAY),
+                  "table2_delay_resolution": paper.TABLE2_DELAY_RESOLUTION,
+                  "fig10_delay": dict(paper.FIG10_DELAY), "fig11_delay": dict(paper.FIG11_DELAY)},
+        "plant": plant,
+        "delay_margin": {"tau_star": margin.tau_star, "omega_c": margin.omega_c},
+        "no_delay_poles": _complex(impedance_roots(ImpedanceParams(**plant), 0.0, count=2)),
+        "experiments": [_experiment(name, experiments[name]) for name in EXPERIMENTS],
+        "grid": {"lo": float(model.grid[0]), "hi": float(model.grid[-1]), "points": len(model.grid)},
         "model": {"content_hash": model.content_hash, "settings_hash": md["settings_hash"], "hull": model.hull,
-                  "kept": model.kept, "rank": model.rank, "vertices": model.n_vertices,
-                  "vertex_systems": model.vertices.tolist(), "C": model.C.tolist(), "D": model.D.tolist(),
+                  "kept": model.kept, "rank": model.rank, "vertices": model.n_vertices, "states": model.states,
+                  "C": model.C.tolist(), "D": model.D.tolist(), "max_abs_entry": s_max,
                   "hull_properties": md["hull_properties"], "exact_hull_properties": md["exact_hull_properties"],
-                  "realization": md["realization"],
-                  "identification": {key: md["config"]["transform"][key] for key in ("nb", "nf", "nk", "error_norm",
-                                                                                     "static_gain", "excitation")},
-                  "static_gain": md.get("static_gain")},
-        "singular_values": {"testbed": md["singular_values"], "paper": list(paper.SINGULAR_VALUES)},
+                  "realization": md["realization"], "sn": md.get("sn"),
+                  "identification": {key: ident[key] for key in ("nb", "nf", "nk", "error_norm", "static_gain",
+                                                                 "excitation", "duration", "min_fit")},
+                  "static_gain": md.get("static_gain"), "transform_file": "experiments/paper_transform.toml"},
+        "singular_values": {"testbed": md["singular_values"], "paper": list(paper.SINGULAR_VALUES),
+                            "rank_tolerance": md.get("rank_tolerance")},
         "gamma": {"testbed": md["gamma"], "testbed_model": md["hull_properties"].get("gamma"),
                   "testbed_exact_model": md["exact_hull_properties"].get("gamma"), "paper": paper.GAMMA,
                   "on_grid_error": md["on_grid_error"], "definition": md["gamma_definition"]},
         "poles": {"max_dominant_pole_error": md["max_dominant_pole_error"], "points": len(md["identified"]),
                   "min_fit_percent": min(i["fit_percent"] for i in md["identified"])},
-        "fig4": fig4,
+        "vertex_systems": _vertices(model),
+        "tp_at_table2_delays": _tp_at(model, plant, [row["tau"] for row in table2]),
+        "fig4": _fig4(results["fig4_step_delays"]),
         "table2": table2,
-        "varying_delay": varying,
+        "varying_delay": {name: _varying(results[name][0]) for name in ("fig10_sine_delay", "fig11_random_delay")},
         "transform_timings": md["timings"],
+        "zoom_window": {"start": ZOOM_AT, "length": figures.ZOOM_WINDOW},
     }
 
 
 # ------------------------------------------------------------------------------------------------ figures
 
 
-def _figures(model: TPModel, exact: TPModel, results: dict[str, list[RunResult]]) -> dict[str, bytes]:
+def _figures(model: TPModel, exact: TPModel, results: Mapping[str, list[RunResult]],
+             n: Mapping[str, Any]) -> dict[str, bytes]:
     out = figures.transform_figures(model, exact)
-    fig4 = results["fig4_step_delays"]
-    out["fig4_step_delays.png"] = figures.traces(
-        [{"ylabel": "x (m)", "lines": [(r.trace["t"], r.trace["x_device"], f"tau = {r.experiment.delay.value:g} s")
-                                       for r in fig4]}],
-        "Step response of the device for growing delays (Fig. 4)")
-    r9 = next(r for r in results["table2_constant"] if r.experiment.delay.value == 0.04752)
-    out["fig9_constant_delay.png"] = figures.traces(
-        [{"ylabel": "x (m)", "lines": [(r9.trace["t"], r9.trace["x_device"], "device (delayed)"),
-                                       (r9.trace["t"], r9.trace["x_surrogate"], "TP surrogate")]},
-         {"ylabel": "error (m)", "lines": [(r9.trace["t"], r9.trace["error_x"], None)]}],
-        "Device and TP surrogate, tau = 0.04752 s (Fig. 9)")
-    for name, title in (("fig10_sine_delay", "tau(t) = 0.03 + 0.025 sin(pi t) (Fig. 10)"),
-                        ("fig11_random_delay", "tau uniform in [0.001, 0.07] s every step (Fig. 11)")):
+    step_input = n["experiments"][0]["input"]
+    out["fig4_step_delays.png"] = figures.step_responses(
+        [{"tau": row["tau"], "t": r.trace["t"], "x": r.trace["x_device"], "past_margin": row["past_margin"],
+          "growth_rate": row["growth_rate"]} for r, row in zip(results["fig4_step_delays"], n["fig4"], strict=True)],
+        step_amplitude=step_input["amplitude"], step_time=step_input["time"], tau_star=n["delay_margin"]["tau_star"])
+    out["fig9_constant_delay.png"] = figures.constant_delays(
+        [{"tau": float(r.experiment.delay.value), "t": r.trace["t"], "x_device": r.trace["x_device"],
+          "x_surrogate": r.trace["x_surrogate"], "error": r.trace["error_x"]} for r in results["table2_constant"]],
+        title="Device and TP surrogate at the four Table 2 delays, 1 N step (Fig. 9)")
+    for name, fig in (("fig10_sine_delay", "Fig. 10"), ("fig11_random_delay", "Fig. 11")):
         r = results[name][0]
-        tr = r.trace
-        out[f"{name}.png"] = figures.traces(
-            [{"ylabel": "x (m)", "lines": [(tr["t"], tr["x_device"], "device"),
-                                           (tr["t"], tr["x_surrogate"], "TP surrogate")]},
-             {"ylabel": "error (m)", "lines": [(tr["t"], tr["error_x"], None)]},
-             {"ylabel": "delay (s)", "lines": [(tr["t"], tr["tau"], "tau"), (tr["t"], tr["tau_hat"], "tau_hat")]}],
-            f"Device and TP surrogate under varying delay: {title}")
+        out[f"{name}.png"] = figures.varying_delay(r.trace, title=f"{r.experiment.description} ({fig})",
+                                                   zoom_at=ZOOM_AT)
+    omega = np.geomspace(*OMEGA_FIGURE, 200)
+    nst = model.states
+    vert = {"testbed": [_tf(S[:, :nst], S[:, nst:], model.C, model.D, omega) for S in model.vertices],
+            "paper": [_tf(np.array(S)[:, :2], np.array(S)[:, 2:], np.array([paper.C]), np.zeros((1, 1)), omega)
+                      for S in paper.VERTICES]}
+    at = [(row["tau"], _tf(*model.system(row["tau"]), model.C, model.D, omega),
+           exact_response(n["plant"], row["tau"], omega)) for row in n["table2"]]
+    out["vertex_frequency_responses.png"] = figures.frequency_responses(omega, vert, at)
     return out
 
 
-# ------------------------------------------------------------------------------------------------ markdown
+#: the figures in the paper's order: file, the paper's figure, the section of the report
+ORDER = (("fig4_step_delays.png", "Fig. 4"), ("fig5_poles.png", "Fig. 5"), ("singular_values.png", "section 6.2"),
+         ("fig6_weights_exact.png", "Fig. 6"), ("fig7_weights_truncated.png", "Fig. 7"),
+         ("vertex_frequency_responses.png", "section 6.2"), ("fig9_constant_delay.png", "Fig. 9"),
+         ("fig10_sine_delay.png", "Fig. 10"), ("fig11_random_delay.png", "Fig. 11"))
 
 
-def _fmt(x: Any) -> str:
-    if x is None:
-        return "-"
-    if isinstance(x, float):
-        return f"{x:.4g}"
-    return str(x)
+def _captions(n: Mapping[str, Any], pngs: Mapping[str, bytes]) -> list[dict[str, str]]:
+    from testbed.report.markdown import caption
 
-
-def _identification_line(model: dict[str, Any]) -> str:
-    i = model["identification"]
-    x = i["excitation"]
-    gain = model["static_gain"]
-    return (f"OE models nb = {i['nb']}, nf = {i['nf']}, nk = {i['nk']}, criterion sum |e|^{i['error_norm']:g}, "
-            f"excitation {x['kind']} of {x.get('amplitude', '?')} N"
-            + (f" held over {x['hold']:g} s bits" if x.get("hold") else "")
-            + (f"; static gain fixed to {gain:.10g} m/N ({i['static_gain']})." if gain is not None
-               else "; static gain free."))
-
-
-def _markdown(n: dict[str, Any], pngs: list[str]) -> str:
-    sv_t, sv_p = n["singular_values"]["testbed"], n["singular_values"]["paper"]
-    g = n["gamma"]
-    lines = [
-        "# Extended TP model transformation on the MuJoCo testbed: report",
-        "",
-        f"Delay margin tau* = {n['delay_margin']:.7g} s. Delay grid: {n['grid']['points']} points in "
-        f"[{n['grid']['lo']:g}, {n['grid']['hi']:g}] s ({n['grid']['note']}).",
-        f"TP model: {n['model']['vertices']} {n['model']['hull'].upper()} vertices from {n['model']['kept']} of "
-        f"{n['model']['rank']} singular values; realization: {n['model']['realization']}.",
-        f"Model hash `{n['model']['content_hash'][:16]}`, settings hash `{n['model']['settings_hash'][:16]}`.",
-        "",
-        "## Singular values (section 6.2)",
-        "",
-        "| # | testbed | paper |",
-        "|---|---|---|",
-    ]
-    for i in range(max(len(sv_t), len(sv_p))):
-        lines.append(f"| {i + 1} | {_fmt(sv_t[i]) if i < len(sv_t) else '-'} | "
-                     f"{_fmt(sv_p[i]) if i < len(sv_p) else '-'} |")
-    lines += [
-        "",
-        f"The testbed's tensor has rank {n['model']['rank']}, not 6: its realization (observable canonical form) "
-        "has A[1,1] = 0 at every delay"
-        + (f", and every model's static gain is fixed to the device's measured {n['model']['static_gain']:.10g} m/N, "
-           "so beta2 = gain * a2 at every delay" if n["model"]["static_gain"] is not None else "")
-        + ". Singular values depend on the realization; the paper's is not given in full.",
-        "",
-        "## Table 1: gamma",
-        "",
-        f"gamma: {g['definition']}.",
-        "",
-        "| model | testbed gamma | paper gamma |",
-        "|---|---|---|",
-        f"| exact ({n['model']['rank']} sv) | {_fmt(g['testbed'].get(str(n['model']['rank'])))} | "
-        f"{g['paper']['exact (6 sv)']} |",
-        f"| non-exact ({n['model']['kept']} sv) | {_fmt(g['testbed'].get(str(n['model']['kept'])))} | "
-        f"{g['paper']['non-exact (3 sv)']} |",
-        f"| the saved {n['model']['hull'].upper()} model (its own weights and vertices) | "
-        f"{_fmt(g['testbed_model'])} | - |",
-        "",
-        "On-grid truncation error max_i ||S_i - S_hat_i||_2 by kept count: "
-        + ", ".join(f"{k}: {_fmt(v)}" for k, v in g["on_grid_error"].items()) + ".",
-        "Off the grid, gamma is dominated by the scatter of independent identifications (S entries reach 2000), "
-        "not by the truncation.",
-        "",
-        "## Table 2: constant delays off the grid (1 N step at 0.1 s, 1 s, 1 kHz samples)",
-        "",
-        "L2 (samples) = sqrt(sum_k e_k^2) over the 1 kHz samples, the size of the paper's 'L2 error'; "
-        "L2 (continuous) = sqrt(integral e^2 dt).",
-        "",
-        "| tau (s) | max error (m) | paper max (m) | ratio | L2 samples (m) | paper L2 (m) | L2 continuous (m s^0.5) |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for row in n["table2"]:
-        lines.append(f"| {row['tau']:g} | {row['max_abs_error']:.4g} | {row['paper_max_error']:.4g} | "
-                     f"{row['max_ratio_to_paper']:.3f} | {row['l2_error_samples']:.4g} | {row['paper_l2_error']:.4g} "
-                     f"| {row['l2_error_continuous']:.4g} |")
-    lines += ["", "## Varying and random delay (Figs. 10, 11; the paper gives pictures only)", "",
-              "| scenario | estimator | max error (m) | L2 samples (m) | L2 continuous | RMS (m) | tau_hat clamped |",
-              "|---|---|---|---|---|---|---|"]
-    for name, v in n["varying_delay"].items():
-        lines.append(f"| {name} | {v['estimator']['kind']} | {v['max_abs_error']:.4g} | {v['l2_error_samples']:.4g} "
-                     f"| {v['l2_error_continuous']:.4g} | {v['rms_error']:.4g} | {v['clamped']} |")
-    lines += ["", "## Fig. 4: step responses", "", "| tau (s) | overshoot (%) | settling (s) | past the margin |",
-              "|---|---|---|---|"]
-    for row in n["fig4"]:
-        lines.append(f"| {row['tau']:g} | {_fmt(row['overshoot_percent'])} | {_fmt(row['settling_time'])} | "
-                     f"{'yes' if row['beyond_margin'] else 'no'} |")
-    lines += ["", "## Vertex systems [A_r | B_r] (testbed, canonical form) and the paper's", ""]
-    for r, S in enumerate(n["model"]["vertex_systems"]):
-        lines.append(f"S{r + 1} = " + "; ".join("[" + ", ".join(f"{v:.6g}" for v in row) + "]" for row in S))
-    lines.append("")
-    for r, S in enumerate(paper.VERTICES):
-        lines.append(f"paper S{r + 1} = " + "; ".join("[" + ", ".join(f"{v:.6g}" for v in row) + "]" for row in S))
-    hp = n["model"]["hull_properties"]
-    lines += [
-        "",
-        f"Hull: min weight {hp['min_weight']:.2g}, max |row sum - 1| {hp['max_row_sum_error']:.2g}, column maxima "
-        + ", ".join(f"{c:.3f}" for c in hp["column_max"]) + f" (on {hp['fine_grid_points']} delays).",
-        "",
-        "## Faithfulness of the identification",
-        "",
-        _identification_line(n["model"]),
-        "",
-        f"Dominant identified poles within {100 * n['poles']['max_dominant_pole_error']:.2f} % of the exact "
-        f"rightmost roots over all {n['poles']['points']} grid delays; lowest fit "
-        f"{n['poles']['min_fit_percent']:.2f} %.",
-        "",
-        "## Figures",
-        "",
-    ]
-    lines += [f"![{p}]({p})" for p in pngs]
-    t = n["timings"]
-    lines += ["", "## Timings", "", ", ".join(f"{k} {v:.2f} s" for k, v in t.items()), "",
-              "Versions: " + ", ".join(f"{k} {v}" for k, v in n["versions"].items()), ""]
-    return "\n".join(lines)
+    return [{"file": file, "paper": ref, "caption": caption(file, n)} for file, ref in ORDER if file in pngs]

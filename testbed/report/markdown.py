@@ -1,0 +1,456 @@
+"""``report.md`` rendered from the numbers of ``report.json`` alone: every number in the prose, the tables and the
+captions is formatted from that dict, none is typed here (``tests/test_report.py`` checks it).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+N = Mapping[str, Any]
+
+#: units of the keys of an input or delay table (for stating an experiment)
+UNITS = {"amplitude": "N", "time": "s", "frequency": "Hz", "offset": "", "duty": "", "start": "s", "hold": "s",
+         "value": "s", "lo": "s", "hi": "s", "omega": "rad/s", "phase": "rad", "f0": "Hz", "f1": "Hz", "t0": "s",
+         "t1": "s"}
+
+
+def _g(x: Any, digits: int = 4) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, int):
+        return str(x)
+    if isinstance(x, float):
+        return f"{x:.{digits}g}"
+    return str(x)
+
+
+def _pct(x: float | None, digits: int = 3) -> str:
+    return "-" if x is None else f"{100 * x:.{digits}g} %"
+
+
+def _ratio(x: float | None) -> str:
+    if x is None:
+        return "-"
+    return f"**{x:.3f}** (above)" if x > 1 else f"{x:.3f}"
+
+
+def _cx(values: Sequence[Sequence[float]], digits: int = 4) -> str:
+    out = []
+    for re, im in values:
+        out.append(f"{re:.{digits}g}" if im == 0 else f"{re:.{digits}g} {'+' if im > 0 else '-'} {abs(im):.{digits}g}j")
+    return ", ".join(out)
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header),
+            *("| " + " | ".join(row) + " |" for row in rows)]
+
+
+def _params(table: Mapping[str, Any], skip: Sequence[str] = ("kind",)) -> str:
+    bits = []
+    for key, value in table.items():
+        if key in skip or isinstance(value, (dict, list)):
+            continue
+        unit = UNITS.get(key, "")
+        bits.append(f"{key} {_g(value)}{' ' + unit if unit and not isinstance(value, str) else ''}")
+    return ", ".join(bits)
+
+
+def input_text(i: Mapping[str, Any]) -> str:
+    """An operator input in words, from its resolved table."""
+    if i["kind"] == "step":
+        return f"{_g(i['amplitude'])} N step at t = {_g(i['time'])} s"
+    if i["kind"] == "square":
+        return f"square wave of {_g(i['amplitude'])} N at {_g(i['frequency'])} Hz ({_params(i, ('kind', 'amplitude', 'frequency'))})"
+    return f"{i['kind']} ({_params(i)})"
+
+
+def delay_text(d: Mapping[str, Any], swept: Sequence[Any] | None = None) -> str:
+    """A delay profile in words, from its resolved table (and the swept values, if the delay is swept)."""
+    if d["kind"] == "constant":
+        if swept:
+            return "constant, one run each: " + ", ".join(_g(v) for v in swept) + " s"
+        return f"constant {_g(d['value'])} s"
+    if d["kind"] == "sine":
+        w = d["omega"] / math.pi
+        omega = f"{_g(w)} pi" if abs(w - round(w, 3)) < 1e-12 else _g(d["omega"])
+        return (f"tau(t) = {_g(d['offset'])} + {_g(d['amplitude'])} sin({omega} t"
+                + (f" + {_g(d['phase'])}" if d.get("phase") else "") + ") s")
+    if d["kind"] == "uniform":
+        return f"uniform in [{_g(d['lo'])}, {_g(d['hi'])}] s, drawn every control step (seed {_g(d.get('seed'))})"
+    return f"{d['kind']} ({_params(d)})"
+
+
+def estimator_text(e: Mapping[str, Any] | None) -> str:
+    if e is None:
+        return "-"
+    extra = [f"{key} {_g(e[key])} s" for key in ("bias", "noise", "quantization", "filter") if e.get(key)]
+    name = {"exact": "the true delay (exact estimator, tau_hat = tau)",
+            "timestamp": "the timestamp estimate (the age of the force sample being applied)"}
+    return name.get(e["kind"], e["kind"]) + (f", {', '.join(extra)}" if extra else "")
+
+
+# ------------------------------------------------------------------------------------------------ captions
+
+
+def caption(file: str, n: N) -> str:
+    """The caption of a figure of the report: what is plotted, the experiment behind it, sign conventions."""
+    exps = {e["name"]: e for e in n["experiments"]}
+    m = n["model"]
+    if file == "fig4_step_delays.png":
+        e = exps["fig4_step_delays"]
+        past = [r for r in n["fig4"] if r["past_margin"]]
+        return (f"Device position x(t) (mm) for a {input_text(e['input'])}, one run per constant delay "
+                f"({', '.join(_g(r['tau']) for r in n['fig4'])} s; `{e['file']}`). Growing delay lowers the damping; "
+                f"the delay margin is tau* = {_g(n['delay_margin']['tau_star'], 7)} s. "
+                + (" ".join(f"The dashed run at tau = {_g(r['tau'])} s is past the margin: its oscillation grows as "
+                            f"e^({_g(r['growth_rate'], 3)} t) (the real part of the rightmost root), so the y axis "
+                            f"is fitted to the runs inside the margin and it leaves the plot." for r in past)))
+    if file == "fig5_poles.png":
+        return (f"Poles of the {n['poles']['points']} identified OE models (dots) over the exact rightmost roots "
+                f"of m s^2 + b s + k e^(-s tau) = 0 (lines), tau = {_g(n['grid']['lo'])} .. {_g(n['grid']['hi'])} s; "
+                "the arrows point to growing delay. The poles start on the real axis, meet, and move right towards "
+                f"the imaginary axis, which the roots cross at tau* = {_g(n['delay_margin']['tau_star'], 7)} s. "
+                f"Largest dominant-pole error {_pct(n['poles']['max_dominant_pole_error'])}.")
+    if file == "singular_values.png":
+        tol = n["singular_values"]["rank_tolerance"]
+        return (f"Singular values of the delay-mode unfolding of the {n['grid']['points']} slices S_i = [A_i | B_i] "
+                f"(testbed, circles: the {m['kept']} kept) beside the paper's (squares). Values at or below the rank "
+                f"tolerance {_g(tol, 3)} are numerically zero: they are not drawn on the log axis, a triangle on the "
+                "bottom edge marks them. The values depend on the realization (see the text).")
+    if file == "fig6_weights_exact.png":
+        return (f"{m['hull'].upper()} weighting functions w_r(tau) of the exact TP model (all {m['rank']} nonzero "
+                "singular values kept); at every tau they are >= 0 and sum to 1.")
+    if file == "fig7_weights_truncated.png":
+        hp = m["hull_properties"]
+        return (f"{m['hull'].upper()} weighting functions of the non-exact model ({m['kept']} singular values, "
+                f"{m['vertices']} vertices), the surrogate of every validation run. Column maxima "
+                + ", ".join(_g(c, 3) for c in hp["column_max"]) + " (1 would be a vertex reached exactly).")
+    if file == "vertex_frequency_responses.png":
+        return ("Left: |G(j omega)| = |C (j omega I - A_r)^-1 B_r| of the testbed's vertex systems (solid) and the "
+                "paper's (dashed, from its printed entries). Right: the TP model S(tau) at the Table 2 delays (dashed) "
+                "over the exact delayed loop 1 / (m s^2 + b s + k e^(-s tau)) (thick, pale), "
+                f"omega = {_g(n['tp_at_table2_delays'][0]['omega_range'][0])} .. "
+                f"{_g(n['tp_at_table2_delays'][0]['omega_range'][1])} rad/s.")
+    if file == "fig9_constant_delay.png":
+        e = exps["table2_constant"]
+        return (f"Top: device position (thick) and TP surrogate (dashed) (mm) for a {input_text(e['input'])}, one "
+                "column per Table 2 delay (" + ", ".join(_g(r["tau"]) for r in n["table2"]) + " s; the paper shows "
+                f"only {_g(n['paper']['fig9_delay'])} s). Bottom: error = device - surrogate (um). "
+                f"Surrogate scheduled by the {estimator_text(e['estimator'])}; `{e['file']}`.")
+    for name, fig in (("fig10_sine_delay", "10"), ("fig11_random_delay", "11")):
+        if file == f"{name}.png":
+            e, v = exps[name], n["varying_delay"][name]
+            z = n["zoom_window"]
+            return (f"Delay {delay_text(e['delay'])}, {input_text(e['input'])}, {_g(e['duration'])} s "
+                    f"(`{e['file']}`). Top: device (thick) and TP surrogate (dashed) (mm). Middle: error = device - "
+                    "surrogate (um, left axis; % of the peak |x_device| on the right). Bottom: the true delay tau "
+                    f"over the whole run; the zoom window t = {_g(z['start'])} .. {_g(z['start'] + z['length'])} s "
+                    "(shaded) where tau (solid steps) and the estimate tau_hat (dashed) can be told apart; and the "
+                    f"histogram of tau_hat - tau (ms): the estimate lags by less than one "
+                    f"physics step ({_g(1e3 * v['physics_step'], 3)} ms).")
+    return file
+
+
+# ------------------------------------------------------------------------------------------------ sections
+
+
+def _figure(n: N, file: str) -> list[str]:
+    for f in n.get("figures", []):
+        if f["file"] == file:
+            return [f"![{f['paper']}: {file}]({file})", "", f"*{f['paper']}.* {f['caption']}", ""]
+    return []
+
+
+def _intro(n: N) -> list[str]:
+    p, m = n["paper"], n["model"]
+    return [
+        "# Extended TP model transformation on the MuJoCo testbed: the paper's validation, reproduced",
+        "",
+        f"The paper \"{p['title']}\" turns an impedance loop with a feedback delay, m x'' = F_h - b x' - k x(t - tau), "
+        "into a convex polytopic TP model scheduled by the delay: identify a delay-free LTI model at many fixed "
+        "delays, stack them, HOSVD, convex hull. This report does the same on a MuJoCo device whose force comes "
+        f"back through MuJoCo's own delay buffer (plant m = {_g(n['plant']['m'])} kg, b = {_g(n['plant']['b'])} N s/m, "
+        f"k = {_g(n['plant']['k'])} N/m, the paper's), then runs the TP surrogate beside the device under the "
+        "paper's constant, sinusoidal and random delays. Sections follow the paper (its Figs. 4-7, Table 1, the "
+        "vertex systems, Fig. 9, Table 2, Figs. 10 and 11); every number below is read from `report.json`.",
+        "",
+        "How to read it:",
+        "",
+        "- Units are SI unless a column says otherwise: positions m (figures: mm, errors um), delays s, forces N.",
+        "- **error = device - surrogate**, position, sampled at every control step ("
+        f"{_g(1e3 * n['experiments'][0]['control_dt'])} ms). *Relative* errors divide by "
+        "the peak |x_device| of the same run (max error) or by the response's own norm (L2, RMS).",
+        "- **ratio** = testbed / paper; a ratio above 1 is printed bold with \"(above)\".",
+        "- **-** in a table: the quantity is undefined there (a run past the delay margin has no final value; a run "
+        "that does not settle has no settling time) or the paper gives no number.",
+        f"- The surrogate is the paper's non-exact model: {m['vertices']} {m['hull'].upper()} vertex systems from "
+        f"{m['kept']} singular values, built from `{m['transform_file']}`.",
+        "",
+    ]
+
+
+def _summary(n: N) -> list[str]:
+    t2 = n["table2"]
+    mr = [r["max_ratio"] for r in t2 if r["max_ratio"] is not None]
+    lr = [r["l2_ratio"] for r in t2 if r["l2_ratio"] is not None]
+    above = [r for r in t2 if (r["l2_ratio"] or 0) > 1 or (r["max_ratio"] or 0) > 1]
+    v10, v11 = n["varying_delay"]["fig10_sine_delay"], n["varying_delay"]["fig11_random_delay"]
+    lines = ["## Summary", ""]
+    if mr:
+        lines.append(f"- **Table 2, max error:** {_g(min(mr), 3)} to {_g(max(mr), 3)} times the paper's at its four "
+                     f"delays; **L2 error:** {_g(min(lr), 3)} to {_g(max(lr), 3)} times the paper's"
+                     + (f" ({len(above)} entr{'y' if len(above) == 1 else 'ies'} above the paper, explained under "
+                        "Table 2)." if above else "."))
+        lines.append("- The largest max error is " + _pct(max(r["max_relative"] for r in t2))
+                     + " of the peak response.")
+    lines += [
+        f"- **Varying delay** (the paper gives pictures only): max error {_pct(v10['max_relative'])} of the peak "
+        f"response under the sine delay, {_pct(v11['max_relative'])} under the random delay "
+        f"(RMS {_pct(v10['rms_relative'])} and {_pct(v11['rms_relative'])} of the RMS response).",
+        f"- **Identification:** the poles of the {n['poles']['points']} identified models are within "
+        f"{_pct(n['poles']['max_dominant_pole_error'])} of the exact rightmost roots; the TP model's static gain at "
+        "the Table 2 delays is within " + _pct(max(abs(r['static_gain'] / r['exact_static_gain'] - 1)
+                                                    for r in n["tp_at_table2_delays"]), 2)
+        + " of 1/k.",
+        f"- **Model:** rank {n['model']['rank']} (the paper: {len(n['singular_values']['paper'])}), "
+        f"{n['model']['vertices']} vertices from {n['model']['kept']} kept singular values, as in the paper.",
+        "",
+    ]
+    return lines
+
+
+def _experiments(n: N) -> list[str]:
+    rows = []
+    for e in n["experiments"]:
+        p = e["plant"]
+        env = e["environment"]["kind"] + (f" k = {_g(p['k'])} N/m" if e["environment"]["kind"] == "spring" else "")
+        swept = e["swept"].get("delay.value") if e["delay"]["kind"] == "constant" else None
+        rows.append([f"`{e['file']}`", f"{_g(p['m'])}, {_g(p['b'])}", env, input_text(e["input"]),
+                     delay_text(e["delay"], swept), _g(e["duration"]), _g(1e3 * e["control_dt"]),
+                     (estimator_text(e["estimator"]) if e["surrogate"] else "no surrogate"), _g(e["runs"])])
+    return ["## The experiments", "",
+            *_table(["experiment", "m (kg), b (N s/m)", "environment", "operator input F_h", "delay tau",
+                     "duration (s)", "control step (ms)", "surrogate scheduled by", "runs"], rows), ""]
+
+
+def _fig4(n: N) -> list[str]:
+    rows = [[_g(r["tau"]), r["status"] + (" (past the margin)" if r["past_margin"] else ""),
+             _g(1e3 * r["peak_abs_x"]), _g(r["overshoot_percent"], 3), _g(r["settling_time"], 3),
+             _g(r["growth_rate"], 4)] for r in n["fig4"]]
+    band = n["fig4"][0]["settling_band"]
+    roots = n["no_delay_poles"]
+    return [
+        "## 1. The device and its delay margin (Fig. 4)", "",
+        f"The loop is stable for tau < tau* = {_g(n['delay_margin']['tau_star'], 7)} s (crossing frequency "
+        f"{_g(n['delay_margin']['omega_c'], 7)} rad/s), computed analytically. Without delay its poles are "
+        f"{_cx(roots)} 1/s (the paper: {', '.join(_g(p) for p in n['paper']['poles_no_delay'])}).", "",
+        *_figure(n, "fig4_step_delays.png"),
+        *_table(["tau (s)", "status", "peak x (mm)", "overshoot (%)", "settling time (s)",
+                 "Re of the rightmost root (1/s)"], rows), "",
+        f"*Settling time*: the time after the step from which |x - x_final| stays within {_g(100 * band)} % of "
+        f"|x_final| to the end of the run, x_final = F/k = {_g(1e3 * n['fig4'][0]['x_final'])} mm (a pure delay "
+        "does not change the static gain). *Overshoot* = 100 (peak - x_final) / x_final. \"-\" for settling: the "
+        f"response is still outside the band at the end of the {_g(n['fig4'][0]['duration'])} s run; for both: the "
+        "run is past the margin, where the response grows and has no final value to measure against. A positive "
+        "real part of the rightmost root is the growth rate of the oscillation.", ""]
+
+
+def _transformation(n: N) -> list[str]:
+    m, g, sv = n["model"], n["gamma"], n["singular_values"]
+    i = m["identification"]
+    x = i["excitation"]
+    tol = sv["rank_tolerance"]
+    sv_rows = [[str(k + 1), _g(sv["testbed"][k]) if k < len(sv["testbed"]) else "-",
+                ("numerically zero" if tol is not None and k < len(sv["testbed"]) and sv["testbed"][k] <= tol
+                 else ("kept" if k < m["kept"] else "dropped")),
+                _g(sv["paper"][k]) if k < len(sv["paper"]) else "-"] for k in range(max(len(sv["testbed"]),
+                                                                                           len(sv["paper"])))]
+    lines = [
+        "## 2. The transformation (Figs. 5-7, Table 1)", "",
+        f"**Grid.** {n['grid']['points']} equidistant delays in [{_g(n['grid']['lo'])}, {_g(n['grid']['hi'])}] s. The "
+        f"paper prints \"tau = {n['paper']['grid_text']}\" with {n['paper']['grid_points']} points; every delay it "
+        f"validates with lies below {_g(n['grid']['hi'])} s and the loop is unstable beyond tau* = "
+        f"{_g(n['delay_margin']['tau_star'], 4)} s, so the grid is read as above.", "",
+        f"**Identification.** At each grid delay the device is driven by a {x['kind']} force of "
+        f"{_g(x.get('amplitude'))} N" + (f" ({_g(x['hold'])} s bits)" if x.get("hold") else "")
+        + f" for {_g(i['duration'])} s and an output-error model (nb = {i['nb']}, nf = {i['nf']}, nk = {i['nk']}) is "
+        f"fitted to the samples of every control step with the criterion sum |e|^{_g(i['error_norm'])}"
+        + (f", its static gain fixed to the device's measured {_g(m['static_gain'], 10)} m/N" if m["static_gain"]
+           is not None else ", static gain free")
+        + f". Lowest fit over the grid {_g(n['poles']['min_fit_percent'], 4)} % (NRMSE fit; the floor is "
+        f"{_g(i['min_fit'])} %). Each model is converted to continuous time in one realization, {m['realization']}.",
+        "",
+        *_figure(n, "fig5_poles.png"),
+        "**Singular values** of the delay-mode unfolding:", "",
+        *_table(["#", "testbed", "testbed: role", "paper"], sv_rows), "",
+        f"The testbed's tensor has rank {m['rank']}, the paper's {len(sv['paper'])}: in the observable canonical "
+        "form A[1,1] = 0 at every delay"
+        + (", and with the static gain fixed beta2 = gain a2 at every delay" if m["static_gain"] is not None else "")
+        + ", so those directions carry nothing. Singular values are not invariant under a change of state "
+        "basis (a basis scaled by 10 scales the A entries it touches), and the paper's basis is not given, so the "
+        "two columns are comparable in shape (a fast fall after the first two or three), not in value.", "",
+        *_figure(n, "singular_values.png"),
+        *_figure(n, "fig6_weights_exact.png"),
+        *_figure(n, "fig7_weights_truncated.png"),
+        "**Table 1: gamma.** " + g["definition"] + ".", "",
+        *_table(["model", "testbed gamma (units of S)", "paper gamma"],
+                [[f"exact ({m['rank']} sv)", _g(g["testbed"].get(str(m["rank"]))), _g(g["paper"]["exact (6 sv)"])],
+                 [f"non-exact ({m['kept']} sv)", _g(g["testbed"].get(str(m["kept"]))),
+                  _g(g["paper"]["non-exact (3 sv)"])],
+                 [f"the saved {m['hull'].upper()} model (its own weights and vertices)", _g(g["testbed_model"]), "-"]]),
+        "",
+        "On-grid truncation error max_i ||S_i - S_hat_i||_2 by kept count: "
+        + ", ".join(f"{k}: {_g(v, 3)}" for k, v in g["on_grid_error"].items())
+        + f". Off the grid, gamma is dominated by the scatter of independent identifications (the entries of S reach "
+        f"{_g(m['max_abs_entry'], 3)}), not by the truncation; like the singular values it depends on the basis.", "",
+    ]
+    return lines
+
+
+def _vertices(n: N) -> list[str]:
+    v = n["vertex_systems"]
+    omega = v["omega"]
+    def mat(S):
+        return "[" + "; ".join(", ".join(f"{x:.6g}" for x in row) for row in S) + "]"
+    rows = []
+    for source in ("testbed", "paper"):
+        for r, f in enumerate(v[source]):
+            rows.append([f"{source} S{r + 1}", _cx(f["poles"]), _g(f["stable"]), _g(f["static_gain"], 4),
+                         *(_g(x, 3) for x in f["magnitude"])])
+    tp_rows = [[_g(r["tau"]), _cx(r["poles"]), _cx(r["exact_roots"]), _pct(r["pole_error"]),
+                _g(r["static_gain"], 6), _g(r["exact_static_gain"], 6), _pct(r["max_relative_magnitude_error"]),
+                _g(r["magnitude_ratio_at_top"], 3)]
+               for r in n["tp_at_table2_delays"]]
+    first = n["tp_at_table2_delays"][0]
+    lo, hi, top = first["omega_band"][0], first["omega_band"][1], first["omega_top"]
+    lines = [
+        "### The vertex systems, compared by what is comparable", "",
+        "The vertex matrices [A_r | B_r] (testbed C = " + mat(n["model"]["C"]) + ", paper C = " + mat(v["paper_C"]) + ", D = 0):", "",
+        *(f"- testbed S{r + 1} = {mat(S)}" for r, S in enumerate(v["testbed_matrices"])),
+        *(f"- paper S{r + 1} = {mat(S)}" for r, S in enumerate(v["paper_matrices"])), "",
+        "The entries cannot be compared: a state-space model is fixed only up to a change of state basis "
+        "(A -> T A T^-1, B -> T B, C -> C T^-1 gives the same input-output behaviour for every invertible T); "
+        "the testbed uses the observable canonical form, the paper an identified basis it does not name. And a "
+        "vertex is a corner of a polytope that contains the model, chosen by the hull (CNO is the result of an "
+        "optimization, not unique): no delay need ever produce it. What a basis does not change are the poles, the "
+        "static gain -C A^-1 B and the frequency response; they are compared below, first for the vertices (which "
+        "still depend on the hull), then for the model S(tau) = sum_r w_r(tau) S_r at the Table 2 delays "
+        "against the exact delayed loop (which does not).", "",
+        *_table(["vertex", "poles (1/s)", "stable", "static gain (m/N)",
+                 *(f"abs G at {_g(w)} rad/s (m/N)" for w in omega)], rows), "",
+        "The paper's B entries are printed with one to two significant digits (e.g. S3's first, "
+        f"{_g(v['paper_matrices'][2][0][2])}), so its static gains "
+        "and magnitudes are known only to that precision.", "",
+        *_table(["tau (s)", "TP model poles (1/s)", "exact rightmost roots (1/s)", "pole error",
+                 "TP static gain (m/N)", "1/k (m/N)", f"max abs(G_TP / G_exact) - 1, omega {_g(lo)} .. {_g(hi)} rad/s",
+                 f"abs(G_TP / G_exact) at {_g(top)} rad/s"], tp_rows), "",
+        f"Up to {_g(hi)} rad/s (the dominant poles and the resonance) the TP model follows the delayed loop; above it "
+        "the two-state model, which has a zero, rolls off as 1/omega while the loop rolls off as 1/(m omega^2), so "
+        "their ratio grows with frequency (last column). That band is what the step and square-wave responses "
+        "excite most.", "",
+        *_figure(n, "vertex_frequency_responses.png"),
+    ]
+    return lines
+
+
+def _table2(n: N) -> list[str]:
+    rows = []
+    for r in n["table2"]:
+        rows.append([_g(r["tau"]), _g(r["max_abs_error"]), _g(r["paper_max_error"]), _ratio(r["max_ratio"]),
+                     _pct(r["max_relative"]), _pct(r["paper_max_relative"]), _g(r["l2_error_samples"]),
+                     _g(r["paper_l2_error"]), _ratio(r["l2_ratio"]), _pct(r["l2_relative"]),
+                     _g(r["l2_error_continuous"])])
+    above = [r for r in n["table2"] if (r["l2_ratio"] or 0) > 1 or (r["max_ratio"] or 0) > 1]
+    e = {x["name"]: x for x in n["experiments"]}["table2_constant"]
+    i = n["model"]["identification"]
+    lines = [
+        "## 3. Validation beside the delayed device (Fig. 9, Table 2, Figs. 10, 11)", "",
+        *_figure(n, "fig9_constant_delay.png"),
+        f"**Table 2.** {input_text(e['input'])}, {_g(e['duration'])} s per run, surrogate scheduled by the "
+        f"{estimator_text(e['estimator'])}. None of the four delays is on the identification grid. The paper's row is "
+        "looked up by each run's own delay, within half the last digit the paper prints "
+        f"({_g(0.5 * n['paper']['table2_delay_resolution'])} s).", "",
+        *_table(["tau (s)", "max error (m)", "paper max (m)", "max ratio", "max / peak", "paper max / peak",
+                 "L2 samples (m)", "paper L2 (m)", "L2 ratio", "L2 / response L2", "L2 continuous (m s^0.5)"], rows),
+        "",
+        "*max error* = max_k |e_k|; *L2 samples* = sqrt(sum_k e_k^2) over the control-step samples, the size of the paper's "
+        "\"L2 error\"; *L2 continuous* = sqrt(integral e^2 dt); *peak* = max |x_device| of the run, *response L2* = "
+        "sqrt(sum_k x_k^2) (\"paper max / peak\" uses the testbed's peak: the device is the same physics).", "",
+    ]
+    if above:
+        lines += [
+            "**Above the paper:** " + ", ".join(
+                f"the {'L2' if (r['l2_ratio'] or 0) > 1 else 'max'} error at tau = {_g(r['tau'])} s "
+                f"(ratio {_g(r['l2_ratio'] if (r['l2_ratio'] or 0) > 1 else r['max_ratio'], 3)})" for r in above)
+            + f". The identification's criterion is sum |e|^{_g(i['error_norm'])}, which leans toward the worst-case "
+            "error (the max column) at the price of the squared error that L2 measures; least squares (error_norm = 2) "
+            "lowers the L2 error and raises the max error. The L2 column is also the less comparable one: the "
+            "paper's Simulink run used a variable-step solver and does not say at which instants its L2 norm was "
+            "taken, while a sum over samples scales with the square root of the sampling rate; the max error does "
+            "not depend on the sampling.", ""]
+    return lines
+
+
+def _varying(n: N) -> list[str]:
+    rows = []
+    for name, v in n["varying_delay"].items():
+        d = v["tau_hat_minus_tau"]
+        rows.append([name, _g(1e3 * v["peak_response"], 4), _g(v["max_abs_error"]), _pct(v["max_relative"]),
+                     _g(v["rms_error"]), _pct(v["rms_relative"]), _g(v["l2_error_samples"]),
+                     f"{1e3 * d['min']:.3f} .. {1e3 * d['max']:.3f}", f"{v['clamped']} of {v['samples']}"])
+    lines = [
+        *_figure(n, "fig10_sine_delay.png"),
+        *_figure(n, "fig11_random_delay.png"),
+        "**Varying delay** (the paper gives pictures only):", "",
+        *_table(["experiment", "peak x (mm)", "max error (m)", "max / peak", "RMS error (m)", "RMS / RMS response",
+                 "L2 samples (m)", "tau_hat - tau (ms)", "tau_hat clamped to the model's domain"], rows), "",
+        "Under a varying delay the surrogate sees the delay only through tau_hat and switches its weights within a "
+        "control step, while the device's delayed force follows the buffer; the relative errors show how much of the "
+        "signal that is. A clamped tau_hat lay outside the model's delay domain (the timestamp age can exceed the "
+        "profile's maximum by up to one physics step) and was held at the domain's end.", ""]
+    return lines
+
+
+def _differences(n: N) -> list[str]:
+    m = n["model"]
+    return [
+        "## What differs from the paper, and why", "",
+        "- **The delayed system.** The paper's was a Simulink transport-delay block with a variable-step solver; "
+        "the testbed's is MuJoCo's native delay buffer at a fixed step, exact to the tolerance stated in "
+        "docs/device.md. The two \"max errors\" therefore measure slightly different references.",
+        f"- **The realization and the rank.** Observable canonical form (C, D constant), rank {m['rank']} instead of "
+        f"{len(n['singular_values']['paper'])}; singular values, gamma and vertex entries are basis-dependent, "
+        "compared above by what is not.",
+        "- **The identification criterion.** The paper says \"prediction error/maximum likelihood\"; the testbed "
+        f"uses sum |e|^{_g(m['identification']['error_norm'])}"
+        + (" with the static gain fixed to the device's measured one" if m["static_gain"] is not None else "")
+        + " (docs/transformation.md says why and what it costs).",
+        f"- **The grid.** [{_g(n['grid']['lo'])}, {_g(n['grid']['hi'])}] s, the paper's printed "
+        f"\"{n['paper']['grid_text']}\" read as a typo (above).",
+        "- **Varying delays.** The paper shows Figs. 10 and 11 without numbers; the testbed adds the error norms "
+        "and schedules the surrogate by an estimated, not the true, delay.", ""]
+
+
+def _reproduce(n: N) -> list[str]:
+    m, t = n["model"], n["timings"]
+    cache = m.get("cache", {})
+    return [
+        "## Reproducing this report", "",
+        f"`testbed report --out DIR` wrote this. TP model {'built and cached' if cache.get('built') else 'reused'} "
+        f"in the cache entry `{cache.get('entry', '-')}`; model hash `{m['content_hash'][:16]}`, settings hash "
+        f"`{m['settings_hash'][:16]}` (copies in `tpmodel/`). Every run's recording is under `runs/`: "
+        "`testbed plot RUN.rrd --out DIR` draws it, `testbed verify RUN.rrd` re-runs and compares it.", "",
+        "Timings on this machine: " + ", ".join(f"{k} {v:.2f} s" for k, v in t.items()) + ".", "",
+        "Versions: " + ", ".join(f"{k} {v}" for k, v in n["versions"].items()) + ".", ""]
+
+
+def render(n: N) -> str:
+    """The whole ``report.md`` from the numbers of ``report.json``."""
+    lines = [*_intro(n), *_summary(n), *_experiments(n), *_fig4(n), *_transformation(n), *_vertices(n),
+             *_table2(n), *_varying(n), *_differences(n), *_reproduce(n)]
+    return "\n".join(lines)
