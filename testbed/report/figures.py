@@ -67,10 +67,10 @@ def singular_values(values: Sequence[float], kept: int, paper: Sequence[float] |
     at or below ``rank_tolerance`` (numerically zero) cannot be drawn on the log axis truthfully: it is marked by
     a triangle on the bottom edge and named in the figure."""
     fig, ax = plt.subplots(figsize=(6.4, 4.0), layout="constrained")
-    values = np.asarray(values, dtype=float)
-    index = np.arange(1, len(values) + 1)
-    zero = values <= (rank_tolerance if rank_tolerance is not None else 0.0)
-    shown = np.where(zero, np.nan, values)
+    sv = np.asarray(values, dtype=float)
+    index = np.arange(1, len(sv) + 1)
+    zero = sv <= (rank_tolerance if rank_tolerance is not None else 0.0)
+    shown = np.where(zero, np.nan, sv)
     ax.semilogy(index, shown, "o-", label="testbed")
     ax.semilogy(index[:kept], shown[:kept], "o", ms=10, mfc="none", color="C3", label=f"kept ({kept})")
     if paper is not None:
@@ -82,7 +82,7 @@ def singular_values(values: Sequence[float], kept: int, paper: Sequence[float] |
         ax.plot(index[zero], np.zeros(zero.sum()), "v", color="C0", ms=9, transform=trans, clip_on=False,
                 label="testbed value at or below the tolerance (off the log axis)")
         names = ", ".join(f"s{i}" for i in index[zero])
-        ax.text(0.98, 0.04, f"{names}: {', '.join(f'{v:.2g}' for v in values[zero])} "
+        ax.text(0.98, 0.04, f"{names}: {', '.join(f'{v:.2g}' for v in sv[zero])} "
                 f"(numerically zero: not drawn)", transform=ax.transAxes, ha="right", fontsize="small")
     ax.set_xlabel("index")
     ax.set_ylabel("singular value (units of S = [A | B])")
@@ -219,32 +219,52 @@ def varying_delay(tr: Mapping[str, np.ndarray], *, title: str, zoom_at: float, w
     ax_e.set_ylabel("device - surrogate (um)")
     ax_e.set_xlabel("t (s)")
     if peak > 0:
-        sec = ax_e.secondary_yaxis("right", functions=(lambda e: e / UM / peak * 100, lambda p: p / 100 * peak * UM))
+        def to_percent(e):
+            return np.asarray(e) / UM / peak * 100
+
+        def from_percent(p):
+            return np.asarray(p) / 100 * peak * UM
+
+        sec = ax_e.secondary_yaxis("right", functions=(to_percent, from_percent))
         sec.set_ylabel("% of peak |x|")
-    ax_whole = fig.add_subplot(grid[2, 0])
+    _delay_panels(fig.add_subplot(grid[2, 0]), fig.add_subplot(grid[2, 1]), fig.add_subplot(grid[2, 2]), tr,
+                  zoom_at=zoom_at, window=window)
+    for ax in (ax_x, ax_e):
+        ax.grid(alpha=0.3)
+    ax_x.set_title(title, fontsize="medium")
+    return _png(fig)
+
+
+def delay_view(tr: Mapping[str, np.ndarray], *, title: str, zoom_at: float, window: float = ZOOM_WINDOW) -> bytes:
+    """The delay of a run three ways (see ``varying_delay``): whole run, zoom window, histogram of tau_hat - tau."""
+    fig, axes = plt.subplots(1, 3, figsize=(10.0, 3.2), layout="constrained")
+    _delay_panels(axes[0], axes[1], axes[2], tr, zoom_at=zoom_at, window=window)
+    fig.suptitle(title, fontsize="medium")
+    return _png(fig)
+
+
+def _delay_panels(ax_whole, ax_zoom, ax_hist, tr: Mapping[str, np.ndarray], *, zoom_at: float, window: float) -> None:
+    """tau over the whole run (zoom window shaded), tau and tau_hat in the zoom window, histogram of tau_hat - tau."""
+    t = tr["t"]
     ax_whole.plot(t, tr["tau"] * 1e3, color="C2", lw=0.5)
     ax_whole.axvspan(zoom_at, zoom_at + window, color="C4", alpha=0.3, label="zoom window")
     ax_whole.set_title("tau, whole run", fontsize="small")
     ax_whole.set_xlabel("t (s)")
     ax_whole.set_ylabel("delay (ms)")
     ax_whole.legend(fontsize="x-small", loc="lower right")
-    ax_zoom = fig.add_subplot(grid[2, 1])
     sel = (t >= zoom_at) & (t <= zoom_at + window)
     ax_zoom.step(t[sel], tr["tau"][sel] * 1e3, where="post", color="C2", lw=1.6, label="tau (true)")
     ax_zoom.step(t[sel], tr["tau_hat"][sel] * 1e3, where="post", color="k", lw=0.8, ls="--", label="tau_hat")
     ax_zoom.set_title(f"zoom: t = {zoom_at:g} .. {zoom_at + window:g} s", fontsize="small")
     ax_zoom.set_xlabel("t (s)")
     ax_zoom.legend(fontsize="x-small", loc="lower right")
-    ax_hist = fig.add_subplot(grid[2, 2])
     diff = (tr["tau_hat"] - tr["tau"]) * 1e3
     ax_hist.hist(diff, bins=40, color="C4")
     ax_hist.set_title("tau_hat - tau over the run", fontsize="small")
     ax_hist.set_xlabel("tau_hat - tau (ms)")
     ax_hist.set_ylabel("control steps")
-    for ax in (ax_x, ax_e, ax_whole, ax_zoom, ax_hist):
+    for ax in (ax_whole, ax_zoom, ax_hist):
         ax.grid(alpha=0.3)
-    ax_x.set_title(title, fontsize="medium")
-    return _png(fig)
 
 
 def transform_figures(model, exact) -> dict[str, bytes]:

@@ -65,7 +65,8 @@ def input_text(i: Mapping[str, Any]) -> str:
     if i["kind"] == "step":
         return f"{_g(i['amplitude'])} N step at t = {_g(i['time'])} s"
     if i["kind"] == "square":
-        return f"square wave of {_g(i['amplitude'])} N at {_g(i['frequency'])} Hz ({_params(i, ('kind', 'amplitude', 'frequency'))})"
+        rest = _params(i, ("kind", "amplitude", "frequency"))
+        return f"square wave of {_g(i['amplitude'])} N at {_g(i['frequency'])} Hz ({rest})"
     return f"{i['kind']} ({_params(i)})"
 
 
@@ -142,7 +143,7 @@ def caption(file: str, n: N) -> str:
                 "column per Table 2 delay (" + ", ".join(_g(r["tau"]) for r in n["table2"]) + " s; the paper shows "
                 f"only {_g(n['paper']['fig9_delay'])} s). Bottom: error = device - surrogate (um). "
                 f"Surrogate scheduled by the {estimator_text(e['estimator'])}; `{e['file']}`.")
-    for name, fig in (("fig10_sine_delay", "10"), ("fig11_random_delay", "11")):
+    for name in ("fig10_sine_delay", "fig11_random_delay"):
         if file == f"{name}.png":
             e, v = exps[name], n["varying_delay"][name]
             z = n["zoom_window"]
@@ -330,7 +331,8 @@ def _vertices(n: N) -> list[str]:
     lo, hi, top = first["omega_band"][0], first["omega_band"][1], first["omega_top"]
     lines = [
         "### The vertex systems, compared by what is comparable", "",
-        "The vertex matrices [A_r | B_r] (testbed C = " + mat(n["model"]["C"]) + ", paper C = " + mat(v["paper_C"]) + ", D = 0):", "",
+        f"The vertex matrices [A_r | B_r] (testbed C = {mat(n['model']['C'])}, paper C = {mat(v['paper_C'])}, D = 0):",
+        "",
         *(f"- testbed S{r + 1} = {mat(S)}" for r, S in enumerate(v["testbed_matrices"])),
         *(f"- paper S{r + 1} = {mat(S)}" for r, S in enumerate(v["paper_matrices"])), "",
         "The entries cannot be compared: a state-space model is fixed only up to a change of state basis "
@@ -378,7 +380,8 @@ def _table2(n: N) -> list[str]:
         *_table(["tau (s)", "max error (m)", "paper max (m)", "max ratio", "max / peak", "paper max / peak",
                  "L2 samples (m)", "paper L2 (m)", "L2 ratio", "L2 / response L2", "L2 continuous (m s^0.5)"], rows),
         "",
-        "*max error* = max_k |e_k|; *L2 samples* = sqrt(sum_k e_k^2) over the control-step samples, the size of the paper's "
+        "*max error* = max_k |e_k|; *L2 samples* = sqrt(sum_k e_k^2) over the control-step samples, the size of the "
+        "paper's "
         "\"L2 error\"; *L2 continuous* = sqrt(integral e^2 dt); *peak* = max |x_device| of the run, *response L2* = "
         "sqrt(sum_k x_k^2) (\"paper max / peak\" uses the testbed's peak: the device is the same physics).", "",
     ]

@@ -137,9 +137,11 @@ def system_facts(A, B, C, D, omega=OMEGA_TABLE) -> dict[str, Any]:
 def _vertices(model: TPModel) -> dict[str, Any]:
     n = model.states
     ours = [system_facts(S[:, :n], S[:, n:], model.C, model.D) for S in model.vertices]
-    theirs = [system_facts(np.array(S)[:, :2], np.array(S)[:, 2:], np.array([paper.C]), [[0.0]]) for S in paper.VERTICES]
+    theirs = [system_facts(np.array(S)[:, :2], np.array(S)[:, 2:], np.array([paper.C]), [[0.0]])
+              for S in paper.VERTICES]
     return {"omega": list(OMEGA_TABLE), "testbed": ours, "paper": theirs,
-            "paper_C": [list(paper.C)], "testbed_matrices": model.vertices.tolist(), "paper_matrices": [list(map(list, S)) for S in paper.VERTICES]}
+            "paper_C": [list(paper.C)], "testbed_matrices": model.vertices.tolist(),
+            "paper_matrices": [[list(row) for row in S] for S in paper.VERTICES]}
 
 
 def _tp_at(model: TPModel, plant: Mapping[str, float], taus) -> list[dict[str, Any]]:
@@ -176,6 +178,11 @@ def _experiment(name: str, exp: Experiment) -> dict[str, Any]:
             "seed": cfg.get("seed")}
 
 
+def _tau(r: RunResult) -> float:
+    """The constant delay of a run (s), from its resolved configuration."""
+    return float(r.experiment.config["delay"]["value"])
+
+
 def _relative(error: float | None, peak: float) -> float | None:
     return None if error is None or peak == 0 else error / peak
 
@@ -183,7 +190,7 @@ def _relative(error: float | None, peak: float) -> float | None:
 def _table2(results: list[RunResult]) -> list[dict[str, Any]]:
     rows = []
     for r in results:
-        tau = float(r.experiment.delay.value)
+        tau = _tau(r)
         s = r.summary["surrogate"]
         x = r.trace["x_device"]
         peak, norm = float(np.max(np.abs(x))), float(np.sqrt(np.sum(x * x)))
@@ -220,7 +227,7 @@ def _varying(r: RunResult) -> dict[str, Any]:
 def _fig4(results: list[RunResult]) -> list[dict[str, Any]]:
     rows = []
     for r in results:
-        tau = float(r.experiment.delay.value)
+        tau = _tau(r)
         past = bool(r.summary["margin"]["beyond_margin"])
         step = r.summary.get("step") or {}
         defined = not past and r.summary["status"] == "completed"
@@ -247,7 +254,8 @@ def numbers_of(model: TPModel, results: Mapping[str, list[RunResult]],
     ident = md["config"]["transform"]
     return {
         "paper": {"title": paper.TITLE, "plant": dict(paper.PLANT), "grid_text": paper.GRID_TEXT,
-                  "grid_points": paper.GRID_POINTS, "fig9_delay": paper.FIG9_DELAY, "poles_no_delay": list(paper.POLES_NO_DELAY),
+                  "grid_points": paper.GRID_POINTS, "fig9_delay": paper.FIG9_DELAY,
+                  "poles_no_delay": list(paper.POLES_NO_DELAY),
                   "table2_delay_resolution": paper.TABLE2_DELAY_RESOLUTION,
                   "fig10_delay": dict(paper.FIG10_DELAY), "fig11_delay": dict(paper.FIG11_DELAY)},
         "plant": plant,
@@ -292,7 +300,7 @@ def _figures(model: TPModel, exact: TPModel, results: Mapping[str, list[RunResul
           "growth_rate": row["growth_rate"]} for r, row in zip(results["fig4_step_delays"], n["fig4"], strict=True)],
         step_amplitude=step_input["amplitude"], step_time=step_input["time"], tau_star=n["delay_margin"]["tau_star"])
     out["fig9_constant_delay.png"] = figures.constant_delays(
-        [{"tau": float(r.experiment.delay.value), "t": r.trace["t"], "x_device": r.trace["x_device"],
+        [{"tau": _tau(r), "t": r.trace["t"], "x_device": r.trace["x_device"],
           "x_surrogate": r.trace["x_surrogate"], "error": r.trace["error_x"]} for r in results["table2_constant"]],
         title="Device and TP surrogate at the four Table 2 delays, 1 N step (Fig. 9)")
     for name, fig in (("fig10_sine_delay", "Fig. 10"), ("fig11_random_delay", "Fig. 11")):

@@ -1,0 +1,70 @@
+"""``testbed plot``: PNG figures of any testbed recording, drawn from the recording alone (no display, no viewer).
+
+One PNG per view, each written only when the recording holds its series: ``<run>_position.png`` (device and
+surrogate), ``<run>_error.png`` (device - surrogate), ``<run>_forces.png`` (operator and wall force),
+``<run>_delay.png`` (tau and tau_hat, and the histogram of tau_hat - tau) and ``<run>_weights.png`` (the TP
+weights at tau_hat).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from testbed.errors import ConfigError
+
+
+def _figures(name: str, tr: dict[str, np.ndarray], meta: dict[str, Any]) -> dict[str, bytes]:
+    from testbed.report import figures
+
+    t = tr["t"]
+    summary = meta.get("summary", {}) if isinstance(meta.get("summary"), dict) else {}
+    status = summary.get("status")
+    head = name + (f" ({status}: {summary.get('stop_reason')})" if status == "stopped" else "")
+    out = {}
+    lines = [(t, tr["x_device"] * 1e3, "device")]
+    if "x_surrogate" in tr:
+        lines.append((t, tr["x_surrogate"] * 1e3, "TP surrogate"))
+    out["position"] = figures.traces([{"ylabel": "x (mm)", "lines": lines}], f"{head}: position")
+    if "error_x" in tr:
+        panel = {"ylabel": "device - surrogate (um)", "lines": [(t, tr["error_x"] * 1e6, None)]}
+        out["error"] = figures.traces([panel],
+                                      f"{head}: error = device - surrogate")
+    forces = [(t, tr[key], label) for key, label in (("f_operator", "operator F_h"), ("f_wall", "wall F_e (delayed)"))
+              if key in tr]
+    if forces:
+        out["forces"] = figures.traces([{"ylabel": "force (N)", "lines": forces}], f"{head}: forces on the handle")
+    if "tau" in tr and "tau_hat" in tr:
+        zoom = float(t[len(t) // 4]) if len(t) else 0.0
+        out["delay"] = figures.delay_view(tr, title=f"{head}: delay and its estimate", zoom_at=zoom)
+    elif "tau" in tr:
+        out["delay"] = figures.traces([{"ylabel": "tau (ms)", "lines": [(t, tr["tau"] * 1e3, "tau")]}],
+                                      f"{head}: delay")
+    weights = sorted((k for k in tr if k.startswith("weight_")), key=lambda k: int(k.split("_")[1]))
+    if weights:
+        out["weights"] = figures.traces([{"ylabel": "weight (1)", "lines": [(t, tr[k], k.replace("_", " "))
+                                                                            for k in weights]}],
+                                        f"{head}: TP weights at tau_hat")
+    return out
+
+
+def plot_recording(path: str | Path, out_dir: str | Path) -> list[Path]:
+    """Draw the PNGs of the recording ``path`` into ``out_dir`` (module docstring); return the files written.
+    The recording is checked (readable, a testbed recording) and the PNGs drawn before anything is written."""
+    from testbed.io.provenance import write_atomic
+    from testbed.io.record import load_metadata, load_trace
+
+    path, out = Path(path), Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a directory")
+    tr = {key: np.asarray(value) for key, value in load_trace(path).items()}
+    meta = load_metadata(path)
+    name = str(meta.get("config", {}).get("name") or path.stem)
+    pngs = _figures(name, tr, meta)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"--out {out}: cannot create the directory ({err.strerror})") from None
+    return [write_atomic(out / f"{path.stem}_{view}.png", data) for view, data in pngs.items()]
