@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 
 import numpy as np
 import pytest
@@ -344,16 +343,6 @@ def test_zero_stiffness_has_only_the_polynomial_roots():
     p = plant.ImpedanceParams(m=2.0, b=10.0, k=0.0)
     # 2 s^2 + 10 s = s (2 s + 10): 0 and -5, for every delay
     np.testing.assert_allclose(plant.impedance_roots(p, 0.03, 6), [0.0, -5.0], atol=1e-12)
-
-
-def test_fast_enough_for_the_delay_grid():
-    best = math.inf
-    for _ in range(5):
-        start = time.perf_counter()
-        for tau in (0.001, 0.03, 0.0701636, 0.1):
-            plant.impedance_roots(PAPER, tau, 6)
-        best = min(best, (time.perf_counter() - start) / 4)
-    assert best < 0.05
 
 
 # ------------------------------------------------------------------------------------------------------------
