@@ -215,7 +215,7 @@ def _verify(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="testbed", description="A MuJoCo haptic testbed for force feedback under network delay: "
                      "the extended TP model transformation of the paper, run headless, recorded to Rerun.",
-                     epilog="Start with: testbed report --out report (the paper's validation, about half a minute). "
+                     epilog="Start with: testbed report --out report (the paper's validation, headless). "
                             "Each command has its own --help.")
     parser.add_argument("--version", action="version", version=f"testbed {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")

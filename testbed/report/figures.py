@@ -80,15 +80,16 @@ def singular_values(values: Sequence[float], kept: int, paper: Sequence[float] |
     if zero.any():
         trans = ax.get_xaxis_transform()
         ax.plot(index[zero], np.zeros(zero.sum()), "v", color="C0", ms=9, transform=trans, clip_on=False,
-                label="testbed value at or below the tolerance (off the log axis)")
+                label="testbed value <= tolerance (off the log axis)")
         names = ", ".join(f"s{i}" for i in index[zero])
         ax.text(0.98, 0.04, f"{names}: {', '.join(f'{v:.2g}' for v in sv[zero])} "
                 f"(numerically zero: not drawn)", transform=ax.transAxes, ha="right", fontsize="small")
     ax.set_xlabel("index")
     ax.set_ylabel("singular value (units of S = [A | B])")
     ax.set_title("Singular values of the delay-mode unfolding")
+    ax.set_xticks(index)
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.legend(fontsize="small", loc="upper right")
     return _png(fig)
 
 
@@ -155,7 +156,7 @@ def step_responses(runs: Sequence[Mapping], *, step_amplitude: float, step_time:
     """Fig. 4: the device's step responses for growing delays. ``runs``: {"tau", "t", "x", "past_margin",
     "growth_rate"}; a run past the margin tau* is drawn dashed and labelled with the growth rate of its rightmost
     root. The y axis is fitted to the runs inside the margin (the one past it is clipped, and says so)."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.2), layout="constrained")
+    fig, ax = plt.subplots(figsize=(9.5, 4.2), layout="constrained")
     inside = [r for r in runs if not r["past_margin"]]
     for i, r in enumerate(runs):
         if r["past_margin"]:
@@ -171,8 +172,8 @@ def step_responses(runs: Sequence[Mapping], *, step_amplitude: float, step_time:
     ax.axvline(step_time, color="k", lw=0.6, ls=":")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("x device (mm)")
-    ax.set_title(f"Step response for growing delays (Fig. 4)\n{step_amplitude:g} N step at t = {step_time:g} s "
-                 f"(dotted line); delay margin tau* = {tau_star:.4g} s", fontsize="medium")
+    fig.suptitle(f"Step response for growing delays (Fig. 4): {step_amplitude:g} N step at t = {step_time:g} s "
+                 f"(dotted line), delay margin tau* = {tau_star:.4g} s", fontsize="medium")
     ax.grid(alpha=0.3)
     ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return _png(fig)
