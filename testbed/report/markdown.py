@@ -150,7 +150,7 @@ def caption(file: str, n: N) -> str:
             return (f"Delay {delay_text(e['delay'])}, {input_text(e['input'])}, {_g(e['duration'])} s "
                     f"(`{e['file']}`). Top: device (thick) and TP surrogate (dashed) (mm). Middle: error = device - "
                     "surrogate (um, left axis; % of the peak |x_device| on the right). Bottom: the true delay tau "
-                    f"over the whole run; the zoom window t = {_g(z['start'])} .. {_g(z['start'] + z['length'])} s "
+                    f"over the whole run; the zoom window t = {_g(z['start'])} .. {_g(z['end'])} s "
                     "(shaded) where tau (solid steps) and the estimate tau_hat (dashed) can be told apart; and the "
                     f"histogram of tau_hat - tau (ms): the estimate lags by less than one "
                     f"physics step ({_g(1e3 * v['physics_step'], 3)} ms).")
@@ -215,9 +215,7 @@ def _summary(n: N) -> list[str]:
         f"(RMS {_pct(v10['rms_relative'])} and {_pct(v11['rms_relative'])} of the RMS response).",
         f"- **Identification:** the poles of the {n['poles']['points']} identified models are within "
         f"{_pct(n['poles']['max_dominant_pole_error'])} of the exact rightmost roots; the TP model's static gain at "
-        "the Table 2 delays is within " + _pct(max(abs(r['static_gain'] / r['exact_static_gain'] - 1)
-                                                    for r in n["tp_at_table2_delays"]), 2)
-        + " of 1/k.",
+        "the Table 2 delays is within " + _pct(n["tp_static_gain_max_relative_error"], 2) + " of 1/k.",
         f"- **Model:** rank {n['model']['rank']} (the paper: {len(n['singular_values']['paper'])}), "
         f"{n['model']['vertices']} vertices from {n['model']['kept']} kept singular values, as in the paper.",
         "",

@@ -279,12 +279,13 @@ def numbers_of(model: TPModel, results: Mapping[str, list[RunResult]],
         "poles": {"max_dominant_pole_error": md["max_dominant_pole_error"], "points": len(md["identified"]),
                   "min_fit_percent": min(i["fit_percent"] for i in md["identified"])},
         "vertex_systems": _vertices(model),
-        "tp_at_table2_delays": _tp_at(model, plant, [row["tau"] for row in table2]),
+        "tp_at_table2_delays": (at := _tp_at(model, plant, [row["tau"] for row in table2])),
+        "tp_static_gain_max_relative_error": max(abs(r["static_gain"] / r["exact_static_gain"] - 1) for r in at),
         "fig4": _fig4(results["fig4_step_delays"]),
         "table2": table2,
         "varying_delay": {name: _varying(results[name][0]) for name in ("fig10_sine_delay", "fig11_random_delay")},
         "transform_timings": md["timings"],
-        "zoom_window": {"start": ZOOM_AT, "length": figures.ZOOM_WINDOW},
+        "zoom_window": {"start": ZOOM_AT, "length": figures.ZOOM_WINDOW, "end": ZOOM_AT + figures.ZOOM_WINDOW},
     }
 
 
