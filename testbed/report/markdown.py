@@ -286,7 +286,7 @@ def _transformation(n: N) -> list[str]:
         "",
         *_figure(n, "fig5_poles.png"),
         "**Singular values** of the delay-mode unfolding:", "",
-        *_table(["#", "testbed", "testbed: role", "paper"], sv_rows), "",
+        *_table(["#", "testbed (units of S)", "testbed: role", "paper (units of S)"], sv_rows), "",
         f"The testbed's tensor has rank {m['rank']}, the paper's {len(sv['paper'])}: in the observable canonical "
         "form A[1,1] = 0 at every delay"
         + (", and with the static gain fixed beta2 = gain a2 at every delay" if m["static_gain"] is not None else "")
