@@ -1,1 +1,2 @@
-"""The paper's validation reproduced: the report, its figures, and the paper's printed numbers."""
+"""The paper's validation reproduced: the report's numbers (``report``), its markdown (``markdown``), its figures
+(``figures``), the paper's printed numbers (``paper``), and PNGs of any recording (``plot``)."""
