@@ -78,7 +78,7 @@ def delay_text(d: Mapping[str, Any], swept: Sequence[Any] | None = None) -> str:
         return f"constant {_g(d['value'])} s"
     if d["kind"] == "sine":
         w = d["omega"] / math.pi
-        omega = f"{_g(w)} pi" if abs(w - round(w, 3)) < 1e-12 else _g(d["omega"])
+        omega = (("" if w == 1 else f"{_g(w)} ") + "pi") if abs(w - round(w, 3)) < 1e-12 else _g(d["omega"])
         return (f"tau(t) = {_g(d['offset'])} + {_g(d['amplitude'])} sin({omega} t"
                 + (f" + {_g(d['phase'])}" if d.get("phase") else "") + ") s")
     if d["kind"] == "uniform":
@@ -142,7 +142,7 @@ def caption(file: str, n: N) -> str:
         return (f"Top: device position (thick) and TP surrogate (dashed) (mm) for a {input_text(e['input'])}, one "
                 "column per Table 2 delay (" + ", ".join(_g(r["tau"]) for r in n["table2"]) + " s; the paper shows "
                 f"only {_g(n['paper']['fig9_delay'])} s). Bottom: error = device - surrogate (um). "
-                f"Surrogate scheduled by the {estimator_text(e['estimator'])}; `{e['file']}`.")
+                f"Surrogate scheduled by {estimator_text(e['estimator'])}; `{e['file']}`.")
     for name in ("fig10_sine_delay", "fig11_random_delay"):
         if file == f"{name}.png":
             e, v = exps[name], n["varying_delay"][name]
@@ -291,7 +291,7 @@ def _transformation(n: N) -> list[str]:
         "form A[1,1] = 0 at every delay"
         + (", and with the static gain fixed beta2 = gain a2 at every delay" if m["static_gain"] is not None else "")
         + ", so those directions carry nothing. Singular values are not invariant under a change of state "
-        "basis (a basis scaled by 10 scales the A entries it touches), and the paper's basis is not given, so the "
+        "basis (scaling a state scales the entries of A and B it touches), and the paper's basis is not given, so the "
         "two columns are comparable in shape (a fast fall after the first two or three), not in value.", "",
         *_figure(n, "singular_values.png"),
         *_figure(n, "fig6_weights_exact.png"),
@@ -349,10 +349,11 @@ def _vertices(n: N) -> list[str]:
         *_table(["tau (s)", "TP model poles (1/s)", "exact rightmost roots (1/s)", "pole error",
                  "TP static gain (m/N)", "1/k (m/N)", f"max abs(G_TP / G_exact) - 1, omega {_g(lo)} .. {_g(hi)} rad/s",
                  f"abs(G_TP / G_exact) at {_g(top)} rad/s"], tp_rows), "",
-        f"Up to {_g(hi)} rad/s (the dominant poles and the resonance) the TP model follows the delayed loop; above it "
-        "the two-state model, which has a zero, rolls off as 1/omega while the loop rolls off as 1/(m omega^2), so "
-        "their ratio grows with frequency (last column). That band is what the step and square-wave responses "
-        "excite most.", "",
+        f"Up to {_g(hi)} rad/s (the dominant poles and the resonance) the TP model has the delayed loop's shape; its "
+        "largest relative deviation there sits at the resonance, where a small shift of a lightly damped pole (the "
+        "pole error column) changes |G| a lot. Above it the two-state model, which has a zero, rolls off as 1/omega "
+        "while the loop rolls off as 1/(m omega^2), so their ratio departs from 1 with frequency (last column). The "
+        "band up to the resonance is what the step and square-wave responses excite most.", "",
         *_figure(n, "vertex_frequency_responses.png"),
     ]
     return lines
@@ -371,7 +372,7 @@ def _table2(n: N) -> list[str]:
     lines = [
         "## 3. Validation beside the delayed device (Fig. 9, Table 2, Figs. 10, 11)", "",
         *_figure(n, "fig9_constant_delay.png"),
-        f"**Table 2.** {input_text(e['input'])}, {_g(e['duration'])} s per run, surrogate scheduled by the "
+        f"**Table 2.** {input_text(e['input'])}, {_g(e['duration'])} s per run, surrogate scheduled by "
         f"{estimator_text(e['estimator'])}. None of the four delays is on the identification grid. The paper's row is "
         "looked up by each run's own delay, within half the last digit the paper prints "
         f"({_g(0.5 * n['paper']['table2_delay_resolution'])} s).", "",
