@@ -6,6 +6,14 @@ Library users catch them like any ``ValueError`` (``ConfigError``) or ``OSError`
 
 from __future__ import annotations
 
+import reprlib
+from typing import Any
+
+#: how much of an offending value a message shows (a 5000-deep list or a 300-character name is cut short)
+_SHOWN = reprlib.Repr()
+_SHOWN.maxstring = _SHOWN.maxother = 60
+_SHOWN.maxlevel = 3
+
 
 class TestbedError(Exception):
     """Base class of errors that are the user's input, not a bug: the message is one line."""
@@ -16,8 +24,52 @@ class TestbedError(Exception):
         super().__init__(" ".join(str(message).split()))
 
 
+class _NoValue:
+    def __repr__(self) -> str:
+        return "<no value>"
+
+    def __reduce__(self) -> str:  # unpickles as the one NO_VALUE
+        return "NO_VALUE"
+
+
+NO_VALUE: Any = _NoValue()
+"""``ConfigError.value`` when the error is about a key, not a value (a missing or unknown key)."""
+
+
 class ConfigError(TestbedError, ValueError):
-    """A configuration key, value or file is wrong (unknown key, wrong type, non-physical value, missing file)."""
+    """A configuration key, value or file is wrong (unknown key, wrong type, non-physical value, missing file).
+
+    ``reason`` says why; ``key`` is the dotted key (``"plant.m"``, None for the file as a whole), ``value`` the
+    offending value (``NO_VALUE`` if none), ``file`` the file or source (None when not known yet). The message is
+    built here and only here: ``FILE: KEY = VALUE: REASON`` (the parts that are known). ``ConfigError("text")``
+    with a reason only is the form for errors that name no key (command-line options, arrays).
+    """
+
+    def __init__(self, reason: str, *, key: str | None = None, value: Any = NO_VALUE,
+                 file: str | None = None) -> None:
+        self.reason = " ".join(str(reason).split())
+        self.key, self.value, self.file = key, value, file
+        super().__init__(self._message())
+
+    def _message(self) -> str:
+        head = ""
+        if self.key is not None:
+            head = self.key if self.value is NO_VALUE else f"{self.key} = {_SHOWN.repr(self.value)}"
+        parts = [p for p in (self.file, head) if p]
+        return ": ".join([*parts, self.reason])
+
+    def in_file(self, file: str) -> ConfigError:
+        """The same error, naming ``file`` (unchanged if it names one already)."""
+        if self.file is not None:
+            return self
+        return ConfigError(self.reason, key=self.key, value=self.value, file=file)
+
+    def __reduce__(self):  # picklable with its parts (multiprocessing, pytest-xdist)
+        return (_rebuild, (self.reason, self.key, self.value, self.file))
+
+
+def _rebuild(reason: str, key: str | None, value: Any, file: str | None) -> ConfigError:
+    return ConfigError(reason, key=key, value=value, file=file)
 
 
 class ModelFileError(TestbedError):

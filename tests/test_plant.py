@@ -130,7 +130,7 @@ def test_params_reject_bad_values_naming_the_field(field, value):
     with pytest.raises(ConfigError) as info:
         plant.ImpedanceParams(**{field: value})
     message = str(info.value)
-    assert message.startswith(f"{field} = ")
+    assert message.startswith(f"plant.{field} = ") and info.value.key == f"plant.{field}"
     assert repr(value) in message
     assert "\n" not in message
     assert isinstance(info.value, ValueError)

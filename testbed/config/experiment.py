@@ -2,33 +2,49 @@
 
 A file holds one scenario (plant, environment, device, duration, operator input, delay profile, output options)
 and optionally a ``[sweep]`` table of dotted keys to lists of values: the scenario is then run once per point of
-the Cartesian product of those lists, in file order. Every key is checked: unknown keys, wrong types and
-non-physical values raise ``ConfigError`` naming the file and the key, before anything runs.
+the Cartesian product of those lists, in file order. Every key is checked against ``testbed.config.schema``
+(the reference ``docs/experiments.md`` is rendered from it): unknown keys, wrong types, non-physical values and
+the limits raise ``ConfigError`` naming the file and the key, before anything runs, for every point of a sweep.
 
 Optional ``[surrogate]`` and ``[estimator]`` tables put the TP surrogate beside the device (see ``SurrogateConfig``
-and ``estimator.Estimator``); the surrogate's TP model is resolved (and its delay domain checked) at load time.
+and ``estimator.Estimator``); ``Experiment.surrogate_config`` holds the ``[surrogate]`` table as checked data.
 
 Seeds are explicit: a random component (uniform delay, PRBS, random-phase multisine, estimator noise) takes its
 ``seed`` key, or derives one from the top-level ``seed``; with neither the file is rejected. The derived seed is
-written into the resolved configuration, so a run's JSON and recording say exactly which numbers it drew.
+written into the resolved configuration, so a run's JSON and recording say exactly which numbers it drew; so
+are the defaults a single run derives (a chirp's end, a PRBS's bit length and order, the buffer capacity).
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import itertools
+import math
 import typing
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
+from testbed.config import schema
+from testbed.config.load import (
+    apply_overrides,
+    build_dataclass,
+    check_depth,
+    kinded,
+    parse_override,
+    read_toml,
+    seeded_table,
+    set_dotted,
+    shipped_experiment,
+    to_table,
+)
+from testbed.errors import NO_VALUE, ConfigError
+from testbed.online.estimator import Estimator
 from testbed.physics import inputs as _inputs
 from testbed.physics import profiles as _profiles
-from testbed.config.schema import (apply_override, build_dataclass, kinded, parse_override, read_toml, require_seed, seed_value,
-                     set_dotted, shipped_experiment, to_table)
-from testbed.physics.device import DeviceConfig, Environment, plan_physics
-from testbed.errors import ConfigError
-from testbed.online.estimator import Estimator
+from testbed.physics.device import DeviceConfig, Environment, PhysicsPlan, plan_physics
 from testbed.physics.plant import ImpedanceParams
 
 __all__ = ["Experiment", "OutputConfig", "RunConfig", "SurrogateConfig", "SurrogateSpec", "from_config",
@@ -44,6 +60,9 @@ class OutputConfig:
     scene: bool = True
     dir: str = "runs"
 
+    def __post_init__(self) -> None:
+        schema.check_fields(self, schema.OUTPUT)
+
 
 @dataclass(frozen=True)
 class RunConfig:
@@ -52,21 +71,29 @@ class RunConfig:
     duration: float = 1.0
     settling_band: float = 0.02
 
+    def __post_init__(self) -> None:
+        schema.check_fields(self, schema.RUN)
+
 
 @dataclass(frozen=True)
 class SurrogateConfig:
-    """The ``[surrogate]`` table.
+    """The ``[surrogate]`` table, unresolved (which model, built or cached, is the planning step's business).
 
     model: "auto" (build the TP model of ``transform``, or reuse the cached one whose settings hash matches) or
     the path of a TP model file (relative to the experiment file). transform: for "auto", the transform TOML
     (relative to the experiment file; default: the shipped ``paper_transform.toml``), or its resolved table (as
     stored in recordings, which makes them self-describing). clamp: allow tau_hat outside the model's delay
-    domain (clamped to it and counted); without it a profile outside the domain is rejected.
+    domain (clamped to it and counted); without it a profile outside the domain is rejected. allow_mismatch: use
+    a model file made for another plant, environment or control rate.
     """
 
     model: str = "auto"
     transform: Any = "paper_transform.toml"
     clamp: bool = False
+    allow_mismatch: bool = False
+
+    def __post_init__(self) -> None:
+        schema.check_fields(self, schema.SURROGATE)
 
 
 @dataclass(frozen=True)
@@ -92,8 +119,10 @@ class SurrogateSpec:
 class Experiment:
     """One scenario, fully validated; ``runs()`` expands its sweep into single runs.
 
-    ``config`` is the resolved configuration as plain TOML-able data (what was run, seeds included); it is what
-    the run's JSON and recording store, and ``from_config(config)`` rebuilds the same experiment from it.
+    ``config`` is the resolved configuration as plain TOML-able data (what was run, seeds and derived defaults
+    included; ``seed`` is None without a top-level seed); it is what the run's JSON and recording store, and
+    ``from_config(config)`` rebuilds the same experiment from it. ``surrogate_config`` is the checked
+    ``[surrogate]`` table (None without one); ``points`` the single runs of a sweep, checked at load.
     """
 
     name: str
@@ -111,146 +140,235 @@ class Experiment:
     sweep: tuple[tuple[str, tuple[Any, ...]], ...] = ()
     config: Mapping[str, Any] = field(default_factory=dict, compare=False, hash=False, repr=False)
     source: str | None = field(default=None, compare=False)
+    surrogate_config: SurrogateConfig | None = field(default=None, compare=False)
+    points: tuple[Experiment, ...] = field(default=(), compare=False, hash=False, repr=False)
 
     @property
     def duration(self) -> float:
         return self.run.duration
 
     def runs(self) -> list[Experiment]:
-        """The single runs of this experiment: itself without a sweep, else one per sweep point."""
-        if not self.sweep:
-            return [self]
-        keys = [key for key, _ in self.sweep]
-        out = []
-        for values in itertools.product(*(vals for _, vals in self.sweep)):
-            raw = copy.deepcopy(dict(self.config))
-            raw.pop("sweep", None)
-            for key, value in zip(keys, values):
-                set_dotted(raw, key, value)
-            label = "__".join(f"{key}={_label(value)}" for key, value in zip(keys, values))
-            raw["name"] = f"{self.name}__{label}"
-            out.append(_build(raw, self.source or "<sweep>"))
-        return out
+        """The single runs of this experiment: itself without a sweep, else one per sweep point (in order)."""
+        return list(self.points) if self.sweep else [self]
 
 
-# ------------------------------------------------------------------------------------------------ schema
+# ------------------------------------------------------------------------------------------------ building
 
-_TOP_KEYS = {"name": str, "description": str, "seed": int}
 _SECTIONS = ("plant", "environment", "device", "run", "input", "delay", "output", "surrogate", "estimator", "sweep")
+assert _SECTIONS == tuple(t.name for t in schema.EXPERIMENT.tables)
 
-
-def _label(value: Any) -> str:
-    return f"{value:g}" if isinstance(value, float) else str(value)
+#: the key of a delay profile that sets its largest delay (named when the buffer it needs is too long)
+_LONGEST = {_profiles.Constant: "delay.value", _profiles.Sine: "delay.offset", _profiles.Uniform: "delay.hi",
+            _profiles.Table: "delay.points"}
 
 
 def _build(raw: dict, source: str) -> Experiment:
-    """Validate a raw configuration mapping and build the typed Experiment."""
-    where_file = source
+    """Validate a raw configuration mapping and build the typed Experiment; errors name ``source``."""
     try:
-        return _build_unprefixed(raw, source)
+        check_depth(raw)
+        return _experiment(copy.deepcopy(raw), source)
     except ConfigError as err:
-        message = str(err)
-        if message.startswith(where_file):
-            raise
-        raise ConfigError(f"{where_file}: {message}") from None
+        raise err.in_file(source) from None
 
 
-def _build_unprefixed(raw: dict, source: str) -> Experiment:
-    raw = copy.deepcopy(raw)
-    for key, value in raw.items():
-        if key in _TOP_KEYS:
-            if _TOP_KEYS[key] is int:
-                seed_value(key, value)
-            if _TOP_KEYS[key] is str and not isinstance(value, str):
-                raise ConfigError(f"{key} = {value!r}: expected a string")
-        elif key not in _SECTIONS:
-            allowed = ", ".join([*_TOP_KEYS, *_SECTIONS])
-            raise ConfigError(f"{key}: unknown key or table (allowed: {allowed})")
-    name = raw.get("name") or Path(source).stem
-    if not isinstance(name, str) or not name or any(c in name for c in '/\\\0'):
-        raise ConfigError(f"name = {name!r}: must be a non-empty file-name-safe string")
-    raw["name"] = name
-    top_seed = raw.get("seed")
+def _experiment(raw: dict, source: str) -> Experiment:
+    for key in raw:
+        if key not in schema.EXPERIMENT.allowed():
+            raise ConfigError(f"unknown key or table (allowed: {', '.join(schema.EXPERIMENT.allowed())})", key=key)
+    sweep = _sweep(raw.pop("sweep", {}))
+    base = _single(raw, source, resolve=not sweep)
+    if not sweep:
+        return base
+    points = tuple(_points(raw, source, sweep))
+    config = {**base.config, "sweep": {key: list(values) for key, values in sweep}}
+    return dataclasses.replace(base, sweep=tuple(sweep), config=config, points=points)
+
+
+def _sweep(table: Any) -> list[tuple[str, tuple[Any, ...]]]:
+    """The sweep's keys and value lists, checked (keys of tables, non-empty lists, at most MAX_SWEEP_POINTS)."""
+    if not isinstance(table, dict):
+        raise ConfigError("expected a table of dotted keys to lists of values", key="sweep", value=table)
+    sweep = []
+    for key, values in table.items():
+        if key.split(".")[0] not in _SECTIONS[:-1] or "." not in key:
+            raise ConfigError("does not name a key of a table (e.g. 'delay.value')", key=f"sweep.{key}")
+        if not isinstance(values, list) or not values:
+            raise ConfigError("expected a non-empty list of values", key=f"sweep.{key}", value=values)
+        sweep.append((key, tuple(values)))
+    count = math.prod(len(values) for _, values in sweep)
+    if count > schema.MAX_SWEEP_POINTS:
+        sizes = " x ".join(str(len(values)) for _, values in sweep)
+        raise ConfigError(f"{count} runs ({sizes}), above the limit of {schema.MAX_SWEEP_POINTS} runs of one sweep: "
+                          "split it into several experiments", key="sweep")
+    return sweep
+
+
+def _points(base: dict, source: str, sweep: list[tuple[str, tuple[Any, ...]]]) -> typing.Iterator[Experiment]:
+    """Every point of the sweep built and checked, each under its own run name (linear in the point count)."""
+    keys = [key for key, _ in sweep]
+    combos = list(itertools.product(*(values for _, values in sweep)))
+    names = _run_names(str(base.get("name") or Path(source).stem), sweep, combos)
+    for values, name in zip(combos, names, strict=True):
+        raw = copy.deepcopy(base)
+        for key, value in zip(keys, values, strict=True):
+            set_dotted(raw, key, value)
+        raw["name"] = name
+        try:
+            yield _single(raw, source, resolve=True)
+        except ConfigError as err:
+            yield _point_error(err, keys, values)
+
+
+def _point_error(err: ConfigError, keys: list[str], values: tuple[Any, ...]) -> typing.NoReturn:
+    """The error of a sweep point, blamed on the swept key (and value) that caused it, or on the point."""
+    if err.key in keys:
+        value = values[keys.index(err.key)]
+        raise ConfigError(err.reason, key=f"sweep.{err.key}", value=value) from None
+    point = ", ".join(f"{k} = {v!r}" for k, v in zip(keys, values, strict=True))
+    where = f"{err.key}: " if err.key else ""
+    key = f"sweep.{keys[0]}" if len(keys) == 1 else "sweep"
+    value = values[0] if len(keys) == 1 else NO_VALUE
+    raise ConfigError(f"{where}{err.reason} (at the point {point})", key=key, value=value) from None
+
+
+def _label(value: Any, precise: bool) -> str:
+    """A sweep value in a run name: ``%g`` (``repr`` where %g would not tell the key's values apart)."""
+    if isinstance(value, float):
+        return repr(value) if precise else f"{value:g}"
+    text = str(value)
+    return "".join(c if c in schema._NAME_SET else "_" for c in text)
+
+
+def _run_names(name: str, sweep: list[tuple[str, tuple[Any, ...]]],
+               combos: list[tuple[Any, ...]]) -> list[str]:
+    """One distinct, safe run name per point: ``<name>__<key>=<label>...``, labels precise enough to tell the
+    values of a key apart, and ``__<i>`` (the point's number, from 1) on points that are still alike."""
+    precise = []
+    for _, values in sweep:
+        distinct = set(values) if all(isinstance(v, (int, float, str, bool)) for v in values) else None
+        labels = {_label(v, False) for v in distinct} if distinct is not None else None
+        precise.append(distinct is not None and len(labels) < len(distinct))
+    names = ["__".join([name, *(f"{key}={_label(v, p)}" for (key, _), v, p in zip(sweep, combo, precise,
+                                                                                  strict=True))])
+             for combo in combos]
+    seen: dict[str, int] = {}
+    for n in names:
+        seen[n] = seen.get(n, 0) + 1
+    names = [f"{n}__{i + 1}" if seen[n] > 1 else n for i, n in enumerate(names)]
+    for n in names:
+        if len(n) > schema.MAX_RUN_NAME_LENGTH:
+            raise ConfigError(f"the run name {n[:40]!r}... is {len(n)} characters, above the limit of "
+                              f"{schema.MAX_RUN_NAME_LENGTH}: shorten the name", key="sweep")
+    return names
+
+
+def _section(raw: dict, name: str) -> Any:
+    return raw.get(name, {})
+
+
+def _single(raw: dict, source: str, *, resolve: bool) -> Experiment:
+    """One scenario (no sweep), checked; ``resolve``: write the defaults it derives into its configuration."""
+    top = schema.check_table(schema.EXPERIMENT_TOP, {k: v for k, v in raw.items() if k not in _SECTIONS}, "")
+    name = top["name"]
+    if name is None:  # the file's name: a safe name too
+        name = schema.EXPERIMENT_TOP.key("name").check(Path(source).stem, "name")
+    elif len(name) > schema.MAX_NAME_LENGTH and "__" in name:  # a run of a sweep: its labels are checked there
+        pass
+    top_seed = top["seed"]
     seeds: dict[str, int] = {}
 
-    plant = build_dataclass(ImpedanceParams, raw.get("plant", {}), "plant")
-    environment = build_dataclass(Environment, raw.get("environment", {}), "environment")
-    device = build_dataclass(DeviceConfig, raw.get("device", {}), "device")
-    run = build_dataclass(RunConfig, raw.get("run", {}), "run")
-    if run.duration <= 0:
-        raise ConfigError(f"run.duration = {run.duration!r}: must be > 0 (s)")
-    if not 0 < run.settling_band < 1:
-        raise ConfigError(f"run.settling_band = {run.settling_band!r}: must be in (0, 1)")
-    if "input" not in raw:
-        raise ConfigError("input: required table is missing (e.g. kind = 'step')")
-    if "delay" not in raw:
-        raise ConfigError("delay: required table is missing (e.g. kind = 'constant')")
+    plant = build_dataclass(ImpedanceParams, _section(raw, "plant"), "plant")
+    environment = build_dataclass(Environment, _section(raw, "environment"), "environment")
+    device = build_dataclass(DeviceConfig, _section(raw, "device"), "device")
+    run = build_dataclass(RunConfig, _section(raw, "run"), "run")
+    for table in ("input", "delay"):
+        if table not in raw:
+            example = "step" if table == "input" else "constant"
+            raise ConfigError(f"required table is missing (e.g. kind = '{example}')", key=table)
     operator = kinded("input", raw["input"], _inputs.KINDS, seeds, top_seed)
     delay = kinded("delay", raw["delay"], _profiles.KINDS, seeds, top_seed)
-    output = build_dataclass(OutputConfig, raw.get("output", {}), "output")
-    plan_physics(delay, environment, device)  # the buffer must hold the profile's longest delay
-    if operator.__class__ is _inputs.Step and operator.time > run.duration:
-        raise ConfigError(f"input.time = {operator.time!r}: after the end of the run ({run.duration:g} s)")
+    output = build_dataclass(OutputConfig, _section(raw, "output"), "output")
+    plan = _check_run(operator, delay, environment, device, run)
 
-    surrogate = None
+    surrogate_config = surrogate = None
     if "surrogate" in raw:
+        table = raw["surrogate"] if isinstance(raw["surrogate"], dict) else {"model": raw["surrogate"]}
+        surrogate_config = build_dataclass(SurrogateConfig, table, "surrogate", skip=("model_hash",))
         surrogate = _surrogate(raw["surrogate"], source, delay)
     estimator = None
     if "estimator" in raw or surrogate is not None:
-        table = dict(raw.get("estimator", {}))
-        if table.get("noise", 0):
-            require_seed("estimator", table, "with noise > 0", seeds, top_seed)
+        table = seeded_table(schema.ESTIMATOR, _section(raw, "estimator"), "estimator", seeds, top_seed)
+        raw["estimator"] = table
         estimator = build_dataclass(Estimator, table, "estimator")
     for where, seed in seeds.items():  # write the derived seeds back: the resolved config says what was drawn
-        section = raw
-        for part in where.split("."):
-            section = section[part]
-        section["seed"] = seed
+        raw[where]["seed"] = seed
+    if resolve:
+        operator, device = _resolved(operator, device, run, plan)
 
-    sweep_table = raw.get("sweep", {})
-    if not isinstance(sweep_table, dict):
-        raise ConfigError("sweep: expected a table of dotted keys to lists of values")
-    sweep = []
-    for key, values in sweep_table.items():
-        if not isinstance(values, list) or not values:
-            raise ConfigError(f"sweep.{key}: expected a non-empty list of values")
-        if key.split(".")[0] not in _SECTIONS or key.startswith("sweep"):
-            raise ConfigError(f"sweep.{key}: does not name a key of a table (e.g. 'delay.value')")
-        for value in values:  # every point must be valid before anything runs
-            probe = copy.deepcopy(raw)
-            probe.pop("sweep")
-            set_dotted(probe, key, value)
-            try:
-                _build_unprefixed(probe, source)
-            except ConfigError as err:
-                raise ConfigError(f"sweep.{key} = {value!r}: {err}") from None
-        sweep.append((key, tuple(values)))
-
-    resolved = {"name": name, "description": str(raw.get("description", ""))}
-    if top_seed is not None:
-        resolved["seed"] = top_seed
-    resolved.update({
-        "plant": to_table(plant), "environment": to_table(environment), "device": to_table(device),
-        "run": to_table(run), "input": to_table(operator, _inputs.KINDS), "delay": to_table(delay, _profiles.KINDS),
-        "output": to_table(output),
-    })
+    resolved: dict[str, Any] = {"name": name, "description": top["description"], "seed": top_seed,
+                                "plant": to_table(plant), "environment": to_table(environment),
+                                "device": to_table(device), "run": to_table(run),
+                                "input": to_table(operator, _inputs.KINDS), "delay": to_table(delay, _profiles.KINDS),
+                                "output": to_table(output)}
     if surrogate is not None:
-        resolved["surrogate"] = surrogate.to_table()
+        resolved["surrogate"] = {**to_table(surrogate_config), **surrogate.to_table()}
     if estimator is not None:
         resolved["estimator"] = to_table(estimator)
-    if sweep:
-        resolved["sweep"] = {key: list(values) for key, values in sweep}
     return Experiment(
-        name=name, description=resolved["description"], seed=top_seed, plant=plant,
-        environment=environment, device=device, run=run, input=operator, delay=delay, output=output,
-        surrogate=surrogate, estimator=estimator, sweep=tuple(sweep), config=resolved, source=source,
+        name=name, description=top["description"], seed=top_seed, plant=plant, environment=environment,
+        device=device, run=run, input=operator, delay=delay, output=output, surrogate=surrogate,
+        estimator=estimator, config=resolved, source=source, surrogate_config=surrogate_config,
     )
+
+
+def _check_run(operator: _inputs.OperatorInput, delay: _profiles.DelayProfile, environment: Environment,
+               device: DeviceConfig, run: RunConfig) -> PhysicsPlan:
+    """The checks across tables (``schema.EXPERIMENT.checks``); returns the run's physics plan."""
+    dt = device.control_dt
+    steps = round(run.duration / dt)
+    if steps < 1:
+        raise ConfigError(f"shorter than one control step ({dt:g} s)", key="run.duration", value=run.duration)
+    if isinstance(operator, _inputs.Step) and operator.time > run.duration:
+        raise ConfigError(f"after the end of the run ({run.duration:g} s)", key="input.time", value=operator.time)
+    if isinstance(operator, _inputs.PRBS) and operator.hold is not None and operator.hold < dt * (1 - 1e-9):
+        raise ConfigError(f"a bit shorter than one control step (device.control_dt = {dt:g} s) is never applied "
+                          f"whole ({run.duration / operator.hold:.3g} bits)", key="input.hold", value=operator.hold)
+    plan = plan_physics(delay, environment, device)  # the buffer must hold the profile's longest delay
+    if plan.nsample > schema.MAX_BUFFER_SAMPLES:
+        key = "device.buffer_capacity" if device.buffer_capacity is not None else _LONGEST[type(delay)]
+        raise ConfigError(f"the delay buffer would hold {plan.nsample} samples ({plan.capacity:g} s at the physics "
+                          f"step {plan.dt:.3g} s), above the limit of {schema.MAX_BUFFER_SAMPLES} samples", key=key,
+                          value=device.buffer_capacity if device.buffer_capacity is not None else NO_VALUE)
+    memory = schema.run_memory(steps, plan.substeps, not delay.constant)
+    if memory > schema.MAX_RUN_MEMORY:
+        raise ConfigError(f"{steps} control steps of {dt:g} s need about {memory / 2**30:.3g} GiB, above the limit "
+                          f"of {schema.MAX_RUN_MEMORY / 2**30:g} GiB", key="run.duration", value=run.duration)
+    return plan
+
+
+def _resolved(operator: _inputs.OperatorInput, device: DeviceConfig, run: RunConfig,
+              plan: PhysicsPlan) -> tuple[_inputs.OperatorInput, DeviceConfig]:
+    """The input and device with the defaults a single run derives made explicit, exactly as the loop derives
+    them (same numbers): a chirp's end t1, a PRBS's bit length and register order, the buffer capacity."""
+    dt = device.control_dt
+    t_end = round(run.duration / dt) * dt  # the last control instant (device.control_times)
+    if isinstance(operator, _inputs.Chirp) and operator.t1 is None:
+        operator = dataclasses.replace(operator, t1=max(t_end, operator.t0 + dt))
+    if isinstance(operator, _inputs.PRBS):
+        hold = operator.hold if operator.hold is not None else dt
+        if operator.order is None:
+            nbits = max(math.floor((t_end - operator.start) / hold + 1e-9), 0) + 1
+            order = min(max(2, math.ceil(math.log2(nbits + 1))), 32)
+            operator = dataclasses.replace(operator, order=order)
+        operator = dataclasses.replace(operator, hold=hold)
+    if device.buffer_capacity is None and plan.delayed:
+        device = dataclasses.replace(device, buffer_capacity=plan.capacity)
+    return operator, device
 
 
 def _surrogate(table: Any, source: str, delay: _profiles.DelayProfile) -> SurrogateSpec:
     """Resolve the [surrogate] table: the transform config or the model file, and check the delay domain."""
-    from testbed.tp import tpmodel
-    from testbed.tp import transform
+    from testbed.tp import tpmodel, transform
 
     cfg = build_dataclass(SurrogateConfig, table if isinstance(table, dict) else {"model": table}, "surrogate",
                           skip=("model_hash",))
@@ -288,16 +406,17 @@ def _surrogate(table: Any, source: str, delay: _profiles.DelayProfile) -> Surrog
 
 
 def load_experiment(path: str | Path, overrides: typing.Iterable[str | tuple[str, Any]] = ()) -> Experiment:
-    """Load and validate an experiment file; ``overrides`` are ``key=value`` strings or (key, value) pairs."""
+    """Load and validate an experiment file; ``overrides`` are ``key=value`` strings or (key, value) pairs.
+
+    Pure: reads the file (and the transform TOML its ``[surrogate]`` names), writes nothing."""
     raw = read_toml(path)
-    for item in overrides:
-        key, value = parse_override(item) if isinstance(item, str) else item
-        apply_override(raw, key, value)
+    try:
+        apply_overrides(raw, overrides)
+    except ConfigError as err:
+        raise err.in_file(str(path)) from None
     return _build(raw, str(path))
 
 
 def from_config(config: Mapping[str, Any], source: str = "<config>") -> Experiment:
     """Rebuild an experiment from a resolved configuration (as stored in a run's JSON or recording)."""
-    return _build(copy.deepcopy(dict(config)), source)
-
-
+    return _build(dict(config), source)

@@ -1,225 +1,733 @@
-"""TOML configuration helpers shared by experiments and transform files: reading files, checking keys and types
-against frozen dataclasses, kinded tables (``kind = ...``), derived seeds, dotted overrides; and the value checks
-that the frozen dataclasses share (``finite``, ``seed_value``).
+"""The schema of every table and key of an experiment file and of a transform file, and the one validator.
 
-Every failure is a ``ConfigError`` whose message names the key (the caller prefixes the file).
+Each key is a ``Key`` (type, unit, range, default, doc), each table a ``Table`` (its keys, the rules between
+them, whether it is a random component that needs a seed), a table with a ``kind`` a ``Kinded`` (one ``Table``
+per kind); a file is a ``FileSchema`` (its tables, the limits, the checks across tables). ``check_table``
+validates a TOML table against a ``Table`` (unknown keys, types, ranges, rules; defaults filled in) and
+``check_fields`` validates a frozen dataclass's fields against the same ``Table`` in its ``__post_init__``, so
+a value is checked by one piece of code whether it comes from a file or from Python. The reference
+(``docs/experiments.md``) is rendered from this module by ``testbed.config.reference``.
+
+The shared value checks ``finite``, ``seed_value`` and ``finite_array`` are for modules that take numbers from
+Python rather than from a file (the TP algorithms, identification). Every failure is a ``ConfigError`` with
+the key, the value and the reason. This module imports nothing of the package but ``testbed.errors``.
 """
 
 from __future__ import annotations
 
-import dataclasses
+import itertools
 import math
 import numbers
-import tomllib
-from pathlib import Path
-from typing import Any, Mapping
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 
-from testbed.errors import ConfigError
-from testbed.io.provenance import package_file
+from testbed.errors import NO_VALUE, ConfigError
+
+REQUIRED: Any = NO_VALUE
+"""``Key.default`` of a key that has no default."""
+
+# ---------------------------------------------------------------------------------------------- limits
+
+MAX_NAME_LENGTH = 100
+"""Characters of an experiment's ``name`` (a sweep appends its labels to it; see ``MAX_RUN_NAME_LENGTH``)."""
+
+MAX_RUN_NAME_LENGTH = 200
+"""Characters of a run's name, sweep labels included: with ``.rrd`` and a temporary name's ``.<pid>.tmp``
+around it a run's file name stays below the 255 bytes every common file system allows."""
+
+NAME_CHARACTERS = "characters A-Z a-z 0-9 _ - . + = and ,"
+"""The characters of a name, in words (``is_safe_name``): a run name is a file name on every system."""
+
+_NAME_SET = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-.+=,")
+
+MAX_DEPTH = 16
+"""Nesting of tables and lists in a configuration (a shipped file nests 4 deep, a recording's inline surrogate
+transform 5): deeper is refused before anything walks it."""
+
+MAX_BUFFER_SAMPLES = 2**20
+"""Samples of the delay buffer (capacity / physics step + 3): about 16 MiB in MuJoCo, a 1000 s delay at 1 kHz
+or 16 s at the 64-substep physics step of a 1 ms delay."""
+
+MAX_RUN_MEMORY = 2 * 2**30
+"""Bytes a run may need for its series (``run_memory``): refused above, with the number."""
+
+BYTES_PER_CONTROL_STEP = 1024
+"""Estimated bytes a run holds per control step: the device's sensor rows, the sampled force and delay as arrays
+and Python lists, the trace and its copies, the surrogate's series and weights, the recorder's batches
+(measured: a 100 s surrogate run peaks about 60 MB above its start, 600 B a step; rounded up)."""
+
+BYTES_PER_PHYSICS_STEP = 48
+"""Estimated bytes per physics step of a run whose delay varies (the delay at every step, array and list)."""
+
+MAX_SWEEP_POINTS = 1000
+"""Runs of one sweep (the product of its lists): more is refused with the count and the simulated time."""
+
+MAX_LIST_ITEMS = 100_000
+"""Items of a list value (frequencies, points, a sweep's values)."""
+
+MIN_CONTROL_DT = 1e-6
+"""s: the shortest control step (1 MHz; the physics step is at most 64 times shorter)."""
+
+
+def is_safe_name(name: str) -> bool:
+    """A name made of ``NAME_CHARACTERS`` only, not starting with a dot (no ``..``, no hidden file)."""
+    return bool(name) and not name.startswith(".") and set(name) <= _NAME_SET
+
+
+def run_memory(control_steps: int, substeps: int, varying_delay: bool) -> int:
+    """Bytes a run of ``control_steps`` control steps needs, estimated (``BYTES_PER_CONTROL_STEP``)."""
+    physics = control_steps * substeps * BYTES_PER_PHYSICS_STEP if varying_delay else 0
+    return (control_steps + 1) * BYTES_PER_CONTROL_STEP + physics
+
+
+# ---------------------------------------------------------------------------------------------- shared checks
+
+
+def _is_real(value: object) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
 
 
 def finite(name: str, value: object, unit: str | None = None) -> float:
     """``value`` as a float, or ConfigError naming ``name`` when it is a bool, not a real number or not finite."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real) or not math.isfinite(value):
-        raise ConfigError(f"{name} = {value!r}: must be a finite number" + (f" ({unit})" if unit else ""))
+    if not _is_real(value) or not math.isfinite(value):
+        raise ConfigError("must be a finite number" + (f" ({unit})" if unit else ""), key=name, value=value)
     return float(value)
 
 
 def seed_value(name: str, value: object) -> int:
     """``value`` as an int, or ConfigError naming ``name`` when it is not an integer >= 0 (a bool is not)."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < 0:
-        raise ConfigError(f"{name} = {value!r}: must be an integer >= 0")
+    if not isinstance(value, numbers.Integral) or isinstance(value, (bool, np.bool_)) or value < 0:
+        raise ConfigError("must be an integer >= 0", key=name, value=value)
     return int(value)
 
 
-def _check_type(where: str, key: str, value: Any, annotation: str) -> Any:
-    """Check a TOML value against a dataclass field annotation (as a string); return the coerced value."""
-    ann = annotation.replace(" ", "")
-    optional = "None" in ann
-    base = ann.replace("|None", "").replace("None|", "")
-    if value is None and optional:
-        return None
-    if base.startswith("tuple[float") or base.startswith("tuple[tuple"):
-        if not isinstance(value, list):
-            raise ConfigError(f"{where}.{key} = {value!r}: expected a list")
-        return value
-    if base == "int|str":  # "auto" or an integer
-        if isinstance(value, (int, str)) and not isinstance(value, bool):
-            return value
-        raise ConfigError(f"{where}.{key} = {value!r}: expected an integer or a string")
-    tp = {"float": float, "int": int, "str": str, "bool": bool}.get(base)
-    if tp is None:
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where}.{key} = {value!r}: expected a number")
-        if not math.isfinite(value):
-            raise ConfigError(f"{where}.{key} = {value!r}: must be finite")
-        return float(value)
-    if tp is int and (isinstance(value, bool) or not isinstance(value, int)):
-        raise ConfigError(f"{where}.{key} = {value!r}: expected an integer")
-    if tp is bool and not isinstance(value, bool):
-        raise ConfigError(f"{where}.{key} = {value!r}: expected true or false")
-    if tp is str and not isinstance(value, str):
-        raise ConfigError(f"{where}.{key} = {value!r}: expected a string")
+def finite_array(name: str, value: object, ndim: int | None = None) -> np.ndarray:
+    """``value`` as a float array, or ConfigError naming ``name`` when it is not numeric, has another number of
+    dimensions than ``ndim`` (if given), is empty, or holds a non-finite entry (the count and the first index)."""
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"not a numeric array ({exc})", key=name) from None
+    if (ndim is not None and array.ndim != ndim) or array.size == 0:
+        raise ConfigError(f"shape {array.shape}, expected a non-empty {ndim}-D array" if ndim is not None
+                          else "an empty array", key=name)
+    bad = ~np.isfinite(array)
+    if bad.any():
+        first = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise ConfigError(f"{int(bad.sum())} non-finite entries (first at index {first})", key=name)
+    return array
+
+
+# ---------------------------------------------------------------------------------------------- the spec types
+
+TYPES = {
+    "float": "number",
+    "int": "integer",
+    "bool": "true or false",
+    "str": "string",
+    "name": "name",
+    "seed": "integer seed",
+    "floats": "list of numbers",
+    "points": "list of [time, value] pairs",
+    "path|table": "file name or table",
+}
+"""The value types of keys, with the words the reference and the errors use for them."""
+
+
+@dataclass(frozen=True)
+class Key:
+    """One key: ``type`` (one of ``TYPES``), ``doc``, ``unit``, the range [lo, hi] (``lo_open`` / ``hi_open``:
+    excluded; for lists, of every item; for points, of the values), ``choices`` (strings allowed: the only values
+    of a ``str`` key, or the alternatives beside a number), ``default`` (``REQUIRED`` if none; None: not set,
+    ``default_doc`` says what then), and for stored columns ``columns`` (points kept as times, values)."""
+
+    name: str
+    type: str
+    doc: str
+    default: Any = REQUIRED
+    unit: str = ""
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    choices: tuple[str, ...] = ()
+    default_doc: str = ""
+    columns: tuple[str, str] | None = None
+
+    def range_text(self) -> str:
+        """The range in words: "> 0", ">= 0", "in [2, 64]", "in (0, 1)", "" without one."""
+        lo = None if self.lo is None else f"{self.lo:g}"
+        hi = None if self.hi is None else f"{self.hi:g}"
+        if lo is not None and hi is not None:
+            return f"in {'(' if self.lo_open else '['}{lo}, {hi}{')' if self.hi_open else ']'}"
+        if lo is not None:
+            return f"{'>' if self.lo_open else '>='} {lo}"
+        if hi is not None:
+            return f"{'<' if self.hi_open else '<='} {hi}"
+        return ""
+
+    def in_range(self, x: float) -> bool:
+        return ((self.lo is None or (x > self.lo if self.lo_open else x >= self.lo))
+                and (self.hi is None or (x < self.hi if self.hi_open else x <= self.hi)))
+
+    def _unit(self) -> str:
+        return f" ({self.unit})" if self.unit else ""
+
+    def check(self, value: Any, key: str) -> Any:
+        """The value checked against this key and coerced (ints to floats, lists to tuples), or ConfigError."""
+        if value is None and self.default is None:
+            return None
+        if self.choices and isinstance(value, str):
+            if value in self.choices:
+                return value
+            if self.type == "str":
+                raise ConfigError(f"must be one of {', '.join(self.choices)}", key=key, value=value)
+        if self.choices and self.type in ("float", "int"):  # a number or one of the choices
+            alternatives = f" or one of {', '.join(self.choices)}"
+            if not _is_real(value) or (self.type == "int" and not isinstance(value, numbers.Integral)):
+                raise ConfigError(f"must be a{'n integer' if self.type == 'int' else ' number'}{self._unit()}"
+                                  f"{alternatives}", key=key, value=value)
+            if not (math.isfinite(value) and self.in_range(value)):
+                raise ConfigError(f"must be a finite {TYPES[self.type]} {self.range_text()}{self._unit()}"
+                                  f"{alternatives}", key=key, value=value)
+            return float(value) if self.type == "float" else int(value)
+        return _CHECKS[self.type](self, value, key)
+
+
+def _check_number(spec: Key, value: Any, key: str) -> float:
+    if not _is_real(value):
+        raise ConfigError("expected a number" + spec._unit(), key=key, value=value)
+    if not math.isfinite(value):
+        raise ConfigError("must be finite" + spec._unit(), key=key, value=value)
+    value = float(value)
+    if not spec.in_range(value):
+        raise ConfigError(f"must be {spec.range_text()}{spec._unit()}", key=key, value=value)
     return value
 
 
-def build_dataclass(cls: type, table: Mapping[str, Any], where: str, *, skip: tuple[str, ...] = ()) -> Any:
-    """Build a validated frozen dataclass from a TOML table: unknown keys and wrong types raise ConfigError."""
-    if not isinstance(table, Mapping):
-        raise ConfigError(f"{where}: expected a table, got {table!r}")
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    kwargs = {}
-    for key, value in table.items():
-        if key in skip:
+def _check_integer(spec: Key, value: Any, key: str) -> int:
+    if not isinstance(value, numbers.Integral) or isinstance(value, (bool, np.bool_)):
+        raise ConfigError("expected an integer", key=key, value=value)
+    if not spec.in_range(value):
+        raise ConfigError(f"must be an integer {spec.range_text()}{spec._unit()}", key=key, value=value)
+    return int(value)
+
+
+def _check_seed(spec: Key, value: Any, key: str) -> int:
+    seed = seed_value(key, value)
+    if not spec.in_range(seed):
+        raise ConfigError(f"must be an integer {spec.range_text()}", key=key, value=value)
+    return seed
+
+
+def _check_bool(spec: Key, value: Any, key: str) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise ConfigError("expected true or false", key=key, value=value)
+    return bool(value)
+
+
+def _check_string(spec: Key, value: Any, key: str) -> str:
+    if not isinstance(value, str):
+        raise ConfigError("expected a string", key=key, value=value)
+    if spec.hi is not None and len(value) > spec.hi:
+        raise ConfigError(f"{len(value)} characters, above the limit of {spec.hi:g}", key=key, value=value)
+    return value
+
+
+def _check_name(spec: Key, value: Any, key: str) -> str:
+    value = _check_string(spec, value, key)
+    if not is_safe_name(value):
+        raise ConfigError(f"a name is a safe file name: 1 to {spec.hi:g} of the {NAME_CHARACTERS}, not starting "
+                          "with a dot", key=key, value=value)
+    return value
+
+
+def _items(spec: Key, value: Any, key: str, what: str) -> list:
+    if not isinstance(value, (list, tuple)):
+        raise ConfigError(f"expected a list of {what}", key=key, value=value)
+    if not value:
+        raise ConfigError(f"needs at least one of {what}", key=key, value=value)
+    if len(value) > MAX_LIST_ITEMS:
+        raise ConfigError(f"{len(value)} items, above the limit of {MAX_LIST_ITEMS}", key=key)
+    return list(value)
+
+
+def _check_numbers(spec: Key, value: Any, key: str) -> tuple[float, ...]:
+    return tuple(_check_number(spec, x, key) for x in _items(spec, value, key, f"numbers{spec._unit()}"))
+
+
+def _check_points(spec: Key, value: Any, key: str) -> tuple[tuple[float, float], ...]:
+    what = f"[time (s), value{spec._unit()}] pairs"
+    pairs = _items(spec, value, key, what)
+    out = []
+    for pair in pairs:
+        if not isinstance(pair, (list, tuple)) or len(pair) != 2 or not all(_is_real(x) for x in pair):
+            raise ConfigError(f"expected a list of {what} of numbers", key=key, value=pair)
+        t = finite(key, pair[0], "s")
+        out.append((t, _check_number(spec, pair[1], key)))
+    if any(b[0] <= a[0] for a, b in itertools.pairwise(out)):
+        raise ConfigError("times must be strictly increasing", key=key)
+    return tuple(out)
+
+
+def _check_path_or_table(spec: Key, value: Any, key: str) -> Any:
+    if isinstance(value, str) and value:
+        return value
+    if isinstance(value, Mapping):
+        return dict(value)
+    raise ConfigError("expected a file name or a table", key=key, value=value)
+
+
+_CHECKS: dict[str, Callable[[Key, Any, str], Any]] = {
+    "float": _check_number, "int": _check_integer, "seed": _check_seed, "bool": _check_bool, "str": _check_string,
+    "name": _check_name, "floats": _check_numbers, "points": _check_points, "path|table": _check_path_or_table,
+}
+
+
+@dataclass(frozen=True)
+class Rule:
+    """A check between the keys of a table: ``holds(values)`` (the checked values, defaults filled in) must be
+    true, else a ConfigError blaming ``key`` with ``reason`` (formatted with the values)."""
+
+    key: str
+    reason: str
+    holds: Callable[[Mapping[str, Any]], bool]
+
+
+@dataclass(frozen=True)
+class Table:
+    """A table: ``name`` (its dotted place in the file), ``doc``, ``keys``, ``rules``; ``required`` tables must be
+    present. ``seeded(values)``: the table is random and needs a ``seed`` then (its own, or one derived from the
+    top-level seed), ``seeded_doc`` says when. ``kind``: the kind this table is the body of (in a ``Kinded``)."""
+
+    name: str
+    doc: str
+    keys: tuple[Key, ...]
+    rules: tuple[Rule, ...] = ()
+    required: bool = False
+    seeded: Callable[[Mapping[str, Any]], bool] | None = None
+    seeded_doc: str = ""
+    kind: str | None = None
+
+    def key(self, name: str) -> Key:
+        return next(k for k in self.keys if k.name == name)
+
+    def defaults(self) -> dict[str, Any]:
+        return {k.name: k.default for k in self.keys if k.default is not REQUIRED}
+
+
+@dataclass(frozen=True)
+class Kinded:
+    """A table whose ``kind`` key picks its other keys: one ``Table`` per kind, in ``kinds``."""
+
+    name: str
+    doc: str
+    kinds: tuple[Table, ...]
+    required: bool = False
+
+    def names(self) -> tuple[str, ...]:
+        return tuple(t.kind for t in self.kinds)
+
+    def of(self, kind: str) -> Table:
+        return next(t for t in self.kinds if t.kind == kind)
+
+
+@dataclass(frozen=True)
+class Limit:
+    """A limit the loader enforces beyond single keys: a name, its value and unit, and why it is there."""
+
+    name: str
+    value: float
+    unit: str
+    doc: str
+
+
+@dataclass(frozen=True)
+class FileSchema:
+    """A kind of file: its top-level keys, its tables (in reference order), its limits and its checks across
+    tables (in words; the loader enforces them)."""
+
+    name: str
+    doc: str
+    top: Table
+    tables: tuple[Table | Kinded, ...]
+    limits: tuple[Limit, ...] = ()
+    checks: tuple[str, ...] = ()
+
+    def section(self, name: str) -> Table | Kinded:
+        return next(t for t in self.tables if t.name == name)
+
+    def allowed(self) -> tuple[str, ...]:
+        return (*(k.name for k in self.top.keys), *(t.name.split(".")[0] for t in self.tables
+                                                    if "." not in t.name))
+
+
+# ---------------------------------------------------------------------------------------------- the validator
+
+
+def check_table(spec: Table, raw: Any, where: str | None = None, *, extra: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The table ``raw`` checked against ``spec`` at ``where`` (default ``spec.name``): every key known, typed and
+    in range, required keys present, defaults filled in, rules held. ``extra``: further keys allowed (and left
+    out of the result), e.g. ``kind``."""
+    where = spec.name if where is None else where
+    if not isinstance(raw, Mapping):
+        raise ConfigError("expected a table", key=where or "<file>", value=raw)
+    known = {k.name: k for k in spec.keys}
+    for name in raw:
+        if name not in known and name not in extra:
+            allowed = ", ".join(sorted([*known, *extra]))
+            raise ConfigError(f"unknown key (allowed: {allowed})", key=_join(where, name))
+    values: dict[str, Any] = {}
+    for key in spec.keys:
+        if key.name in raw:
+            values[key.name] = key.check(raw[key.name], _join(where, key.name))
+        elif key.default is REQUIRED:
+            raise ConfigError("required key is missing", key=_join(where, key.name))
+        else:
+            values[key.name] = key.default
+    for rule in spec.rules:
+        if not rule.holds(values):
+            raise ConfigError(rule.reason.format(**values), key=_join(where, rule.key),
+                              value=values.get(rule.key, NO_VALUE))
+    return values
+
+
+def _join(where: str, name: str) -> str:
+    return f"{where}.{name}" if where else name
+
+
+def check_kind(spec: Kinded, raw: Any, where: str | None = None) -> Table:
+    """The kind's table of a kinded TOML table, or ConfigError for a missing or unknown ``kind``."""
+    where = spec.name if where is None else where
+    if not isinstance(raw, Mapping):
+        raise ConfigError("expected a table with a 'kind' key", key=where, value=raw)
+    kind = raw.get("kind")
+    if kind not in spec.names():
+        raise ConfigError(f"must be one of {', '.join(spec.names())}", key=f"{where}.kind",
+                          value=kind if "kind" in raw else NO_VALUE)
+    return spec.of(kind)
+
+
+def check_fields(obj: Any, spec: Table) -> None:
+    """Validate a frozen dataclass's fields against ``spec`` (in its ``__post_init__``) and store the coerced
+    values: the same checks, reasons and keys as a TOML table of ``spec.name``."""
+    names = {f.name for f in fields(obj)}
+    raw = {}
+    for key in spec.keys:
+        if key.columns is None and key.name not in names:
+            continue  # a key the dataclass does not keep (checked where the table is read)
+        if key.columns is not None:
+            times, values = (tuple(getattr(obj, c)) for c in key.columns)
+            if len(times) != len(values):
+                raise ConfigError(f"{len(times)} times but {len(values)} values", key=f"{spec.name}.{key.name}")
+            raw[key.name] = list(zip(times, values, strict=True))
+        else:
+            raw[key.name] = getattr(obj, key.name)
+    checked = check_table(spec, raw)
+    for key in spec.keys:
+        value = checked[key.name]
+        if key.columns is not None:
+            object.__setattr__(obj, key.columns[0], tuple(p[0] for p in value))
+            object.__setattr__(obj, key.columns[1], tuple(p[1] for p in value))
+        elif key.name in names:
+            object.__setattr__(obj, key.name, value)
+
+
+# ---------------------------------------------------------------------------------------------- the tables
+
+_SEED_DOC = ("seed of this component's random numbers; default: derived from the top-level `seed` (and written "
+             "into the resolved configuration)")
+_TOP_SEED = Key("seed", "seed", "top-level seed: a random part without its own `seed` derives one from it "
+                "(independent streams per table); without it such a part is refused", default=None,
+                hi=2**63 - 1, default_doc="none: every random part needs its own seed")
+
+
+def _seed(default: int = 0) -> Key:
+    return Key("seed", "seed", _SEED_DOC, default=default, hi=2**63 - 1)
+
+
+PLANT = Table("plant", "The impedance loop m x'' = F_h - b x' - k x(t - tau).", (
+    Key("m", "float", "virtual mass of the handle", 1.0, "kg", lo=0.0, lo_open=True),
+    Key("b", "float", "virtual damping", 100.0, "N s/m", lo=0.0),
+    Key("k", "float", "stiffness of the remote environment", 2000.0, "N/m", lo=0.0),
+))
+
+ENVIRONMENT = Table("environment", "The remote environment whose force comes back delayed.", (
+    Key("kind", "str", "`spring`: F_e = k x (bilateral, the paper's); `wall`: F_e = max(0, k (x - x_wall) + "
+        "c x') while x > x_wall (unilateral: pushes, never pulls)", "spring", choices=("spring", "wall")),
+    Key("x_wall", "float", "position of the wall (kind = wall only)", 0.0, "m"),
+    Key("damping", "float", "contact damping c of the wall (kind = wall only)", 0.0, "N s/m", lo=0.0),
+), rules=(Rule("kind", "x_wall and damping apply to kind = 'wall' only",
+               lambda v: v["kind"] == "wall" or (v["x_wall"] == 0.0 and v["damping"] == 0.0)),))
+
+INTERPOLATIONS = ("zoh", "linear", "cubic")
+"""How the delay buffer is read between samples (MuJoCo's actuator ``interp``, in its order)."""
+
+DEVICE = Table("device", "How the device is simulated (MuJoCo RK4 behind its native delay buffer).", (
+    Key("control_dt", "float", "control and recording period", 1e-3, "s", lo=MIN_CONTROL_DT, hi=1.0),
+    Key("substeps", "int", "physics steps per control step, or `auto`: ceil(3 control_dt / tau_min), so that the "
+        "shortest delay spans 3 physics steps (capped at 64)", "auto", lo=1, hi=10_000, choices=("auto",)),
+    Key("interp", "str", "how the buffer is read between samples (`cubic` is exact)", "cubic",
+        choices=INTERPOLATIONS),
+    Key("buffer_capacity", "float", "the longest delay the buffer serves", None, "s", lo=0.0, lo_open=True,
+        default_doc="the delay profile's maximum"),
+    Key("position_bound", "float", "|x| beyond which a run stops cleanly (an unstable loop is not integrated to "
+        "overflow)", 1.0, "m", lo=0.0, lo_open=True),
+))
+
+RUN = Table("run", "How long, and how step responses are measured.", (
+    Key("duration", "float", "simulated time (at least one control step; see the memory limit)", 1.0, "s", lo=0.0,
+        lo_open=True),
+    Key("settling_band", "float", "relative band of the settling time of a step response", 0.02, lo=0.0, hi=1.0,
+        lo_open=True, hi_open=True),
+))
+
+OUTPUT = Table("output", "What a run writes.", (
+    Key("record", "bool", "write the Rerun recording `<run>.rrd`", True),
+    Key("scene", "bool", "draw the 3D scene in the recording", True),
+    Key("dir", "str", "output directory (relative to the current one) when the command line gives none", "runs"),
+))
+
+
+def _amplitude(doc: str = "amplitude") -> Key:
+    return Key("amplitude", "float", doc, 1.0, "N")
+
+
+def _offset() -> Key:
+    return Key("offset", "float", "constant added", 0.0, "N")
+
+
+def _start(doc: str = "zero before this time") -> Key:
+    return Key("start", "float", doc, 0.0, "s")
+
+
+INPUT_KINDS = (
+    Table("input", "F_h = amplitude for t >= time, 0 before.", (
+        _amplitude(), Key("time", "float", "time of the step (within the run)", 0.0, "s"),
+    ), kind="step"),
+    Table("input", "Square wave of +-amplitude around offset, starting high at `start`, zero before.", (
+        _amplitude(), Key("frequency", "float", "frequency", 1.0, "Hz", lo=0.0, lo_open=True), _offset(),
+        Key("duty", "float", "fraction of each period spent high", 0.5, lo=0.0, hi=1.0, lo_open=True, hi_open=True),
+        _start(),
+    ), kind="square"),
+    Table("input", "Maximum-length LFSR sequence of +-amplitude around offset; the seed picks its phase.", (
+        _amplitude(), _seed(),
+        Key("hold", "float", "each bit holds this long (at least one control step: a shorter bit is never applied "
+            "whole)", None, "s", lo=MIN_CONTROL_DT, default_doc="one control step"),
+        Key("order", "int", "register length (the sequence repeats after 2**order - 1 bits)", None, lo=2, hi=32,
+            default_doc="the shortest that covers the run"),
+        _offset(), _start(),
+    ), seeded=lambda v: True, seeded_doc="always", kind="prbs"),
+    Table("input", "Sum of sines at `frequencies`, each of `amplitude`, plus offset.", (
+        Key("frequencies", "floats", "the frequencies of the sines", REQUIRED, "Hz", lo=0.0, lo_open=True),
+        _amplitude("amplitude of each sine"),
+        Key("phases", "str", "`schroeder` (deterministic, low crest factor) or `random` (uniform, from `seed`)",
+            "schroeder", choices=("schroeder", "random")),
+        _seed(), _offset(),
+    ), seeded=lambda v: v["phases"] == "random", seeded_doc="with phases = 'random'", kind="multisine"),
+    Table("input", "Swept sine of `amplitude` from f0 at t0 to f1 at t1, zero outside [t0, t1].", (
+        _amplitude(), Key("f0", "float", "start frequency", 0.1, "Hz", lo=0.0, lo_open=True),
+        Key("f1", "float", "end frequency", 50.0, "Hz", lo=0.0, lo_open=True),
+        Key("t0", "float", "start", 0.0, "s"),
+        Key("t1", "float", "end", None, "s", default_doc="the end of the run (written into the resolved "
+            "configuration)"),
+        Key("method", "str", "frequency sweep", "linear", choices=("linear", "logarithmic")),
+    ), rules=(Rule("t1", "must be > input.t0 = {t0!r}", lambda v: v["t1"] is None or v["t1"] > v["t0"]),),
+        kind="chirp"),
+    Table("input", "F_h through the points (t_i, F_i), end values held outside them.", (
+        Key("points", "points", "[time, force] pairs, times strictly increasing", REQUIRED, "N",
+            columns=("times", "values")),
+        Key("interpolation", "str", "`linear`, or `hold` (zero-order)", "linear", choices=("linear", "hold")),
+    ), kind="table"),
+)
+
+INPUT = Kinded("input", "The operator's force F_h(t) on the handle, sampled at the control instants and held "
+               "over each control step.", INPUT_KINDS, required=True)
+
+_DELAY = {"unit": "s", "lo": 0.0}
+
+DELAY_KINDS = (
+    Table("delay", "tau(t) = value.", (Key("value", "float", "the delay", 0.0, **_DELAY),), kind="constant"),
+    Table("delay", "tau(t) = offset + amplitude sin(omega t + phase).", (
+        Key("offset", "float", "mean delay", REQUIRED, "s"),
+        Key("amplitude", "float", "amplitude", REQUIRED, **_DELAY),
+        Key("omega", "float", "angular frequency", REQUIRED, "rad/s"),
+        Key("phase", "float", "phase", 0.0, "rad"),
+    ), rules=(Rule("offset", "offset - amplitude = {offset} - {amplitude}: the delay would go negative (s)",
+                   lambda v: v["offset"] - v["amplitude"] >= 0),), kind="sine"),
+    Table("delay", "tau uniform in [lo, hi], drawn afresh every control step from `seed`.", (
+        Key("lo", "float", "smallest delay", REQUIRED, **_DELAY), Key("hi", "float", "largest delay", REQUIRED,
+                                                                       **_DELAY),
+        _seed(),
+    ), rules=(Rule("hi", "must be >= delay.lo = {lo!r}", lambda v: v["hi"] >= v["lo"]),),
+        seeded=lambda v: True, seeded_doc="always", kind="uniform"),
+    Table("delay", "tau(t) piecewise linear through the points (t_i, tau_i), end values held outside them.", (
+        Key("points", "points", "[time, delay] pairs, times strictly increasing, delays >= 0", REQUIRED, **_DELAY,
+            columns=("times", "values")),
+    ), kind="table"),
+)
+
+DELAY = Kinded("delay", "The network delay tau(t) of the wall force on its way back to the handle.", DELAY_KINDS,
+               required=True)
+
+SURROGATE = Table("surrogate", "The TP surrogate beside the device (resolved by the planning step, not at load).", (
+    Key("model", "str", "`auto` (the TP model of `transform`, built or reused from the cache) or the path of a TP "
+        "model file (relative to the experiment file)", "auto"),
+    Key("transform", "path|table", "for `auto`: the transform TOML (relative to the experiment file, else a "
+        "shipped one), or its resolved table (as recordings store it)", "paper_transform.toml"),
+    Key("clamp", "bool", "allow tau_hat outside the model's delay domain (clamped to it and counted); without it "
+        "a delay profile outside the domain is refused", False),
+    Key("allow_mismatch", "bool", "use a model file whose plant, environment or control rate differ from the "
+        "experiment's (the summary and the recording say so)", False),
+    Key("model_hash", "str", "content hash of the model file (written by the resolved configuration; a different "
+        "file is refused)", None, default_doc="not checked"),
+))
+
+ESTIMATOR_KINDS = ("exact", "timestamp")
+
+ESTIMATOR = Table("estimator", "The delay estimate tau_hat the surrogate is scheduled with: the true delay "
+                  "(`exact`) or the age of the applied force sample (`timestamp`), then bias, noise, "
+                  "quantization and a low-pass filter, in that order.", (
+                      Key("kind", "str", "`exact` or `timestamp`", "exact", choices=ESTIMATOR_KINDS),
+                      Key("bias", "float", "constant bias", 0.0, "s"),
+                      Key("noise", "float", "standard deviation of white Gaussian noise", 0.0, "s", lo=0.0),
+                      Key("quantization", "float", "rounding to multiples of this (0: none)", 0.0, "s", lo=0.0),
+                      Key("filter", "float", "first-order low-pass time constant (0: none)", 0.0, "s", lo=0.0),
+                      _seed(),
+                  ), seeded=lambda v: v["noise"] > 0, seeded_doc="with noise > 0")
+
+SWEEP_DOC = ("Dotted keys to lists of values (`\"delay.value\" = [0.0, 0.02]`): one run per point of the "
+             "Cartesian product, in file order, each named `<name>__<key>=<value>...` (values printed precisely "
+             "enough to tell them apart; identical points get an index suffix `__<i>`). Every point is checked "
+             "before the first runs.")
+
+NAME_DOC = (f"name of the experiment and of its files: {NAME_CHARACTERS}, not starting with a dot, at most "
+            f"{MAX_NAME_LENGTH} characters")
+
+EXPERIMENT_TOP = Table("", "Top-level keys.", (
+    Key("name", "name", NAME_DOC, None, hi=MAX_NAME_LENGTH, default_doc="the file name without `.toml`"),
+    Key("description", "str", "one line for summaries", "", hi=1000),
+    _TOP_SEED,
+))
+
+_LIMITS = (
+    Limit("name length", MAX_NAME_LENGTH, "characters", NAME_DOC),
+    Limit("run name length", MAX_RUN_NAME_LENGTH, "characters", "a run's name with its sweep labels: with `.rrd` "
+          "and a temporary name's `.<pid>.tmp` around it, below the 255 bytes file systems allow"),
+    Limit("nesting depth", MAX_DEPTH, "levels", "tables and lists inside each other"),
+    Limit("list items", MAX_LIST_ITEMS, "items", "items of one list value"),
+)
+
+EXPERIMENT = FileSchema(
+    "experiment", "An experiment file: one scenario, optionally swept.", EXPERIMENT_TOP,
+    (PLANT, ENVIRONMENT, DEVICE, RUN, INPUT, DELAY, OUTPUT, SURROGATE, ESTIMATOR,
+     Table("sweep", SWEEP_DOC, ())),
+    limits=(*_LIMITS,
+            Limit("delay buffer", MAX_BUFFER_SAMPLES, "samples", "capacity / physics step + 3 samples (about 16 "
+                  "bytes each in MuJoCo): a 1000 s delay at 1 kHz"),
+            Limit("run memory", MAX_RUN_MEMORY, "bytes", f"estimated {BYTES_PER_CONTROL_STEP} bytes per control "
+                  f"step, plus {BYTES_PER_PHYSICS_STEP} per physics step when the delay varies (2 GiB: about 2e6 "
+                  "control steps, 35 min at 1 kHz)"),
+            Limit("sweep points", MAX_SWEEP_POINTS, "runs", "runs of one sweep (the product of its lists)")),
+    checks=(
+        "`input.time` of a step is within the run; `run.duration` is at least one control step.",
+        "A PRBS bit (`input.hold`) is at least one control step (`device.control_dt`).",
+        ("The delay profile's maximum is within `device.buffer_capacity`, and the buffer it needs within the "
+        "buffer limit."),
+        "The run's estimated memory is within the memory limit.",
+        ("A random part (`uniform` delay, `prbs`, random-phase `multisine`, estimator with noise) has a seed: "
+        "its own or one derived from the top-level `seed`."),
+        "Every point of a sweep is a valid experiment, and every run of it has its own name.",
+        "`[surrogate]` without `[estimator]` gets the default estimator (`exact`).",
+    ))
+
+# ------------------------------------------------------------------------------------------- the transform file
+
+HULL_KINDS = ("cno", "mvs", "snnn")
+STATIC_GAINS = ("free", "measured")
+MAX_GRID_POINTS = 10_000
+
+TRANSFORM_SETTINGS = Table("transform", "The extended TP model transformation (the keys of "
+                           "`testbed.tp.transform.TransformSettings`).", (
+    Key("lo", "float", "smallest delay of the grid", 0.0, "s", lo=0.0),
+    Key("hi", "float", "largest delay of the grid (below the delay margin unless `allow_past_margin`)", 0.07, "s",
+        lo=0.0),
+    Key("points", "int", "delays of the equidistant grid (each costs an identification)", 137, lo=2,
+        hi=MAX_GRID_POINTS),
+    Key("duration", "float", "excitation per delay", 2.0, "s", lo=0.0, lo_open=True),
+    Key("nb", "int", "OE numerator order", 2, lo=1), Key("nf", "int", "OE denominator order (states)", 2, lo=1),
+    Key("nk", "int", "input delay, samples", 1, lo=0),
+    Key("error_norm", "float", "p of the OE criterion sum |e|^p (2: least squares)", 2.0, lo=2.0, hi=64.0),
+    Key("static_gain", "float", "`free` (each model's own), `measured` (a static test on the device) or a number "
+        "every model's static gain is fixed to", "free", "m/N", lo=0.0, lo_open=True, choices=STATIC_GAINS),
+    Key("keep", "int", "singular values kept", None, lo=1, default_doc="all (or those above `tol`)"),
+    Key("tol", "float", "keep the singular values above this", None, lo=0.0, default_doc="not used"),
+    Key("hull", "str", "convex hull of the weighting functions", "cno", choices=HULL_KINDS),
+    Key("hull_seed", "seed", "random starts of CNO", 0, hi=2**63 - 1),
+    Key("sn_tol", "float", "RMS residual below which the constant function is in the span of the weights", 1e-4,
+        lo=0.0, hi=1.0, lo_open=True, hi_open=True),
+    Key("validation", "bool", "identify at the grid midpoints too, for gamma", True),
+    Key("min_fit", "float", "an identification below this fit fails", 90.0, "percent", lo=0.0, hi=100.0,
+        hi_open=True),
+    Key("allow_past_margin", "bool", "identify delays at or past the delay margin (unstable loop)", False),
+    Key("nthread", "int", "threads of the batch simulation (0: all CPUs)", 0, lo=0),
+), rules=(Rule("hi", "must be > lo = {lo!r} (s)", lambda v: v["hi"] > v["lo"]),
+          Rule("keep", "give at most one of keep and tol", lambda v: v["keep"] is None or v["tol"] is None)))
+
+EXCITATION = Kinded("transform.excitation", "The operator force that excites the device at every delay (the "
+                    "kinds and keys of `[input]`).", INPUT_KINDS)
+
+EXCITATION_DEFAULT = {"kind": "prbs", "amplitude": 1.0, "hold": 0.05, "seed": 1}
+"""The excitation when a transform file has no ``[transform.excitation]``."""
+
+TRANSFORM_TOP = Table("", "Top-level keys.", (
+    Key("name", "name", NAME_DOC, None, hi=MAX_NAME_LENGTH, default_doc="the file name without `.toml`"),
+    Key("description", "str", "one line for summaries", "", hi=1000),
+    _TOP_SEED,
+))
+
+TRANSFORM = FileSchema(
+    "transform", "A transform file: the plant, the device and the transformation's settings.", TRANSFORM_TOP,
+    (PLANT, DEVICE, TRANSFORM_SETTINGS, EXCITATION), limits=_LIMITS,
+    checks=("The excitation has energy (it is not constant over `transform.duration`).",
+            "`transform.hi` is below the delay margin, unless `transform.allow_past_margin`.",
+            "`keep` is at most the rank of the model tensor (checked after identification)."))
+
+FILES = (EXPERIMENT, TRANSFORM)
+
+TABLES: dict[str, Table | Kinded] = {t.name: t for f in FILES for t in f.tables}
+"""Every table by its dotted name: where ``build_dataclass`` and ``kinded`` find the spec of a table."""
+
+
+def depth(value: Any) -> int:
+    """How deeply tables and lists nest in ``value`` (a scalar: 0), without recursion."""
+    deepest, stack = 0, [(value, 0)]
+    while stack:
+        node, level = stack.pop()
+        if isinstance(node, Mapping):
+            children = node.values()
+        elif isinstance(node, (list, tuple)):
+            children = node
+        else:
             continue
-        if key not in fields:
-            allowed = ", ".join(sorted(set(fields) | set(skip)))
-            raise ConfigError(f"{where}.{key}: unknown key (allowed: {allowed})")
-        kwargs[key] = _check_type(where, key, value, str(fields[key].type))
-    missing = [name for name, f in fields.items() if name not in kwargs and f.default is dataclasses.MISSING
-               and f.default_factory is dataclasses.MISSING]
-    if missing:
-        raise ConfigError(f"{where}.{missing[0]}: required key is missing")
-    try:
-        return cls(**kwargs)
-    except ConfigError as err:
-        message = str(err)
-        raise ConfigError(message if message.startswith(where) else f"{where}.{message}") from None
-    except TypeError as err:  # a value of the right TOML type that the dataclass cannot take
-        raise ConfigError(f"{where}: {err}") from None
+        deepest = max(deepest, level + 1)
+        if deepest > MAX_DEPTH:
+            return deepest
+        stack.extend((child, level + 1) for child in children)
+    return deepest
 
 
-def derive_seed(seed: int, section: str) -> int:
-    """A component's seed from the experiment's top-level seed: independent streams per component."""
-    tag = int.from_bytes(section.encode(), "little")
-    return int(np.random.SeedSequence([seed, tag]).generate_state(1)[0])
+_MOVED = ("apply_override", "build_dataclass", "derive_seed", "kinded", "parse_override", "read_toml",
+          "require_seed", "set_dotted", "shipped_experiment", "to_table")
 
 
-def _points(where: str, table: dict) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    points = table.get("points")
-    if not isinstance(points, list) or not points or not all(
-        isinstance(p, list) and len(p) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p)
-        for p in points
-    ):
-        raise ConfigError(f"{where}.points: expected a list of [time, value] pairs of numbers")
-    return tuple(float(p[0]) for p in points), tuple(float(p[1]) for p in points)
+def __getattr__(name: str) -> Any:
+    """The TOML helpers that lived here before ``testbed.config.load``: still importable from this module."""
+    if name in _MOVED:
+        from testbed.config import load
 
-
-def require_seed(where: str, body: dict, why: str, seeds: dict, top_seed: int | None) -> None:
-    """Give a random component's table a seed: its own, else one derived from the top-level seed (recorded in
-    ``seeds`` under ``where``); with neither, a ConfigError saying why it needs one."""
-    if "seed" in body:
-        return
-    if top_seed is None:
-        raise ConfigError(f"{where}.seed: required {why} (or set the top-level seed): runs must be reproducible")
-    body["seed"] = seeds[where] = derive_seed(top_seed, where)
-
-
-def kinded(where: str, table: Any, kinds: dict[str, type], seeds: dict, top_seed: int | None) -> Any:
-    if not isinstance(table, dict):
-        raise ConfigError(f"{where}: expected a table with a 'kind' key")
-    kind = table.get("kind")
-    if kind not in kinds:
-        raise ConfigError(f"{where}.kind = {kind!r}: must be one of {', '.join(kinds)}")
-    cls = kinds[kind]
-    body = {k: v for k, v in table.items() if k != "kind"}
-    if kind in ("uniform", "prbs") or (kind == "multisine" and body.get("phases") == "random"):
-        require_seed(where, body, f"for kind = {kind!r}", seeds, top_seed)
-    if kind == "table":
-        times, values = _points(where, body)
-        rest = {k: v for k, v in body.items() if k != "points"}
-        obj = build_dataclass(cls, {**rest, "times": list(times), "values": list(values)}, where)
-    else:
-        if "frequencies" in body and isinstance(body["frequencies"], list):
-            body = {**body, "frequencies": tuple(body["frequencies"])}
-        obj = build_dataclass(cls, body, where)
-    return obj
-
-
-def set_dotted(raw: dict, key: str, value: Any) -> None:
-    parts = key.split(".")
-    node = raw
-    for part in parts[:-1]:
-        child = node.get(part)
-        if child is None:
-            child = node[part] = {}
-        if not isinstance(child, dict):
-            raise ConfigError(f"{key}: {part!r} is not a table")
-        node = child
-    node[parts[-1]] = value
-
-
-def to_table(obj: Any, kinds: Mapping[str, type] | None = None) -> dict[str, Any]:
-    """A typed section back to its TOML table, every key resolved (defaults filled in, None left out)."""
-    if hasattr(obj, "to_table"):
-        return obj.to_table()
-    table: dict[str, Any] = {}
-    if kinds is not None:
-        table["kind"] = next(kind for kind, cls in kinds.items() if cls is type(obj))
-    values = {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj) if f.init}
-    if "times" in values and "values" in values:
-        values["points"] = [[t, v] for t, v in zip(values.pop("times"), values.pop("values"))]
-    for key, value in values.items():
-        if value is None:
-            continue
-        table[key] = list(value) if isinstance(value, tuple) else value
-    return table
-
-
-def parse_override(text: str) -> tuple[str, Any]:
-    """``key=value`` from the command line: the value is read as a TOML value, else taken as a string."""
-    if "=" not in text:
-        raise ConfigError(f"--set {text!r}: expected key=value, e.g. delay.value=0.03")
-    key, value = text.split("=", 1)
-    key = key.strip()
-    if not key or any(not part for part in key.split(".")):
-        raise ConfigError(f"--set {text!r}: empty key")
-    try:
-        parsed = tomllib.loads(f"v = {value}")["v"]
-    except tomllib.TOMLDecodeError:
-        parsed = value
-    return key, parsed
-
-
-def read_toml(path: str | Path) -> dict:
-    """Read a TOML file; a missing or malformed file is a ConfigError naming it."""
-    path = Path(path)
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{path}: is a directory, not a TOML file") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not UTF-8 text") from None
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot be read ({err.strerror})") from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: malformed TOML: {err}") from None
-
-
-def apply_override(raw: dict, key: str, value: Any) -> None:
-    """Set a dotted key. ``sweep.<key>`` sets a sweep list; setting a swept key pins it (removes it from the sweep)."""
-    if key.startswith("sweep."):
-        sweep = raw.setdefault("sweep", {})
-        if not isinstance(sweep, dict):
-            raise ConfigError("sweep: expected a table of dotted keys to lists of values")
-        sweep[key[len("sweep."):]] = value
-        return
-    if isinstance(raw.get("sweep"), dict):
-        raw["sweep"].pop(key, None)
-    set_dotted(raw, key, value)
-
-
-def shipped_experiment(name: str) -> Path:
-    """Path of an experiment shipped with the package (``experiments/<name>``)."""
-    path = package_file("testbed.experiments", "experiments", name)
-    if path is None:
-        raise ConfigError(f"experiments/{name}: not shipped with this package")
-    return path
+        return getattr(load, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -21,10 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.signal
 
-from testbed.config.schema import finite, seed_value
-from testbed.errors import ConfigError
+from testbed.config import schema
 
-KINDS = ("exact", "timestamp")
+KINDS = schema.ESTIMATOR_KINDS
 
 
 @dataclass(frozen=True)
@@ -39,14 +38,7 @@ class Estimator:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise ConfigError(f"estimator.kind = {self.kind!r}: unknown estimator, must be one of {', '.join(KINDS)}")
-        for key in ("bias", "noise", "quantization", "filter"):
-            object.__setattr__(self, key, finite(f"estimator.{key}", getattr(self, key), "s"))
-        for key in ("noise", "quantization", "filter"):
-            if getattr(self, key) < 0:
-                raise ConfigError(f"estimator.{key} = {getattr(self, key)!r}: must be >= 0 (s)")
-        object.__setattr__(self, "seed", seed_value("estimator.seed", self.seed))
+        schema.check_fields(self, schema.ESTIMATOR)
 
     def estimate(self, t: np.ndarray, tau: np.ndarray, physics_dt: float, control_dt: float) -> np.ndarray:
         """tau_hat at the control instants t (s), given the true delay tau there and the physics step (s)."""

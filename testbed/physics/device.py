@@ -27,6 +27,7 @@ from typing import Callable
 import mujoco
 import numpy as np
 
+from testbed.config import schema
 from testbed.errors import ConfigError
 from testbed.io.provenance import package_file
 from testbed.physics.inputs import OperatorInput
@@ -37,7 +38,7 @@ from testbed.physics.profiles import DelayProfile
 SAMPLES_PER_DELAY = 3
 #: substeps are capped here (h >= control_dt / MAX_SUBSTEPS); shorter delays are then flagged as not resolved
 MAX_SUBSTEPS = 64
-INTERPOLATIONS = ("zoh", "linear", "cubic")
+INTERPOLATIONS = schema.INTERPOLATIONS
 #: the scene's sensors, in the column order of the loop's sample rows
 SENSORS = ("x", "v", "f_operator", "f_wall")
 #: the keys of a device trace
@@ -62,17 +63,7 @@ class Environment:
     damping: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.kind not in ("spring", "wall"):
-            raise ConfigError(f"environment.kind = {self.kind!r}: must be 'spring' or 'wall'")
-        for key in ("x_wall", "damping"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not math.isfinite(float(value)):
-                raise ConfigError(f"environment.{key} = {value!r}: must be a finite number")
-            object.__setattr__(self, key, float(value))
-        if self.damping < 0:
-            raise ConfigError(f"environment.damping = {self.damping!r}: must be >= 0 (N s/m)")
-        if self.kind == "spring" and (self.x_wall != 0.0 or self.damping != 0.0):
-            raise ConfigError("environment: x_wall and damping apply to kind = 'wall' only")
+        schema.check_fields(self, schema.ENVIRONMENT)
 
 
 @dataclass(frozen=True)
@@ -93,24 +84,7 @@ class DeviceConfig:
     position_bound: float = 1.0
 
     def __post_init__(self) -> None:
-        dt = self.control_dt
-        if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
-            raise ConfigError(f"device.control_dt = {dt!r}: must be > 0 (s)")
-        object.__setattr__(self, "control_dt", float(dt))
-        sub = self.substeps
-        if sub != "auto" and (isinstance(sub, bool) or not isinstance(sub, int) or not 1 <= sub <= 10_000):
-            raise ConfigError(f"device.substeps = {sub!r}: must be 'auto' or an integer in [1, 10000]")
-        if self.interp not in INTERPOLATIONS:
-            raise ConfigError(f"device.interp = {self.interp!r}: must be one of {', '.join(INTERPOLATIONS)}")
-        cap = self.buffer_capacity
-        if cap is not None:
-            if isinstance(cap, bool) or not isinstance(cap, (int, float)) or not math.isfinite(cap) or cap <= 0:
-                raise ConfigError(f"device.buffer_capacity = {cap!r}: must be > 0 (s)")
-            object.__setattr__(self, "buffer_capacity", float(cap))
-        bound = self.position_bound
-        if isinstance(bound, bool) or not isinstance(bound, (int, float)) or not bound > 0 or not math.isfinite(bound):
-            raise ConfigError(f"device.position_bound = {bound!r}: must be > 0 (m)")
-        object.__setattr__(self, "position_bound", float(bound))
+        schema.check_fields(self, schema.DEVICE)
 
 
 @dataclass(frozen=True)

@@ -13,23 +13,9 @@ from typing import Union
 import numpy as np
 import scipy.signal
 
-from testbed.config.schema import finite, seed_value
-from testbed.errors import ConfigError
+from testbed.config import schema
 
-
-def _finite(key: str, value: float) -> float:
-    return finite(f"input.{key}", value)
-
-
-def _positive(key: str, value: float) -> float:
-    value = _finite(key, value)
-    if value <= 0:
-        raise ConfigError(f"input.{key} = {value!r}: must be > 0")
-    return value
-
-
-def _seed(value: int) -> int:
-    return seed_value("input.seed", value)
+_SPEC = {t.kind: t for t in schema.INPUT_KINDS}
 
 
 @dataclass(frozen=True)
@@ -40,8 +26,7 @@ class Step:
     time: float = 0.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "amplitude", _finite("amplitude", self.amplitude))
-        object.__setattr__(self, "time", _finite("time", self.time))
+        schema.check_fields(self, _SPEC["step"])
 
     def sample(self, t: np.ndarray, control_dt: float) -> np.ndarray:
         t = np.asarray(t, dtype=float)
@@ -63,13 +48,7 @@ class Square:
     start: float = 0.0
 
     def __post_init__(self) -> None:
-        for key in ("amplitude", "offset", "start"):
-            object.__setattr__(self, key, _finite(key, getattr(self, key)))
-        object.__setattr__(self, "frequency", _positive("frequency", self.frequency))
-        duty = _finite("duty", self.duty)
-        if not 0 < duty < 1:
-            raise ConfigError(f"input.duty = {duty!r}: must be in (0, 1)")
-        object.__setattr__(self, "duty", duty)
+        schema.check_fields(self, _SPEC["square"])
 
     def sample(self, t: np.ndarray, control_dt: float) -> np.ndarray:
         t = np.asarray(t, dtype=float)
@@ -96,15 +75,7 @@ class PRBS:
     start: float = 0.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "amplitude", _finite("amplitude", self.amplitude))
-        object.__setattr__(self, "offset", _finite("offset", self.offset))
-        object.__setattr__(self, "start", _finite("start", self.start))
-        object.__setattr__(self, "seed", _seed(self.seed))
-        if self.hold is not None:
-            object.__setattr__(self, "hold", _positive("hold", self.hold))
-        if self.order is not None:
-            if isinstance(self.order, bool) or not isinstance(self.order, int) or not 2 <= self.order <= 32:
-                raise ConfigError(f"input.order = {self.order!r}: must be an integer in [2, 32]")
+        schema.check_fields(self, _SPEC["prbs"])
 
     def sample(self, t: np.ndarray, control_dt: float) -> np.ndarray:
         t = np.asarray(t, dtype=float)
@@ -137,15 +108,7 @@ class Multisine:
     offset: float = 0.0
 
     def __post_init__(self) -> None:
-        freqs = tuple(_positive("frequencies", f) for f in self.frequencies)
-        if not freqs:
-            raise ConfigError("input.frequencies: needs at least one frequency (Hz)")
-        object.__setattr__(self, "frequencies", freqs)
-        object.__setattr__(self, "amplitude", _finite("amplitude", self.amplitude))
-        object.__setattr__(self, "offset", _finite("offset", self.offset))
-        object.__setattr__(self, "seed", _seed(self.seed))
-        if self.phases not in ("schroeder", "random"):
-            raise ConfigError(f"input.phases = {self.phases!r}: must be 'schroeder' or 'random'")
+        schema.check_fields(self, _SPEC["multisine"])
 
     def _phase(self) -> np.ndarray:
         n = len(self.frequencies)
@@ -175,17 +138,7 @@ class Chirp:
     method: str = "linear"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "amplitude", _finite("amplitude", self.amplitude))
-        object.__setattr__(self, "f0", _positive("f0", self.f0))
-        object.__setattr__(self, "f1", _positive("f1", self.f1))
-        object.__setattr__(self, "t0", _finite("t0", self.t0))
-        if self.t1 is not None:
-            t1 = _finite("t1", self.t1)
-            if t1 <= self.t0:
-                raise ConfigError(f"input.t1 = {t1!r}: must be > input.t0 = {self.t0!r}")
-            object.__setattr__(self, "t1", t1)
-        if self.method not in ("linear", "logarithmic"):
-            raise ConfigError(f"input.method = {self.method!r}: must be 'linear' or 'logarithmic'")
+        schema.check_fields(self, _SPEC["chirp"])
 
     def sample(self, t: np.ndarray, control_dt: float) -> np.ndarray:
         t = np.asarray(t, dtype=float)
@@ -204,16 +157,7 @@ class Table:
     interpolation: str = "linear"
 
     def __post_init__(self) -> None:
-        times = tuple(_finite("points", x) for x in self.times)
-        values = tuple(_finite("points", x) for x in self.values)
-        if not times or len(times) != len(values):
-            raise ConfigError("input.points: needs at least one [time, force] pair")
-        if any(b <= a for a, b in zip(times, times[1:])):
-            raise ConfigError("input.points: times must be strictly increasing")
-        if self.interpolation not in ("linear", "hold"):
-            raise ConfigError(f"input.interpolation = {self.interpolation!r}: must be 'linear' or 'hold'")
-        object.__setattr__(self, "times", times)
-        object.__setattr__(self, "values", values)
+        schema.check_fields(self, _SPEC["table"])
 
     def sample(self, t: np.ndarray, control_dt: float) -> np.ndarray:
         t = np.asarray(t, dtype=float)
@@ -226,3 +170,4 @@ class Table:
 OperatorInput = Union[Step, Square, PRBS, Multisine, Chirp, Table]
 
 KINDS = {"step": Step, "square": Square, "prbs": PRBS, "multisine": Multisine, "chirp": Chirp, "table": Table}
+assert tuple(KINDS) == schema.INPUT.names()  # the kinds of ``[input]`` are declared in the schema

@@ -12,8 +12,7 @@ from dataclasses import dataclass
 import control
 import numpy as np
 
-from testbed.config.schema import finite
-from testbed.errors import ConfigError
+from testbed.config import schema
 from testbed.physics.dde import characteristic_roots
 
 __all__ = [
@@ -46,18 +45,7 @@ class ImpedanceParams:
     k: float = 2000.0
 
     def __post_init__(self) -> None:
-        m = finite("m", self.m, "kg")
-        b = finite("b", self.b, "N s/m")
-        k = finite("k", self.k, "N/m")
-        if not m > 0.0:
-            raise ConfigError(f"m = {self.m!r}: must be > 0 (kg)")
-        if not b >= 0.0:
-            raise ConfigError(f"b = {self.b!r}: must be >= 0 (N s/m)")
-        if not k >= 0.0:
-            raise ConfigError(f"k = {self.k!r}: must be >= 0 (N/m)")
-        object.__setattr__(self, "m", m)
-        object.__setattr__(self, "b", b)
-        object.__setattr__(self, "k", k)
+        schema.check_fields(self, schema.PLANT)
 
 
 def state_space(params: ImpedanceParams) -> control.StateSpace:

@@ -13,15 +13,9 @@ from typing import Union
 
 import numpy as np
 
-from testbed.config.schema import seed_value
-from testbed.errors import ConfigError
+from testbed.config import schema
 
-
-def _check_delay(name: str, value: float) -> float:
-    value = float(value)
-    if not np.isfinite(value) or value < 0:
-        raise ConfigError(f"{name} = {value!r}: a delay must be finite and >= 0 (s)")
-    return value
+_SPEC = {t.kind: t for t in schema.DELAY_KINDS}
 
 
 @dataclass(frozen=True)
@@ -31,7 +25,7 @@ class Constant:
     value: float = 0.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "value", _check_delay("delay.value", self.value))
+        schema.check_fields(self, _SPEC["constant"])
 
     @property
     def lo(self) -> float:
@@ -59,16 +53,7 @@ class Sine:
     phase: float = 0.0
 
     def __post_init__(self) -> None:
-        for key in ("offset", "amplitude", "omega", "phase"):
-            if not np.isfinite(float(getattr(self, key))):
-                raise ConfigError(f"delay.{key} = {getattr(self, key)!r}: must be finite")
-            object.__setattr__(self, key, float(getattr(self, key)))
-        if self.amplitude < 0:
-            raise ConfigError(f"delay.amplitude = {self.amplitude!r}: must be >= 0 (s)")
-        if self.offset - self.amplitude < 0:
-            raise ConfigError(
-                f"delay.offset - delay.amplitude = {self.offset - self.amplitude:g}: the delay would go negative (s)"
-            )
+        schema.check_fields(self, _SPEC["sine"])
 
     @property
     def lo(self) -> float:
@@ -99,11 +84,7 @@ class Uniform:
     seed: int
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "lo", _check_delay("delay.lo", self.lo))
-        object.__setattr__(self, "hi", _check_delay("delay.hi", self.hi))
-        if self.hi < self.lo:
-            raise ConfigError(f"delay.hi = {self.hi!r}: must be >= delay.lo = {self.lo!r}")
-        object.__setattr__(self, "seed", seed_value("delay.seed", self.seed))
+        schema.check_fields(self, _SPEC["uniform"])
 
     @property
     def constant(self) -> bool:
@@ -126,14 +107,7 @@ class Table:
     values: tuple[float, ...]
 
     def __post_init__(self) -> None:
-        times = tuple(float(x) for x in self.times)
-        values = tuple(_check_delay("delay.points", v) for v in self.values)
-        if len(times) < 1 or len(times) != len(values):
-            raise ConfigError("delay.points: needs at least one [time, delay] pair")
-        if not all(np.isfinite(times)) or any(b <= a for a, b in zip(times, times[1:])):
-            raise ConfigError("delay.points: times must be finite and strictly increasing")
-        object.__setattr__(self, "times", times)
-        object.__setattr__(self, "values", values)
+        schema.check_fields(self, _SPEC["table"])
 
     @property
     def lo(self) -> float:
@@ -154,3 +128,4 @@ class Table:
 DelayProfile = Union[Constant, Sine, Uniform, Table]
 
 KINDS = {"constant": Constant, "sine": Sine, "uniform": Uniform, "table": Table}
+assert tuple(KINDS) == schema.DELAY.names()  # the kinds of ``[delay]`` are declared in the schema

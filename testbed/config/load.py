@@ -1,0 +1,210 @@
+"""Reading configuration files into checked values: TOML files (bounded nesting), ``--set`` overrides, dotted
+keys, derived seeds, and the tables of a file built through the schema (``build_dataclass`` for a plain table,
+``kinded`` for a table with a ``kind``), and a typed section back to its table (``to_table``).
+
+Pure: nothing here writes a file; the only files read are the TOML files named.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from testbed.config import schema
+from testbed.errors import ConfigError
+
+
+def read_toml(path: str | Path) -> dict:
+    """Read a TOML file; a missing, unreadable, malformed or too deeply nested file is a ConfigError naming it."""
+    path = Path(path)
+    file = str(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise ConfigError("no such file", file=file) from None
+    except IsADirectoryError:
+        raise ConfigError("is a directory, not a TOML file", file=file) from None
+    except UnicodeDecodeError:
+        raise ConfigError("not UTF-8 text", file=file) from None
+    except OSError as err:
+        raise ConfigError(f"cannot be read ({err.strerror})", file=file) from None
+    raw = _loads(text, file)
+    check_depth(raw, file)
+    return raw
+
+
+def _loads(text: str, file: str | None) -> dict:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"malformed TOML: {err}", file=file) from None
+    except RecursionError:
+        raise ConfigError(f"nested too deeply to parse (the limit is {schema.MAX_DEPTH} levels)", file=file) from None
+
+
+def check_depth(raw: Mapping[str, Any], file: str | None = None) -> None:
+    """ConfigError naming the first top-level key whose value nests deeper than ``schema.MAX_DEPTH``."""
+    for key, value in raw.items():
+        levels = schema.depth(value) + 1
+        if levels > schema.MAX_DEPTH:
+            raise ConfigError(f"nested {levels}{'+' if levels > schema.MAX_DEPTH + 1 else ''} levels deep, above "
+                              f"the limit of {schema.MAX_DEPTH}", key=key, file=file)
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``key=value`` from the command line: the value is read as a TOML value, else taken as a string. A value
+    with a line break is refused (it would silently end the value)."""
+    if "=" not in text:
+        raise ConfigError("expected key=value, e.g. delay.value=0.03", key="--set", value=text)
+    key, value = text.split("=", 1)
+    key = key.strip()
+    if not key or any(not part for part in key.split(".")):
+        raise ConfigError("empty key", key="--set", value=text)
+    if any(c in value for c in "\n\r"):
+        raise ConfigError("a value is one line: it holds a line break", key=f"--set {key}", value=value)
+    try:
+        parsed = _loads(f"v = {value}", None)["v"]
+    except ConfigError as err:
+        if "nested" in err.reason:
+            raise ConfigError(err.reason, key=f"--set {key}") from None
+        parsed = value
+    return key, parsed
+
+
+def set_dotted(raw: dict, key: str, value: Any) -> None:
+    """Set ``a.b.c`` in nested tables, creating the tables on the way."""
+    parts = key.split(".")
+    node = raw
+    for part in parts[:-1]:
+        child = node.get(part)
+        if child is None:
+            child = node[part] = {}
+        if not isinstance(child, dict):
+            raise ConfigError(f"{part!r} is not a table", key=key)
+        node = child
+    node[parts[-1]] = value
+
+
+def apply_override(raw: dict, key: str, value: Any) -> None:
+    """Set a dotted key. ``sweep.<key>`` sets a sweep list; setting a swept key pins it (removes it from the sweep)."""
+    if key.startswith("sweep."):
+        sweep = raw.setdefault("sweep", {})
+        if not isinstance(sweep, dict):
+            raise ConfigError("expected a table of dotted keys to lists of values", key="sweep")
+        sweep[key[len("sweep."):]] = value
+        return
+    if isinstance(raw.get("sweep"), dict):
+        raw["sweep"].pop(key, None)
+    set_dotted(raw, key, value)
+
+
+def apply_overrides(raw: dict, overrides) -> None:
+    """Apply ``key=value`` strings or (key, value) pairs, in order."""
+    for item in overrides:
+        key, value = parse_override(item) if isinstance(item, str) else item
+        apply_override(raw, key, value)
+
+
+def shipped_experiment(name: str) -> Path:
+    """Path of an experiment shipped with the package (``experiments/<name>``)."""
+    from testbed.io.provenance import package_file
+
+    path = package_file("testbed.experiments", "experiments", name)
+    if path is None:
+        raise ConfigError("not shipped with this package", key=f"experiments/{name}")
+    return path
+
+
+def derive_seed(seed: int, section: str) -> int:
+    """A component's seed from the experiment's top-level seed: independent streams per component."""
+    tag = int.from_bytes(section.encode(), "little")
+    return int(np.random.SeedSequence([seed, tag]).generate_state(1)[0])
+
+
+def require_seed(where: str, body: dict, why: str, seeds: dict, top_seed: int | None) -> None:
+    """Give a random component's table a seed: its own, else one derived from the top-level seed (recorded in
+    ``seeds`` under ``where``); with neither, a ConfigError saying why it needs one."""
+    if "seed" in body:
+        return
+    if top_seed is None:
+        raise ConfigError(f"required {why} (or set the top-level seed): runs must be reproducible",
+                          key=f"{where}.seed")
+    body["seed"] = seeds[where] = derive_seed(top_seed, where)
+
+
+def _spec(where: str) -> schema.Table | schema.Kinded:
+    spec = schema.TABLES.get(where)
+    if spec is None:
+        raise KeyError(f"no table {where!r} in testbed.config.schema")  # a bug, not the user's input
+    return spec
+
+
+def _construct(cls: type, values: Mapping[str, Any], spec: schema.Table) -> Any:
+    """``cls`` from checked values: points split into their stored columns, keys the class has no field for
+    (``kind`` of a kinded table, ``model_hash``) left out."""
+    names = {f.name for f in dataclasses.fields(cls) if f.init}
+    kwargs = {}
+    for key in spec.keys:
+        value = values[key.name]
+        if key.columns is not None:
+            kwargs[key.columns[0]] = tuple(p[0] for p in value)
+            kwargs[key.columns[1]] = tuple(p[1] for p in value)
+        elif key.name in names:
+            kwargs[key.name] = value
+    return cls(**kwargs)
+
+
+def build_dataclass(cls: type, table: Any, where: str, *, skip: tuple[str, ...] = ()) -> Any:
+    """A frozen dataclass from the TOML table at ``where`` (a table of the schema), checked against its spec:
+    unknown keys, wrong types, ranges and rules raise ConfigError naming ``where.key``. ``skip``: keys allowed in
+    the table and not passed on."""
+    spec = _spec(where)
+    assert isinstance(spec, schema.Table), where
+    if isinstance(table, Mapping):
+        table = {k: v for k, v in table.items() if k not in skip}
+    return _construct(cls, schema.check_table(spec, table, where, extra=skip), spec)
+
+
+def kinded(where: str, table: Any, kinds: Mapping[str, type], seeds: dict, top_seed: int | None) -> Any:
+    """The object of a kinded TOML table at ``where`` (``kind`` picks the class in ``kinds`` and the keys): a
+    random kind without a ``seed`` gets one derived from ``top_seed`` (recorded in ``seeds``), or is refused."""
+    spec = _spec(where)
+    assert isinstance(spec, schema.Kinded), where
+    body_spec = schema.check_kind(spec, table, where)
+    body = {k: v for k, v in table.items() if k != "kind"}
+    if (body_spec.seeded is not None and "seed" not in body
+            and body_spec.seeded(schema.check_table(body_spec, body, where, extra=("kind",)))):
+        require_seed(where, body, f"for kind = {body_spec.kind!r}", seeds, top_seed)
+    values = schema.check_table(body_spec, body, where, extra=("kind",))
+    return _construct(kinds[body_spec.kind], values, body_spec)
+
+
+def seeded_table(spec: schema.Table, table: Any, where: str, seeds: dict, top_seed: int | None) -> dict:
+    """A copy of a plain table with a seed derived when ``spec.seeded`` says it needs one (see ``kinded``)."""
+    body = dict(table) if isinstance(table, Mapping) else table
+    if (spec.seeded is not None and isinstance(body, dict) and "seed" not in body
+            and spec.seeded(schema.check_table(spec, body, where))):
+        require_seed(where, body, spec.seeded_doc, seeds, top_seed)
+    return body
+
+
+def to_table(obj: Any, kinds: Mapping[str, type] | None = None) -> dict[str, Any]:
+    """A typed section back to its TOML table, every key resolved (defaults filled in, None left out)."""
+    if hasattr(obj, "to_table"):
+        return obj.to_table()
+    table: dict[str, Any] = {}
+    if kinds is not None:
+        table["kind"] = next(kind for kind, cls in kinds.items() if cls is type(obj))
+    values = {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj) if f.init}
+    if "times" in values and "values" in values:
+        values["points"] = [[t, v] for t, v in zip(values.pop("times"), values.pop("values"), strict=True)]
+    for key, value in values.items():
+        if value is None:
+            continue
+        table[key] = list(value) if isinstance(value, tuple) else value
+    return table

@@ -1,0 +1,136 @@
+"""The reference of experiment and transform files, rendered as Markdown from ``testbed.config.schema``.
+
+``markdown()`` returns it; ``python -m testbed.config.reference [PATH]`` writes it to ``docs/experiments.md``
+(or PATH). ``tests/test_config_schema.py`` checks that the shipped ``docs/experiments.md`` is this text.
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+from testbed.config import schema
+
+DOC_PATH = Path("docs") / "experiments.md"
+"""Where the reference lives, relative to the repository root."""
+
+_HEADER = """\
+# Experiment and transform files
+
+<!-- Generated from testbed/config/schema.py by `python -m testbed.config.reference`: edit the schema, not this
+file (tests/test_config_schema.py checks that the two agree). -->
+
+Every key of every table: its type, unit, range, default and meaning, as the loader checks them
+(`testbed.config.schema`). Units are SI. A wrong key or value is refused before anything runs, with one line
+naming the file, the key, the value and why (`FILE: key = value: reason`, exit code 2 from the command line).
+"""
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|").replace("\n", " ")
+
+
+def _value(value: Any) -> str:
+    if isinstance(value, bool):
+        return f"`{str(value).lower()}`"
+    if isinstance(value, str):
+        return f'`"{value}"`'
+    if isinstance(value, float):
+        return f"`{value:g}`"
+    if isinstance(value, dict):
+        return "`{" + ", ".join(f"{k} = {_value(v).strip('`')}" for k, v in value.items()) + "}`"
+    return f"`{value}`"
+
+
+def _type(key: schema.Key) -> str:
+    words = schema.TYPES[key.type]
+    if key.choices and key.type == "str":
+        return " | ".join(f'`"{c}"`' for c in key.choices)
+    if key.choices:
+        return f"{words} or " + " | ".join(f'`"{c}"`' for c in key.choices)
+    return words
+
+
+def _default(key: schema.Key) -> str:
+    if key.default is schema.REQUIRED:
+        return "required"
+    if key.default is None:
+        return key.default_doc or "not set"
+    return _value(key.default)
+
+
+def _range(key: schema.Key) -> str:
+    if key.type in ("str", "name") and key.hi is not None:
+        return f"at most {key.hi:g} characters"
+    if key.type == "seed":
+        return "0 to 2^63 - 1"
+    return key.range_text() or "-"
+
+
+def _rule(reason: str) -> str:
+    return re.sub(r"\{(\w+)(?:!r)?\}", r"`\1`", reason)
+
+
+def _table(spec: schema.Table) -> list[str]:
+    lines = []
+    if spec.keys:
+        lines += ["| key | type | unit | range | default | meaning |", "|---|---|---|---|---|---|"]
+        for key in spec.keys:
+            default = ("derived from the top-level `seed`" if spec.seeded is not None and key.name == "seed"
+                       else _default(key))
+            lines.append("| " + " | ".join(_cell(c) for c in (f"`{key.name}`", _type(key), key.unit or "-",
+                                                              _range(key), default, key.doc))
+                         + " |")
+    notes = []
+    if spec.seeded is not None:
+        notes.append(f"Random: needs a `seed` {spec.seeded_doc} (its own, or one derived from the top-level "
+                     "`seed`).")
+    notes += [f"Rule: `{rule.key}`: {_rule(rule.reason)}." for rule in spec.rules]
+    if notes:
+        lines += ["", *notes]
+    return lines
+
+
+def _section(spec: schema.Table | schema.Kinded) -> list[str]:
+    title = f"`[{spec.name}]`" + (" (required)" if spec.required else "")
+    lines = [f"### {title}", "", spec.doc, ""]
+    if isinstance(spec, schema.Kinded):
+        lines += [f"`kind` (required): one of {', '.join(f'`{k}`' for k in spec.names())}.", ""]
+        for kind in spec.kinds:
+            lines += [f"#### `kind = \"{kind.kind}\"`", "", kind.doc, "", *_table(kind), ""]
+        return lines
+    return [*lines, *_table(spec), ""]
+
+
+def _file(spec: schema.FileSchema) -> list[str]:
+    lines = [f"## {spec.name.capitalize()} files", "", spec.doc, "", "### Top-level keys", "", *_table(spec.top), ""]
+    for table in spec.tables:
+        lines += _section(table)
+    if spec.checks:
+        lines += ["### Checks across tables", ""] + [f"- {check}" for check in spec.checks] + [""]
+    if spec.limits:
+        lines += ["### Limits", "", "| limit | value | unit | why |", "|---|---|---|---|"]
+        lines += [f"| {_cell(lim.name)} | {lim.value:,.0f} | {lim.unit} | {_cell(lim.doc)} |" for lim in spec.limits]
+        lines.append("")
+    return lines
+
+
+def markdown(files: tuple[schema.FileSchema, ...] = schema.FILES) -> str:
+    """The reference of ``files`` (default: experiment and transform files) as one Markdown document."""
+    lines = [_HEADER]
+    for spec in files:
+        lines += _file(spec)
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def write(path: str | Path = DOC_PATH) -> Path:
+    """Write the reference to ``path`` (atomically); returns the path."""
+    from testbed.io.provenance import write_atomic
+
+    return write_atomic(Path(path), markdown().encode())
+
+
+if __name__ == "__main__":
+    print(write(sys.argv[1] if len(sys.argv) > 1 else DOC_PATH))
