@@ -361,7 +361,7 @@ def _resolved(operator: _inputs.OperatorInput, device: DeviceConfig, run: RunCon
             order = min(max(2, math.ceil(math.log2(nbits + 1))), 32)
             operator = dataclasses.replace(operator, order=order)
         operator = dataclasses.replace(operator, hold=hold)
-    if device.buffer_capacity is None and plan.delayed:
+    if device.buffer_capacity is None and plan.delayed and plan.capacity > 0:
         device = dataclasses.replace(device, buffer_capacity=plan.capacity)
     return operator, device
 

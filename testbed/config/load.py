@@ -178,7 +178,7 @@ def kinded(where: str, table: Any, kinds: Mapping[str, type], seeds: dict, top_s
     body_spec = schema.check_kind(spec, table, where)
     body = {k: v for k, v in table.items() if k != "kind"}
     if (body_spec.seeded is not None and "seed" not in body
-            and body_spec.seeded(schema.check_table(body_spec, body, where, extra=("kind",)))):
+            and body_spec.seeded(schema.check_table(body_spec, {**body, "seed": 0}, where, extra=("kind",)))):
         require_seed(where, body, f"for kind = {body_spec.kind!r}", seeds, top_seed)
     values = schema.check_table(body_spec, body, where, extra=("kind",))
     return _construct(kinds[body_spec.kind], values, body_spec)
@@ -188,7 +188,7 @@ def seeded_table(spec: schema.Table, table: Any, where: str, seeds: dict, top_se
     """A copy of a plain table with a seed derived when ``spec.seeded`` says it needs one (see ``kinded``)."""
     body = dict(table) if isinstance(table, Mapping) else table
     if (spec.seeded is not None and isinstance(body, dict) and "seed" not in body
-            and spec.seeded(schema.check_table(spec, body, where))):
+            and spec.seeded(schema.check_table(spec, {**body, "seed": 0}, where))):
         require_seed(where, body, spec.seeded_doc, seeds, top_seed)
     return body
 

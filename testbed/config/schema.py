@@ -56,11 +56,13 @@ MAX_RUN_MEMORY = 2 * 2**30
 
 BYTES_PER_CONTROL_STEP = 1024
 """Estimated bytes a run holds per control step: the device's sensor rows, the sampled force and delay as arrays
-and Python lists, the trace and its copies, the surrogate's series and weights, the recorder's batches
-(measured: a 100 s surrogate run peaks about 60 MB above its start, 600 B a step; rounded up)."""
+and Python lists, the trace and its copies, the surrogate's series and weights, the recorder's batches.
+Measured (``benchmarks/run_memory.py``): a recorded 100 s run with tau_hat and no surrogate peaks 41 MB above its
+start, 430 B a step; the surrogate's series and weights add to it; rounded up to 1 KiB."""
 
 BYTES_PER_PHYSICS_STEP = 48
-"""Estimated bytes per physics step of a run whose delay varies (the delay at every step, array and list)."""
+"""Estimated bytes per physics step of a run whose delay varies (the delay at every step, array and list;
+measured: a uniform delay at 3 substeps adds 130 B a control step, 44 B a physics step)."""
 
 MAX_SWEEP_POINTS = 1000
 """Runs of one sweep (the product of its lists): more is refused with the count and the simulated time."""
@@ -184,7 +186,7 @@ class Key:
             if value in self.choices:
                 return value
             if self.type == "str":
-                raise ConfigError(f"must be one of {', '.join(self.choices)}", key=key, value=value)
+                raise ConfigError(_choice_reason(self.choices, key), key=key, value=value)
         if self.choices and self.type in ("float", "int"):  # a number or one of the choices
             alternatives = f" or one of {', '.join(self.choices)}"
             if not _is_real(value) or (self.type == "int" and not isinstance(value, numbers.Integral)):
@@ -195,6 +197,12 @@ class Key:
                                   f"{alternatives}", key=key, value=value)
             return float(value) if self.type == "float" else int(value)
         return _CHECKS[self.type](self, value, key)
+
+
+def _choice_reason(choices: tuple[str, ...], key: str) -> str:
+    """"must be one of ...", and for a ``kind``: "unknown <table>, must be one of ..."."""
+    table, _, name = key.rpartition(".")
+    return ("unknown " + table + ", must" if name == "kind" and table else "must") + f" be one of {', '.join(choices)}"
 
 
 def _check_number(spec: Key, value: Any, key: str) -> float:
@@ -406,7 +414,7 @@ def check_kind(spec: Kinded, raw: Any, where: str | None = None) -> Table:
         raise ConfigError("expected a table with a 'kind' key", key=where, value=raw)
     kind = raw.get("kind")
     if kind not in spec.names():
-        raise ConfigError(f"must be one of {', '.join(spec.names())}", key=f"{where}.kind",
+        raise ConfigError(_choice_reason(spec.names(), f"{where}.kind"), key=f"{where}.kind",
                           value=kind if "kind" in raw else NO_VALUE)
     return spec.of(kind)
 
@@ -473,7 +481,7 @@ DEVICE = Table("device", "How the device is simulated (MuJoCo RK4 behind its nat
     Key("interp", "str", "how the buffer is read between samples (`cubic` is exact)", "cubic",
         choices=INTERPOLATIONS),
     Key("buffer_capacity", "float", "the longest delay the buffer serves", None, "s", lo=0.0, lo_open=True,
-        default_doc="the delay profile's maximum"),
+        default_doc="the delay profile's maximum (written into the resolved configuration when > 0)"),
     Key("position_bound", "float", "|x| beyond which a run stops cleanly (an unstable loop is not integrated to "
         "overflow)", 1.0, "m", lo=0.0, lo_open=True),
 ))
@@ -561,7 +569,7 @@ DELAY_KINDS = (
     Table("delay", "tau uniform in [lo, hi], drawn afresh every control step from `seed`.", (
         Key("lo", "float", "smallest delay", REQUIRED, **_DELAY), Key("hi", "float", "largest delay", REQUIRED,
                                                                        **_DELAY),
-        _seed(),
+        _seed(REQUIRED),
     ), rules=(Rule("hi", "must be >= delay.lo = {lo!r}", lambda v: v["hi"] >= v["lo"]),),
         seeded=lambda v: True, seeded_doc="always", kind="uniform"),
     Table("delay", "tau(t) piecewise linear through the points (t_i, tau_i), end values held outside them.", (
@@ -646,7 +654,7 @@ EXPERIMENT = FileSchema(
 
 # ------------------------------------------------------------------------------------------- the transform file
 
-HULL_KINDS = ("cno", "mvs", "snnn")
+HULL_KINDS = ("snnn", "cno", "mvs")
 STATIC_GAINS = ("free", "measured")
 MAX_GRID_POINTS = 10_000
 
