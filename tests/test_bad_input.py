@@ -48,7 +48,7 @@ ROWS = [
     ("control_dt 1e-9", BASE, ["device.control_dt=1e-9"], "device.control_dt", "must be in [1e-06, 1]"),
     ("duration 1e9 s", BASE, ["run.duration=1e9"], "run.duration", "GiB, above the limit of 2 GiB"),
     ("duration of 3 h at 1 kHz", BASE, ["run.duration=10800.0"], "run.duration", "10800000 control steps"),
-    ("300-character name", BASE, ["name='" + "a" * 300 + "'"], "name", "300 characters, above the limit of 100"),
+    ("300-character name", BASE, ["name='" + "a" * 300 + "'"], "name", "300 characters, above the limit of 200"),
     ("name ..", BASE, ["name='..'"], "name", "a name is a safe file name"),
     ("name with a slash", BASE, ["name='a/b'"], "name", "not starting with a dot"),
     ("name with a backslash", BASE, ["name='a\\\\b'"], "name", "a name is a safe file name"),
@@ -67,6 +67,8 @@ ROWS = [
      "sweep.run.duration", "shorter than one control step"),
     ("sweep point past the buffer", BASE + '[device]\nbuffer_capacity = 0.02\n[sweep]\n"delay.value" = [0.01, 0.03]\n',
      [], "sweep.delay.value", "above device.buffer_capacity"),
+    ("sweep run names too long", BASE.replace('"probe"', '"' + "n" * 190 + '"') + '[sweep]\n"delay.value" = [0.01]\n',
+     [], "sweep", "208 characters, above the limit of 200"),
     ("sweep key not in a table", BASE + '[sweep]\n"colour" = [1, 2]\n', [], "sweep.colour", "does not name a key"),
     ("sweep of nothing", BASE + '[sweep]\n"delay.value" = []\n', [], "sweep.delay.value", "non-empty list"),
     ("multisine without frequencies", experiment('kind = "multisine", frequencies = []'), [], "input.frequencies",
@@ -244,3 +246,20 @@ def test_every_excitation_kind_loads_and_samples_from_a_transform_file(tmp_path,
     assert config.config["transform"]["excitation"]["kind"] == kind
     u = config.excitation.sample(control_times(1.0, 0.001), 0.001)
     assert len(u) == 1001 and np.std(u) > 0
+
+
+@pytest.mark.parametrize("override, key, reason", [
+    ("transform.points=100000", "transform.points", f"must be an integer in [2, {schema.MAX_GRID_POINTS}]"),
+    ("transform.excitation.hold=1e-12", "transform.excitation.hold", "must be >= 1e-06 (s)"),
+    ("transform.excitation.kind='noise'", "transform.excitation.kind", "unknown transform.excitation"),
+    ("transform.nthread=-1", "transform.nthread", "must be an integer >= 0"),
+])
+def test_bad_transform_keys_are_refused_before_any_work(override, key, reason):
+    from testbed.tp.transform import load_config
+
+    start = time.perf_counter()
+    with pytest.raises(ConfigError) as info:
+        load_config(None, [override])
+    message = str(info.value)  # (transform.config_from_mapping re-words the error: its key is in the message)
+    assert f"{key} = " in message and reason in message and "\n" not in message, message
+    assert time.perf_counter() - start < 5  # refused up front, not after identification

@@ -256,9 +256,9 @@ def _run_names(name: str, sweep: list[tuple[str, tuple[Any, ...]]],
         seen[n] = seen.get(n, 0) + 1
     names = [f"{n}__{i + 1}" if seen[n] > 1 else n for i, n in enumerate(names)]
     for n in names:
-        if len(n) > schema.MAX_RUN_NAME_LENGTH:
+        if len(n) > schema.MAX_NAME_LENGTH:
             raise ConfigError(f"the run name {n[:40]!r}... is {len(n)} characters, above the limit of "
-                              f"{schema.MAX_RUN_NAME_LENGTH}: shorten the name", key="sweep")
+                              f"{schema.MAX_NAME_LENGTH}: shorten the name", key="sweep")
     return names
 
 
@@ -272,8 +272,6 @@ def _single(raw: dict, source: str, *, resolve: bool) -> Experiment:
     name = top["name"]
     if name is None:  # the file's name: a safe name too
         name = schema.EXPERIMENT_TOP.key("name").check(Path(source).stem, "name")
-    elif len(name) > schema.MAX_NAME_LENGTH and "__" in name:  # a run of a sweep: its labels are checked there
-        pass
     top_seed = top["seed"]
     seeds: dict[str, int] = {}
 
@@ -368,7 +366,8 @@ def _resolved(operator: _inputs.OperatorInput, device: DeviceConfig, run: RunCon
 
 def _surrogate(table: Any, source: str, delay: _profiles.DelayProfile) -> SurrogateSpec:
     """Resolve the [surrogate] table: the transform config or the model file, and check the delay domain."""
-    from testbed.tp import tpmodel, transform
+    from testbed.tp import tpmodel
+    from testbed.tp import transform
 
     cfg = build_dataclass(SurrogateConfig, table if isinstance(table, dict) else {"model": table}, "surrogate",
                           skip=("model_hash",))

@@ -31,12 +31,9 @@ REQUIRED: Any = NO_VALUE
 
 # ---------------------------------------------------------------------------------------------- limits
 
-MAX_NAME_LENGTH = 100
-"""Characters of an experiment's ``name`` (a sweep appends its labels to it; see ``MAX_RUN_NAME_LENGTH``)."""
-
-MAX_RUN_NAME_LENGTH = 200
-"""Characters of a run's name, sweep labels included: with ``.rrd`` and a temporary name's ``.<pid>.tmp``
-around it a run's file name stays below the 255 bytes every common file system allows."""
+MAX_NAME_LENGTH = 200
+"""Characters of a name (an experiment's, or a run's with its sweep labels): with ``.rrd`` and a temporary name's
+``.<pid>.tmp`` around it a run's file name stays below the 255 bytes every common file system allows."""
 
 NAME_CHARACTERS = "characters A-Z a-z 0-9 _ - . + = and ,"
 """The characters of a name, in words (``is_safe_name``): a run name is a file name on every system."""
@@ -622,9 +619,8 @@ EXPERIMENT_TOP = Table("", "Top-level keys.", (
 ))
 
 _LIMITS = (
-    Limit("name length", MAX_NAME_LENGTH, "characters", NAME_DOC),
-    Limit("run name length", MAX_RUN_NAME_LENGTH, "characters", "a run's name with its sweep labels: with `.rrd` "
-          "and a temporary name's `.<pid>.tmp` around it, below the 255 bytes file systems allow"),
+    Limit("name length", MAX_NAME_LENGTH, "characters", "an experiment's name, or a run's with its sweep labels: "
+          "with `.rrd` and a temporary name's `.<pid>.tmp` around it, below the 255 bytes file systems allow"),
     Limit("nesting depth", MAX_DEPTH, "levels", "tables and lists inside each other"),
     Limit("list items", MAX_LIST_ITEMS, "items", "items of one list value"),
 )
@@ -663,7 +659,8 @@ TRANSFORM_SETTINGS = Table("transform", "The extended TP model transformation (t
     Key("lo", "float", "smallest delay of the grid", 0.0, "s", lo=0.0),
     Key("hi", "float", "largest delay of the grid (below the delay margin unless `allow_past_margin`)", 0.07, "s",
         lo=0.0),
-    Key("points", "int", "delays of the equidistant grid (each costs an identification)", 137, lo=2,
+    Key("points", "int", "delays of the equidistant grid (each costs an identification, and one more at its "
+        "midpoint with `validation`: the paper's 137 take about 10 s)", 137, lo=2,
         hi=MAX_GRID_POINTS),
     Key("duration", "float", "excitation per delay", 2.0, "s", lo=0.0, lo_open=True),
     Key("nb", "int", "OE numerator order", 2, lo=1), Key("nf", "int", "OE denominator order (states)", 2, lo=1),
