@@ -206,3 +206,21 @@ def test_golden_recordings_configurations_still_load():
         for table, values in recorded.items():  # every recorded key rebuilds to the same value
             if isinstance(values, dict) and table != "surrogate":
                 assert {k: exp.config[table][k] for k in values} == values, (path.name, table)
+
+
+def test_the_shared_checks_for_arguments_given_in_python():
+    assert schema.number("tol", 3) == 3.0 and isinstance(schema.number("tol", 3), float)
+    assert schema.integer("count", 5, lo=1) == 5
+    for call, reason in ((lambda: schema.number("tol", -1.0, lo=0.0), "must be >= 0"),
+                         (lambda: schema.number("tol", float("nan")), "must be finite"),
+                         (lambda: schema.number("tol", True), "expected a number"),
+                         (lambda: schema.integer("count", 5000, lo=1, hi=1000), "must be an integer in [1, 1000]"),
+                         (lambda: schema.integer("count", 2.0), "expected an integer"),
+                         (lambda: schema.seed_value("seed", -1), "must be an integer >= 0"),
+                         (lambda: schema.finite_array("U", [[1.0, np.inf]], ndim=2),
+                          "1 non-finite entries (first at index (0, 1))"),
+                         (lambda: schema.finite_array("U", [1.0, 2.0], ndim=2), "expected a non-empty 2-D array")):
+        with pytest.raises(ConfigError) as info:
+            call()
+        assert reason in info.value.reason, info.value.reason
+    assert schema.finite_array("U", [[1, 2]], ndim=2).dtype == float

@@ -8,8 +8,8 @@ validates a TOML table against a ``Table`` (unknown keys, types, ranges, rules; 
 a value is checked by one piece of code whether it comes from a file or from Python. The reference
 (``docs/experiments.md``) is rendered from this module by ``testbed.config.reference``.
 
-The shared value checks ``finite``, ``seed_value`` and ``finite_array`` are for modules that take numbers from
-Python rather than from a file (the TP algorithms, identification). Every failure is a ``ConfigError`` with
+The shared value checks ``finite``, ``number``, ``integer``, ``seed_value`` and ``finite_array`` are for modules
+that take numbers from Python rather than from a file (the TP algorithms, identification, the command line). Every failure is a ``ConfigError`` with
 the key, the value and the reason. This module imports nothing of the package but ``testbed.errors``.
 """
 
@@ -284,6 +284,18 @@ def _check_path_or_table(spec: Key, value: Any, key: str) -> Any:
     if isinstance(value, Mapping):
         return dict(value)
     raise ConfigError("expected a file name or a table", key=key, value=value)
+
+
+def number(name: str, value: object, *, lo: float | None = None, hi: float | None = None, lo_open: bool = False,
+           hi_open: bool = False, unit: str = "") -> float:
+    """``value`` as a finite float in the range, or ConfigError naming ``name`` (the check of a number key, for
+    arguments given in Python: tolerances, step sizes)."""
+    return Key(name, "float", "", unit=unit, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open).check(value, name)
+
+
+def integer(name: str, value: object, *, lo: int | None = None, hi: int | None = None) -> int:
+    """``value`` as an int in [lo, hi] (a bool is not one), or ConfigError naming ``name`` (counts, orders)."""
+    return Key(name, "int", "", lo=lo, hi=hi).check(value, name)
 
 
 _CHECKS: dict[str, Callable[[Key, Any, str], Any]] = {
