@@ -85,8 +85,8 @@ def _table(spec: schema.Table) -> list[str]:
                          + " |")
     notes = []
     if spec.seeded is not None:
-        notes.append(f"Random: needs a `seed` {spec.seeded_doc} (its own, or one derived from the top-level "
-                     "`seed`).")
+        notes.append(f"Random: needs a `seed` ({spec.seeded_doc}): its own, or one derived from the top-level "
+                     "`seed`.")
     notes += [f"Rule: `{rule.key}`: {_rule(rule.reason)}." for rule in spec.rules]
     if notes:
         lines += ["", *notes]

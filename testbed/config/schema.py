@@ -35,7 +35,7 @@ MAX_NAME_LENGTH = 200
 """Characters of a name (an experiment's, or a run's with its sweep labels): with ``.rrd`` and a temporary name's
 ``.<pid>.tmp`` around it a run's file name stays below the 255 bytes every common file system allows."""
 
-NAME_CHARACTERS = "characters A-Z a-z 0-9 _ - . + = and ,"
+NAME_CHARACTERS = "letters, digits and the characters `_-.+=,`"
 """The characters of a name, in words (``is_safe_name``): a run name is a file name on every system."""
 
 _NAME_SET = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-.+=,")
@@ -455,8 +455,7 @@ def check_fields(obj: Any, spec: Table) -> None:
 
 # ---------------------------------------------------------------------------------------------- the tables
 
-_SEED_DOC = ("seed of this component's random numbers; default: derived from the top-level `seed` (and written "
-             "into the resolved configuration)")
+_SEED_DOC = "seed of this part's random numbers (a derived one is written into the resolved configuration)"
 _TOP_SEED = Key("seed", "seed", "top-level seed: a random part without its own `seed` derives one from it "
                 "(independent streams per table); without it such a part is refused", default=None,
                 hi=2**63 - 1, default_doc="none: every random part needs its own seed")
@@ -621,7 +620,7 @@ SWEEP_DOC = ("Dotted keys to lists of values (`\"delay.value\" = [0.0, 0.02]`): 
              "enough to tell them apart; identical points get an index suffix `__<i>`). Every point is checked "
              "before the first runs.")
 
-NAME_DOC = (f"name of the experiment and of its files: {NAME_CHARACTERS}, not starting with a dot, at most "
+NAME_DOC = (f"the name (of the runs and their files): {NAME_CHARACTERS}, not starting with a dot, at most "
             f"{MAX_NAME_LENGTH} characters")
 
 EXPERIMENT_TOP = Table("", "Top-level keys.", (
@@ -658,6 +657,8 @@ EXPERIMENT = FileSchema(
         "its own or one derived from the top-level `seed`."),
         "Every point of a sweep is a valid experiment, and every run of it has its own name.",
         "`[surrogate]` without `[estimator]` gets the default estimator (`exact`).",
+        ("The delay profile lies in the surrogate's delay domain, unless `surrogate.clamp` (checked where the "
+        "surrogate's model is resolved)."),
     ))
 
 # ------------------------------------------------------------------------------------------- the transform file
