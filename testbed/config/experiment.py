@@ -7,7 +7,7 @@ the Cartesian product of those lists, in file order. Every key is checked agains
 the limits raise ``ConfigError`` naming the file and the key, before anything runs, for every point of a sweep.
 
 Optional ``[surrogate]`` and ``[estimator]`` tables put the TP surrogate beside the device (see ``SurrogateConfig``
-and ``estimator.Estimator``); ``Experiment.surrogate_config`` holds the ``[surrogate]`` table as checked data.
+and ``estimator.Estimator``); the surrogate's TP model is resolved (and its delay domain checked) at load time.
 
 Seeds are explicit: a random component (uniform delay, PRBS, random-phase multisine, estimator noise) takes its
 ``seed`` key, or derives one from the top-level ``seed``; with neither the file is rejected. The derived seed is
@@ -77,14 +77,13 @@ class RunConfig:
 
 @dataclass(frozen=True)
 class SurrogateConfig:
-    """The ``[surrogate]`` table, unresolved (which model, built or cached, is the planning step's business).
+    """The ``[surrogate]`` table.
 
     model: "auto" (build the TP model of ``transform``, or reuse the cached one whose settings hash matches) or
     the path of a TP model file (relative to the experiment file). transform: for "auto", the transform TOML
     (relative to the experiment file; default: the shipped ``paper_transform.toml``), or its resolved table (as
     stored in recordings, which makes them self-describing). clamp: allow tau_hat outside the model's delay
-    domain (clamped to it and counted); without it a profile outside the domain is rejected. allow_mismatch: use
-    a model file made for another plant, environment or control rate.
+    domain (clamped to it and counted); without it a profile outside the domain is rejected.
     """
 
     model: str = "auto"
