@@ -249,7 +249,7 @@ def test_every_excitation_kind_loads_and_samples_from_a_transform_file(tmp_path,
 
 
 @pytest.mark.parametrize("override, key, reason", [
-    ("transform.points=100000", "transform.points", f"must be an integer in [2, {schema.MAX_GRID_POINTS}]"),
+    ("transform.points=1", "transform.points", "must be an integer >= 2"),
     ("transform.excitation.hold=1e-12", "transform.excitation.hold", "must be >= 1e-06 (s)"),
     ("transform.excitation.kind='noise'", "transform.excitation.kind", "unknown transform.excitation"),
     ("transform.nthread=-1", "transform.nthread", "must be an integer >= 0"),

@@ -665,7 +665,6 @@ EXPERIMENT = FileSchema(
 
 HULL_KINDS = ("snnn", "cno", "mvs")
 STATIC_GAINS = ("free", "measured")
-MAX_GRID_POINTS = 10_000
 
 TRANSFORM_SETTINGS = Table("transform", "The extended TP model transformation (the keys of "
                            "`testbed.tp.transform.TransformSettings`).", (
@@ -673,8 +672,8 @@ TRANSFORM_SETTINGS = Table("transform", "The extended TP model transformation (t
     Key("hi", "float", "largest delay of the grid (below the delay margin unless `allow_past_margin`)", 0.07, "s",
         lo=0.0),
     Key("points", "int", "delays of the equidistant grid (each costs an identification, and one more at its "
-        "midpoint with `validation`: the paper's 137 take about 10 s)", 137, lo=2,
-        hi=MAX_GRID_POINTS),
+        "midpoint with `validation`; a grid whose cost is beyond the transformation's limit is refused with its "
+        "estimate)", 137, lo=2),
     Key("duration", "float", "excitation per delay", 2.0, "s", lo=0.0, lo_open=True),
     Key("nb", "int", "OE numerator order", 2, lo=1), Key("nf", "int", "OE denominator order (states)", 2, lo=1),
     Key("nk", "int", "input delay, samples", 1, lo=0),
