@@ -114,12 +114,11 @@ def _run(args) -> int:
 def _refuse_other_kind(path: str, *, expected: str) -> None:
     """A transform configuration given to ``run`` (or an experiment given to ``transform``): one line that names
     the command the file is for. Files that cannot be read are left to the loader, which says why."""
-    import tomllib
+    from testbed.config.load import read_toml
 
     try:
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
-    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError):
+        raw = read_toml(path)
+    except ConfigError:
         return
     is_transform = isinstance(raw.get("transform"), dict)
     if expected == "experiment" and is_transform:

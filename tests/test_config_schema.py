@@ -52,7 +52,8 @@ DATACLASSES = [
     (ImpedanceParams, schema.PLANT), (Environment, schema.ENVIRONMENT), (DeviceConfig, schema.DEVICE),
     (RunConfig, schema.RUN), (OutputConfig, schema.OUTPUT), (SurrogateConfig, schema.SURROGATE),
     (Estimator, schema.ESTIMATOR),
-    *[(inputs.KINDS[t.kind], t) for t in schema.INPUT_KINDS], *[(profiles.KINDS[t.kind], t) for t in schema.DELAY_KINDS],
+    *[(inputs.KINDS[t.kind], t) for t in schema.INPUT_KINDS],
+    *[(profiles.KINDS[t.kind], t) for t in schema.DELAY_KINDS],
 ]
 
 

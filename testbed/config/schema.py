@@ -9,8 +9,9 @@ a value is checked by one piece of code whether it comes from a file or from Pyt
 (``docs/experiments.md``) is rendered from this module by ``testbed.config.reference``.
 
 The shared value checks ``finite``, ``number``, ``integer``, ``seed_value`` and ``finite_array`` are for modules
-that take numbers from Python rather than from a file (the TP algorithms, identification, the command line). Every failure is a ``ConfigError`` with
-the key, the value and the reason. This module imports nothing of the package but ``testbed.errors``.
+that take numbers from Python rather than from a file (the TP algorithms, identification, the command line).
+Every failure is a ``ConfigError`` with the key, the value and the reason. This module imports nothing of the
+package but ``testbed.errors``.
 """
 
 from __future__ import annotations
