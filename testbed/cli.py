@@ -62,13 +62,17 @@ def _margin(args) -> int:
     return 0
 
 
+#: the most roots ``testbed roots`` computes: 50 converge within the collocation cap at every delay of the paper's
+#: range (checked at 0.001 and 0.07 s); more are refused up front rather than after a minute of collocation
+MAX_ROOTS = 50
+
+
 def _roots(args) -> int:
+    from testbed.config.schema import integer, number
     from testbed.physics.plant import impedance_roots
 
-    if args.count < 1:
-        raise ConfigError(f"--count {args.count}: must be >= 1")
-    if not args.tau >= 0:
-        raise ConfigError(f"--tau {args.tau}: a delay must be >= 0 (s)")
+    number("--tau", args.tau, lo=0.0, unit="s")
+    integer("--count", args.count, lo=1, hi=MAX_ROOTS)
     roots = impedance_roots(_params(args), args.tau, count=args.count)
     if args.json:
         print(json.dumps({"tau": args.tau, "roots": [[float(r.real), float(r.imag)] for r in roots]}))
@@ -233,7 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("roots", help="rightmost characteristic roots of the delayed loop")
     p.add_argument("--tau", type=_float, required=True, help="delay, s")
-    p.add_argument("--count", type=int, default=6, help="number of roots (default 6)")
+    p.add_argument("--count", type=int, default=6, help=f"number of roots, 1 to {MAX_ROOTS} (default 6)")
     _add_params(p)
     p.set_defaults(handler=_roots)
 

@@ -80,5 +80,10 @@ class IdentificationError(TestbedError):
     """Identification failed: no excitation, no convergence, or a model with no continuous-time equivalent."""
 
 
+class ConvergenceError(TestbedError, ValueError):
+    """A numerical method did not converge for the input it was given (e.g. more characteristic roots than the
+    collocation cap resolves); the message says how far it got and what to change."""
+
+
 class RecordingError(TestbedError):
     """A Rerun recording is unreadable, truncated, not self-describing or of another layout version."""

@@ -264,3 +264,23 @@ def test_bad_transform_keys_are_refused_before_any_work(override, key, reason):
     message = str(info.value)  # (transform.config_from_mapping re-words the error: its key is in the message)
     assert f"{key} = " in message and reason in message and "\n" not in message, message
     assert time.perf_counter() - start < 5  # refused up front, not after identification
+
+
+@pytest.mark.parametrize("argv, named", [
+    (["roots", "--tau", "inf"], "--tau = inf"),
+    (["roots", "--tau", "-0.01"], "--tau = -0.01"),
+    (["roots", "--tau", "0.04", "--count", "5000"], "--count = 5000"),
+    (["roots", "--tau", "0.04", "--count", "0"], "--count = 0"),
+])
+def test_roots_out_of_its_limits_is_one_line_before_any_work(capsys, argv, named):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert named in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_roots_that_do_not_converge_are_one_line(capsys):
+    """At tau = 1e-9 s only the two polynomial roots are within reach (the others lie near -ln(...)/tau, beyond
+    the collocation cap): a one-line error that says what to change, exit 2."""
+    assert main(["roots", "--tau", "1e-9", "--count", "6"]) == 2
+    err = capsys.readouterr().err
+    assert "did not converge" in err and "fewer roots" in err and len(err.strip().splitlines()) == 1

@@ -12,6 +12,8 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
+from testbed.errors import ConfigError, ConvergenceError
+
 __all__ = ["characteristic_roots"]
 
 
@@ -32,15 +34,15 @@ def _as_matrix(name: str, value: object) -> np.ndarray:
     try:
         array = np.asarray(value)
     except Exception as exc:  # noqa: BLE001 - anything numpy cannot take is bad input
-        raise ValueError(f"{name}: not an array ({exc})") from None
+        raise ConfigError(f"{name}: not an array ({exc})") from None
     real_numeric = np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)
     if array.dtype == bool or not real_numeric:
-        raise ValueError(f"{name}: must be a real numeric matrix, got dtype {array.dtype}")
+        raise ConfigError(f"{name}: must be a real numeric matrix, got dtype {array.dtype}")
     if array.ndim != 2 or array.shape[0] != array.shape[1] or array.shape[0] == 0:
-        raise ValueError(f"{name}: must be a non-empty square matrix, got shape {array.shape}")
+        raise ConfigError(f"{name}: must be a non-empty square matrix, got shape {array.shape}")
     array = array.astype(float)
     if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name}: entries must be finite")
+        raise ConfigError(f"{name}: entries must be finite")
     return array
 
 
@@ -220,7 +222,7 @@ def characteristic_roots(
     """Rightmost ``count`` roots (rad/s) of det(s I - A0 - A1 e^{-s tau}) = 0, z'(t) = A0 z(t) + A1 z(t - tau).
 
     A0, A1: real n x n matrices (1/s); tau: delay (s), finite, >= 0; count: int >= 1; nodes: starting
-    collocation degree N (int >= 2; default min(max(12, ceil(9 count / n)), 48)). Bad input: ValueError.
+    collocation degree N (int >= 2; default min(max(12, ceil(9 count / n)), 48)). Bad input: ConfigError (a ValueError).
     Returns a complex array sorted by real part descending, a conjugate pair as (Im > 0, Im < 0); if ``count``
     cuts a pair, only its Im > 0 member is returned. For tau > 0 a repeated root is returned once.
 
@@ -232,12 +234,12 @@ def characteristic_roots(
     polynomial det(s I - A0 - z A1) in s over |z| <= e^{-sigma tau}): R tau <= N' / 2 (degree N' resolves that
     half disk) and every eigenvalue of A_N' in it is moved by Newton by less than 1e-3 (relative) onto a counted
     root, i.e. no root right of sigma is missed. Otherwise the degree grows (straight to what R asks for); past
-    matrix size n (N + 1) = 1200, or when three more pairs find no new root, ValueError.
+    matrix size n (N + 1) = 1200, or when three more pairs find no new root, ConvergenceError (a ValueError).
 
     Small delays: the delay roots then lie far left (impedance model: Re s tau from -11 at tau = 1e-3 s to -36
     at 1e-8 s), where rounding loses the eigenfunctions e^{s theta}; when the bound puts them beyond
     Re s tau = -12 the collocation is shifted (s = mu + p, see ``_shift``) and the resolution test uses
-    (R + |mu|) tau. For the paper's impedance model this works down to tau ~ 1e-8 s; below, ValueError.
+    (R + |mu|) tau. For the paper's impedance model this works down to tau ~ 1e-8 s; below, ConvergenceError.
 
     Finitely many roots: for tau = 0 the system is the ODE z' = (A0 + A1) z, and when the determinant does not
     depend on e^{-s tau} at all (e.g. A1 = 0, or k = 0 in the impedance model) it is det(s I - A0); both have n
@@ -246,21 +248,21 @@ def characteristic_roots(
     a0 = _as_matrix("A0", A0)
     a1 = _as_matrix("A1", A1)
     if a0.shape != a1.shape:
-        raise ValueError(f"A0 and A1 must have the same shape, got {a0.shape} and {a1.shape}")
+        raise ConfigError(f"A0 and A1 must have the same shape, got {a0.shape} and {a1.shape}")
     if isinstance(tau, (bool, np.bool_)) or not isinstance(tau, numbers.Real) or not math.isfinite(tau):
-        raise ValueError(f"tau = {tau!r}: must be a finite real number (s)")
+        raise ConfigError("must be a finite real number (s)", key="tau", value=tau)
     tau = float(tau)
     if tau < 0.0:
-        raise ValueError(f"tau = {tau!r}: must be >= 0 (s)")
+        raise ConfigError("must be >= 0 (s)", key="tau", value=tau)
     if isinstance(count, (bool, np.bool_)) or not isinstance(count, numbers.Integral) or count < 1:
-        raise ValueError(f"count = {count!r}: must be an int >= 1")
+        raise ConfigError("must be an int >= 1", key="count", value=count)
     count = int(count)
     n = a0.shape[0]
     if nodes is None:
         N = min(max(_N_START_MIN, -(-9 * count // n)), 48)
     else:
         if isinstance(nodes, (bool, np.bool_)) or not isinstance(nodes, numbers.Integral) or nodes < 2:
-            raise ValueError(f"nodes = {nodes!r}: must be an int >= 2")
+            raise ConfigError("must be an int >= 2", key="nodes", value=nodes)
         N = int(nodes)
 
     if tau == 0.0:
@@ -275,11 +277,11 @@ def characteristic_roots(
     while True:
         big_n = _next_degree(small.degree)
         if big_n > largest or stalled >= _STALL:
-            raise ValueError(
+            raise ConvergenceError(
                 f"characteristic_roots: the {count} rightmost roots did not converge up to collocation degree "
                 f"{small.degree} (matrix size {n * (small.degree + 1)}"
                 + (f", cap {_SIZE_CAP}" if big_n > largest else f", {best} roots found, no progress")
-                + f"); tau = {tau!r} s"
+                + f"); tau = {tau!r} s: ask for fewer roots"
             )
         big = _level(a0, a1, tau, big_n, mu)
         result, wanted, found = _accept(a0, a1, tau, count, small, big, mu)
