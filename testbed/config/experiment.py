@@ -372,13 +372,18 @@ def _surrogate(table: Any, source: str, delay: _profiles.DelayProfile) -> Surrog
                           skip=("model_hash",))
     base = Path(source).parent if Path(source).is_file() else Path.cwd()
     if cfg.model == "auto":
+        from testbed.tp import structured  # a transform with [transform] kind = "structured" (rate-aware)
+
         if isinstance(cfg.transform, dict):  # resolved inline, e.g. from a recording
-            tcfg = transform.config_from_mapping(cfg.transform, f"{source} [surrogate.transform]")
+            where = f"{source} [surrogate.transform]"
+            tcfg = (structured.config_from_mapping(cfg.transform, where) if structured.is_structured(cfg.transform)
+                    else transform.config_from_mapping(cfg.transform, where))
         elif isinstance(cfg.transform, str):
             path = base / cfg.transform
             if not path.is_file():
                 path = shipped_experiment(cfg.transform) if not Path(cfg.transform).is_absolute() else path
-            tcfg = transform.load_config(path)
+            tcfg = (structured.load_config(path) if path.is_file() and structured.is_structured(read_toml(path))
+                    else transform.load_config(path))
         else:
             raise ConfigError(f"surrogate.transform = {cfg.transform!r}: expected a transform TOML path")
         spec = SurrogateSpec(clamp=cfg.clamp, domain=(tcfg.settings.lo, tcfg.settings.hi), transform=tcfg)

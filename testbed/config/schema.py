@@ -585,6 +585,16 @@ DELAY_KINDS = (
         Key("points", "points", "[time, delay] pairs, times strictly increasing, delays >= 0", REQUIRED, **_DELAY,
             columns=("times", "values")),
     ), kind="table"),
+    Table("delay", "A smooth trapezoid: base, a raised-cosine rise by `height` over `rise` from `start`, held "
+          "`hold`, a raised-cosine fall over `fall`, base again (max |tau'| = |height| pi / (2 min(rise, fall))).", (
+        Key("base", "float", "delay before and after", REQUIRED, **_DELAY),
+        Key("height", "float", "change of the delay (base + height >= 0)", REQUIRED, "s"),
+        Key("start", "float", "start of the rise", 0.0, "s"),
+        Key("rise", "float", "duration of the rise", 1.0, "s", lo=0.0, lo_open=True),
+        Key("hold", "float", "duration at base + height", 1.0, "s", lo=0.0),
+        Key("fall", "float", "duration of the fall", None, "s", lo=0.0, lo_open=True, default_doc="the rise's"),
+    ), rules=(Rule("height", "base + height = {base} + {height}: the delay would go negative (s)",
+                   lambda v: v["base"] + v["height"] >= 0),), kind="trapezoid"),
 )
 
 DELAY = Kinded("delay", "The network delay tau(t) of the wall force on its way back to the handle.", DELAY_KINDS,
@@ -614,7 +624,16 @@ ESTIMATOR = Table("estimator", "The delay estimate tau_hat the surrogate is sche
                       Key("quantization", "float", "rounding to multiples of this (0: none)", 0.0, "s", lo=0.0),
                       Key("filter", "float", "first-order low-pass time constant (0: none)", 0.0, "s", lo=0.0),
                       _seed(),
-                  ), seeded=lambda v: v["noise"] > 0, seeded_doc="with noise > 0")
+                      # the delay's rate, for a surrogate scheduled by (tau, tau') (online.estimator)
+                      Key("rate_window", "float", "the rate is the slope of the least-squares line through the "
+                          "ages of this last stretch (timestamp kind)", 0.04, "s", lo=0.0, lo_open=True),
+                      Key("rate_bias", "float", "constant bias of the rate", 0.0, "s/s"),
+                      Key("rate_noise", "float", "standard deviation of white Gaussian noise on the rate", 0.0,
+                          "s/s", lo=0.0),
+                      Key("rate_filter", "float", "first-order low-pass time constant of the rate (0: none)", 0.0,
+                          "s", lo=0.0),
+                  ), seeded=lambda v: v["noise"] > 0 or v["rate_noise"] > 0,
+                  seeded_doc="with noise > 0 or rate_noise > 0")
 
 SWEEP_DOC = ("Dotted keys to lists of values (`\"delay.value\" = [0.0, 0.02]`): one run per point of the "
              "Cartesian product, in file order, each named `<name>__<key>=<value>...` (values printed precisely "

@@ -103,6 +103,10 @@ def _model_for(spec):
     from testbed.tp.transform import build_or_load
 
     if spec.transform is not None:
+        from testbed.tp import structured
+
+        if isinstance(spec.transform, structured.StructuredConfig):
+            return structured.build_or_load(spec.transform)
         return build_or_load(spec.transform)
     return tpmodel.load(spec.model_path)
 
@@ -121,7 +125,10 @@ class _SurrogateStage:
         self.exp, self.model = exp, model
         dt = exp.device.control_dt
         t = _device.control_times(exp.duration, dt)
-        self.tau_hat = exp.estimator.estimate(t, exp.delay.sample(t, dt), plan.dt, dt)
+        tau = exp.delay.sample(t, dt)
+        self.tau_hat = exp.estimator.estimate(t, tau, plan.dt, dt)
+        # a model scheduled by the delay and its rate (tpmodel.RateTPModel) is fed the estimated rate too
+        self.rate_hat = exp.estimator.estimate_rate(t, tau, plan.dt, dt) if hasattr(model, "rate_grid") else None
         self.x = None
         self.clamped = 0
         self.parts: list[dict[str, np.ndarray]] = []
@@ -131,8 +138,12 @@ class _SurrogateStage:
         tau_hat = self.tau_hat[k0:k0 + len(block["t"])]
         out = dict(block)
         out["tau_hat"] = tau_hat
+        rate_hat = None
+        if self.rate_hat is not None:
+            rate_hat = out["rate_hat"] = self.rate_hat[k0:k0 + len(block["t"])]
         if self.model is not None:
-            sim = _surrogate.simulate(self.model, block["f_operator"], tau_hat, self.exp.device.control_dt, self.x)
+            sim = _surrogate.simulate(self.model, block["f_operator"], tau_hat, self.exp.device.control_dt, self.x,
+                                      rate_hat)
             self.x, self.clamped = sim.x_end, self.clamped + sim.clamped
             out["x_surrogate"] = sim.y
             out["error_x"] = block["x_device"] - sim.y
@@ -175,7 +186,7 @@ def run_one(exp: Experiment, out_dir: str | Path | None = None) -> RunResult:
     stage = _SurrogateStage(exp, model, plan) if exp.estimator is not None else None
     keys = set(_device.TRACE_KEYS)
     if stage is not None:
-        keys |= {"tau_hat"}
+        keys |= {"tau_hat"} | ({"rate_hat"} if stage.rate_hat is not None else set())
         if model is not None:
             keys |= {"x_surrogate", "error_x"} | {f"weight_{r + 1}" for r in range(model.n_vertices)}
     writer = None

@@ -41,6 +41,7 @@ SERIES = {
     "f_wall": "/force/wall",
     "tau": "/delay/tau",
     "tau_hat": "/delay/tau_hat",
+    "rate_hat": "/delay_rate/rate_hat",
     "x_surrogate": "/surrogate/x",
     "error_x": "/error/x",
 }

@@ -11,6 +11,16 @@ Kinds:
 On top of either: a constant ``bias`` (s), white Gaussian ``noise`` (standard deviation, s, from ``seed``),
 ``quantization`` (s, rounding to multiples of it, e.g. a clock tick), and a first-order low-pass ``filter``
 (time constant, s, exact discretization at the control step), in that order. Pure: same inputs, same output.
+
+The delay's rate tau' (s/s), for a surrogate scheduled by (tau, tau') (``estimate_rate``), from the same path:
+
+- ``exact``: the derivative of the true delay at the control instants (second-order differences, np.gradient);
+- ``timestamp``: the slope of the least-squares line through the ages of the last ``rate_window`` seconds
+  (0 until the first window is full). The age is the delay plus a sawtooth in [0, h); a line through it has no lag
+  for a delay that changes linearly and averages the sawtooth out (its slope error falls as h / window).
+
+Then its own ``rate_bias`` (s/s), ``rate_noise`` (standard deviation, s/s; generator seeded from ``seed``, a
+stream separate from the delay's noise) and ``rate_filter`` (first-order low-pass, time constant s).
 """
 
 from __future__ import annotations
@@ -36,6 +46,10 @@ class Estimator:
     quantization: float = 0.0
     filter: float = 0.0
     seed: int = 0
+    rate_window: float = 0.04
+    rate_bias: float = 0.0
+    rate_noise: float = 0.0
+    rate_filter: float = 0.0
 
     def __post_init__(self) -> None:
         schema.check_fields(self, schema.ESTIMATOR)
@@ -53,7 +67,46 @@ class Estimator:
             est = est + np.random.default_rng(self.seed).normal(0.0, self.noise, size=est.shape)
         if self.quantization > 0:
             est = self.quantization * np.round(est / self.quantization)
-        if self.filter > 0 and len(est):
-            a = math.exp(-control_dt / self.filter)
-            est, _ = scipy.signal.lfilter([1 - a], [1, -a], est, zi=[a * est[0]])
-        return est
+        return _low_pass(est, self.filter, control_dt)
+
+    def estimate_rate(self, t: np.ndarray, tau: np.ndarray, physics_dt: float, control_dt: float) -> np.ndarray:
+        """rate_hat (s/s) at the control instants t (s), given the true delay tau there (s) (module docstring)."""
+        t, tau = np.asarray(t, dtype=float), np.asarray(tau, dtype=float)
+        if len(t) < 2:
+            est = np.zeros(t.shape)
+        elif self.kind == "exact":
+            est = np.gradient(tau, t)
+        else:
+            age = t - physics_dt * np.floor((t - tau) / physics_dt + 1e-9)
+            est = trailing_slope(t, age, max(2, round(self.rate_window / control_dt) + 1))
+        est = est + self.rate_bias
+        if self.rate_noise > 0:
+            est = est + np.random.default_rng([self.seed, 1]).normal(0.0, self.rate_noise, size=est.shape)
+        return _low_pass(est, self.rate_filter, control_dt)
+
+
+def _low_pass(x: np.ndarray, time_constant: float, dt: float) -> np.ndarray:
+    """First-order low-pass (time constant s; 0: none), exact at the step dt (s), started at rest on x[0]."""
+    if time_constant > 0 and len(x):
+        a = math.exp(-dt / time_constant)
+        x, _ = scipy.signal.lfilter([1 - a], [1, -a], x, zi=[a * x[0]])
+    return x
+
+
+def trailing_slope(t: np.ndarray, y: np.ndarray, count: int) -> np.ndarray:
+    """Slope of the least-squares line through the last ``count`` samples (t_j, y_j), j <= k, at each k (units
+    of y per unit of t); 0 until the window is full (k < count - 1). Running sums, O(K)."""
+    def window_sum(a: np.ndarray) -> np.ndarray:
+        c = np.concatenate([[0.0], np.cumsum(a)])
+        k = np.arange(1, len(a) + 1)
+        return c[k] - c[np.maximum(k - count, 0)]
+
+    tc = t - t[0]  # centred near zero for conditioning; the slope does not depend on the origin
+    n = np.full(len(t), float(count))
+    st, sy = window_sum(tc), window_sum(y)
+    stt, sty = window_sum(tc * tc), window_sum(tc * y)
+    den = n * stt - st * st
+    with np.errstate(invalid="ignore", divide="ignore"):
+        slope = np.where(den > 0, (n * sty - st * sy) / np.where(den > 0, den, 1.0), 0.0)
+    slope[: count - 1] = 0.0  # the window is not full yet: no rate information
+    return slope

@@ -1,5 +1,6 @@
 """The TP surrogate: the qLPV model x' = A(tau_hat) x + B(tau_hat) u, y = C x of a TP model file, stepped at the
-control rate beside the device, fed the same operator force (N) and the estimated delay tau_hat (s).
+control rate beside the device, fed the same operator force (N) and the estimated delay tau_hat (s); a model
+scheduled by the delay and its rate (``tpmodel.RateTPModel``) is fed the estimated rate rate_hat (s/s) too.
 
 Discretization: over each control step the scheduling delay and the force are held (as the device holds its
 force and the estimator updates once per step), so the step is the exact zero-order-hold transition
@@ -16,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from testbed.tp.tpmodel import TPModel
+from testbed.tp.tpmodel import RateTPModel, TPModel
 
 
 def _expm_batch(M: np.ndarray) -> np.ndarray:
@@ -38,15 +39,31 @@ def _expm_batch(M: np.ndarray) -> np.ndarray:
     return result
 
 
-def transitions(model: TPModel, tau_hat: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """ZOH transitions (Phi (K, n, n), Gamma (K, n)) of the frozen model at each delay of tau_hat (clamped), and
-    the weights there (K, R). Each distinct delay is evaluated once: a constant delay costs one exponential."""
+def _clamp(model: TPModel | RateTPModel, tau_hat, rate_hat) -> tuple[np.ndarray, np.ndarray | None, int]:
+    """Scheduling parameters clamped into the model's domain, and how many points were clamped."""
+    if isinstance(model, RateTPModel):
+        rate = np.zeros(np.shape(tau_hat)) if rate_hat is None else rate_hat
+        return model.clamp(np.asarray(tau_hat, dtype=float), np.asarray(rate, dtype=float))
+    tau, count = model.clamp(np.asarray(tau_hat, dtype=float))
+    return tau, None, count
+
+
+def transitions(model: TPModel | RateTPModel, tau_hat: np.ndarray, dt: float,
+                rate_hat: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ZOH transitions (Phi (K, n, n), Gamma (K, n)) of the frozen model at each delay of tau_hat (and rate of
+    rate_hat for a rate model; default 0) (clamped), and the weights there (K, R). Each distinct scheduling
+    point is evaluated once: a constant delay costs one exponential."""
     n = model.states
-    tau_hat, _ = model.clamp(np.asarray(tau_hat, dtype=float))
-    values, inverse = np.unique(tau_hat, return_inverse=True)
-    W = model.weights(values)
+    tau_hat, rate_hat, _ = _clamp(model, tau_hat, rate_hat)
+    if rate_hat is None:
+        values, inverse = np.unique(tau_hat, return_inverse=True)
+        W = model.weights(values)
+    else:
+        pairs, inverse = np.unique(np.column_stack([tau_hat, rate_hat]), axis=0, return_inverse=True)
+        inverse = inverse.ravel()
+        W = model.weights(pairs[:, 0], pairs[:, 1])
     S = np.tensordot(W, model.vertices, axes=([-1], [0]))
-    M = np.zeros((len(values), n + 1, n + 1))
+    M = np.zeros((len(W), n + 1, n + 1))
     M[:, :n, :] = S
     E = _expm_batch(M * dt)
     return E[inverse, :n, :n], E[inverse, :n, n], W[inverse]
@@ -97,14 +114,15 @@ class SurrogateTrace:
     x_end: np.ndarray
 
 
-def simulate(model: TPModel, u: np.ndarray, tau_hat: np.ndarray, dt: float,
-             x0: np.ndarray | None = None) -> SurrogateTrace:
+def simulate(model: TPModel | RateTPModel, u: np.ndarray, tau_hat: np.ndarray, dt: float,
+             x0: np.ndarray | None = None, rate_hat: np.ndarray | None = None) -> SurrogateTrace:
     """Whole-trace simulation from state x0 (default 0): y_k = C x_k + D u_k at the K control instants of u and
-    tau_hat. Sample k of u and tau_hat acts over [t_k, t_k+1); y_k is the output at t_k, as the device's x_k is.
+    tau_hat (and rate_hat, s/s, for a rate model; default 0). Sample k of u, tau_hat and rate_hat acts over
+    [t_k, t_k+1); y_k is the output at t_k, as the device's x_k is.
     """
     u, tau_hat = np.asarray(u, dtype=float), np.asarray(tau_hat, dtype=float)
-    clamped, count = model.clamp(tau_hat)
-    Phi, Gamma, W = transitions(model, clamped, dt)
+    tau, rate, count = _clamp(model, tau_hat, rate_hat)
+    Phi, Gamma, W = transitions(model, tau, dt, rate)
     n = model.states
     x = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float).copy()
     states, x = _affine_scan(Phi, Gamma * u[:, None], x)
@@ -115,7 +133,8 @@ def simulate(model: TPModel, u: np.ndarray, tau_hat: np.ndarray, dt: float,
 class Surrogate:
     """The surrogate, one control step at a time (for online use beside a device).
 
-    ``step(u, tau_hat)`` applies force u (N) with scheduling delay tau_hat (s) over one control step dt (s) and
+    ``step(u, tau_hat[, rate_hat])`` applies force u (N) with scheduling delay tau_hat (s) (and rate, s/s, for a
+    rate model) over one control step dt (s) and
     returns the output at the new instant (m); ``output`` is the current one, C x (the next force is not known
     yet, so a feedthrough D u cannot be added: the identified models are strictly proper, D = 0, for nk >= 1).
     Delays outside the model's domain are clamped and counted in ``clamped``.
@@ -125,19 +144,20 @@ class Surrogate:
         self.model, self.dt = model, float(dt)
         self.x = np.zeros(model.states) if x0 is None else np.asarray(x0, dtype=float).copy()
         self.clamped = 0
-        self._cache: tuple[float, np.ndarray, np.ndarray] | None = None
+        self._cache: tuple[tuple, np.ndarray, np.ndarray] | None = None
 
     @property
     def output(self) -> float:
         return float(self.model.C[0] @ self.x)
 
-    def step(self, u: float, tau_hat: float) -> float:
-        tau, count = self.model.clamp(float(tau_hat))
+    def step(self, u: float, tau_hat: float, rate_hat: float = 0.0) -> float:
+        """One control step with force u (N), delay tau_hat (s) and, for a rate model, rate rate_hat (s/s)."""
+        tau, rate, count = _clamp(self.model, np.array([float(tau_hat)]), np.array([float(rate_hat)]))
         self.clamped += count
-        tau = float(tau)
-        if self._cache is None or self._cache[0] != tau:
-            Phi, Gamma, _ = transitions(self.model, np.array([tau]), self.dt)
-            self._cache = (tau, Phi[0], Gamma[0])
+        key = (float(tau[0]), None if rate is None else float(rate[0]))
+        if self._cache is None or self._cache[0] != key:
+            Phi, Gamma, _ = transitions(self.model, tau, self.dt, rate)
+            self._cache = (key, Phi[0], Gamma[0])
         _, Phi, Gamma = self._cache
         self.x = Phi @ self.x + Gamma * float(u)
         return self.output

@@ -179,6 +179,8 @@ def _paths(path: str | Path) -> tuple[Path, Path]:
 
 def save(model: TPModel, path: str | Path) -> tuple[Path, Path]:
     """Write ``<stem>.npz`` and ``<stem>.json`` (a directory gets ``tpmodel.*``); atomically, json last."""
+    if isinstance(model, RateTPModel):
+        return save_rate(model, path)
     npz, js = _paths(path)
     buffer = io.BytesIO()
     np.savez(buffer, **_arrays(model))
@@ -189,8 +191,9 @@ def save(model: TPModel, path: str | Path) -> tuple[Path, Path]:
     return npz, js
 
 
-def load(path: str | Path) -> TPModel:
-    """Read a TP model written by ``save``; a missing, corrupt, foreign or mismatched pair is a ModelFileError."""
+def load(path: str | Path) -> TPModel | RateTPModel:
+    """Read a TP model written by ``save`` (format version 1: scheduled by tau, ``TPModel``; version 2: by tau
+    and its rate, ``RateTPModel``); a missing, corrupt, foreign or mismatched pair is a ModelFileError."""
     npz, js = _paths(path)
     for p in (js, npz):
         if not p.is_file():
@@ -202,9 +205,11 @@ def load(path: str | Path) -> TPModel:
     if not isinstance(header, dict) or header.get("format") != FORMAT:
         raise ModelFileError(f"{js}: not a testbed TP model file (format {header.get('format')!r})"
                              if isinstance(header, dict) else f"{js}: not a testbed TP model file")
+    if header.get("format_version") == FORMAT_VERSION_RATE:
+        return _load_rate(npz, js, header)
     if header.get("format_version") != FORMAT_VERSION:
         raise ModelFileError(f"{js}: TP model format version {header.get('format_version')!r}, this testbed "
-                             f"reads version {FORMAT_VERSION}")
+                             f"reads versions {FORMAT_VERSION} and {FORMAT_VERSION_RATE}")
     try:
         with np.load(npz, allow_pickle=False) as data:
             arrays = {name: np.array(data[name], dtype=float) for name in ARRAYS}
@@ -224,4 +229,180 @@ def load(path: str | Path) -> TPModel:
     except (KeyError, TypeError, ValueError) as err:
         raise ModelFileError(f"{js}: incomplete TP model header ({err})") from None
     model.__dict__["content_hash"] = expected  # just checked: the cached_property need not hash it again
+    return model
+
+
+# --------------------------------------------------------------------------- two parameters: delay and its rate
+
+#: the file format of a model scheduled by (tau, rate); version 1 (one parameter, tau) is read unchanged
+FORMAT_VERSION_RATE = 2
+RATE_ARRAYS = ("grid", "rate_grid", "weights", "rate_weights", "vertices", "C", "D", "singular_values",
+               "rate_singular_values")
+
+
+@dataclass(frozen=True)
+class RateTPModel:
+    """A TP model scheduled by the delay tau (s) and its rate tau' (s/s):
+    S(tau, rate) = sum_i sum_j w_i(tau) v_j(rate) S_ij (TPtool's structure for several parameters).
+
+    grid: (M1,) s and weights_table (M1, R1): the delay mode; rate_grid: (M2,) s/s and rate_weights_table
+    (M2, R2): the rate mode; vertices: (R1 R2, n, n+1), vertex (i, j) at index i R2 + j; C (1, n), D (1, 1);
+    hull, singular values, rank and kept per mode. Each mode's weights are >= 0 and sum to one, so the product
+    weights ``weights(tau, rate)`` (R1 R2,) are too: a polytopic model (``vertex_systems``) for LMI design.
+    Between grid points each mode is linear; outside, clamped and flagged, never extrapolated.
+    """
+
+    grid: np.ndarray
+    weights_table: np.ndarray
+    rate_grid: np.ndarray
+    rate_weights_table: np.ndarray
+    vertices: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    hull: str
+    singular_values: np.ndarray
+    rate_singular_values: np.ndarray
+    rank: tuple[int, int]
+    kept: tuple[int, int]
+    metadata: Mapping[str, Any] = field(default_factory=dict, compare=False)
+
+    parameters = ("tau", "rate")
+
+    def __post_init__(self) -> None:
+        for name in ("grid", "weights_table", "rate_grid", "rate_weights_table", "vertices", "C", "D",
+                     "singular_values", "rate_singular_values"):
+            a = np.array(getattr(self, name), dtype=float, copy=True)
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+        object.__setattr__(self, "rank", tuple(int(r) for r in self.rank))
+        object.__setattr__(self, "kept", tuple(int(r) for r in self.kept))
+        (M1, R1), (M2, R2) = self.weights_table.shape, self.rate_weights_table.shape
+        n = self.vertices.shape[1]
+        if (self.grid.shape != (M1,) or self.rate_grid.shape != (M2,) or self.vertices.shape != (R1 * R2, n, n + 1)
+                or self.C.shape != (1, n) or self.D.shape != (1, 1) or min(M1, M2) < 2
+                or np.any(np.diff(self.grid) <= 0) or np.any(np.diff(self.rate_grid) <= 0)):
+            raise ModelFileError(
+                f"inconsistent rate TP model: grids {self.grid.shape} {self.rate_grid.shape}, weights "
+                f"{self.weights_table.shape} {self.rate_weights_table.shape}, vertices {self.vertices.shape}, "
+                f"C {self.C.shape}, D {self.D.shape}")
+
+    @property
+    def domain(self) -> tuple[float, float]:
+        """(lo, hi) of the delay grid, s."""
+        return float(self.grid[0]), float(self.grid[-1])
+
+    @property
+    def rate_domain(self) -> tuple[float, float]:
+        """(lo, hi) of the rate grid, s/s."""
+        return float(self.rate_grid[0]), float(self.rate_grid[-1])
+
+    @property
+    def states(self) -> int:
+        return int(self.vertices.shape[1])
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.vertices.shape[0])
+
+    def clamp(self, tau, rate=0.0) -> tuple[np.ndarray, np.ndarray, int]:
+        """Delays (s) and rates (s/s) clamped into the domain, and how many points had either clamped."""
+        tau, rate = np.broadcast_arrays(np.asarray(tau, dtype=float), np.asarray(rate, dtype=float))
+        (lo, hi), (rlo, rhi) = self.domain, self.rate_domain
+        outside = (tau < lo) | (tau > hi) | (rate < rlo) | (rate > rhi)
+        return np.clip(tau, lo, hi), np.clip(rate, rlo, rhi), int(np.count_nonzero(outside))
+
+    def mode_weights(self, tau, rate) -> tuple[np.ndarray, np.ndarray]:
+        """The per-mode weights (K, R1), (K, R2) at K points (tau, rate), clamped with a ``DomainWarning``."""
+        tau, rate, count = self.clamp(np.atleast_1d(tau), np.atleast_1d(rate))
+        if count:
+            warnings.warn(f"{count} (delay, rate) point(s) outside the TP model's domain {self.domain} s x "
+                          f"{self.rate_domain} s/s were clamped", DomainWarning, stacklevel=3)
+        return (_interp_rows(tau.ravel(), self.grid, self.weights_table),
+                _interp_rows(rate.ravel(), self.rate_grid, self.rate_weights_table))
+
+    def weights(self, tau, rate=0.0) -> np.ndarray:
+        """Product weights w_i(tau) v_j(rate) at index i R2 + j: (R1 R2,) for scalars, (K, R1 R2) for K points."""
+        scalar = np.ndim(tau) == 0 and np.ndim(rate) == 0
+        W1, W2 = self.mode_weights(tau, rate)
+        w = (W1[:, :, None] * W2[:, None, :]).reshape(len(W1), -1)
+        return w[0] if scalar else w
+
+    def system(self, tau, rate=0.0) -> tuple[np.ndarray, np.ndarray]:
+        """(A, B) at delay tau (s) and rate (s/s): (n, n), (n, 1); for K points (K, n, n), (K, n, 1)."""
+        S = np.tensordot(self.weights(tau, rate), self.vertices, axes=([-1], [0]))
+        n = self.states
+        return S[..., :, :n], S[..., :, n:]
+
+    def state_space(self, tau: float, rate: float = 0.0) -> control.StateSpace:
+        """The frozen model at (tau, rate) as a continuous-time ``control.StateSpace`` (input F_h, output x)."""
+        A, B = self.system(float(tau), float(rate))
+        return control.ss(A, B, self.C, self.D)
+
+    def vertex_systems(self) -> list[control.StateSpace]:
+        """The R1 R2 vertex systems as continuous-time ``control.StateSpace`` objects (index i R2 + j)."""
+        n = self.states
+        return [control.ss(S[:, :n], S[:, n:], self.C, self.D) for S in self.vertices]
+
+    @functools.cached_property
+    def content_hash(self) -> str:
+        return _hash_rate(_rate_arrays(self), _rate_header(self))
+
+
+def _rate_arrays(model: RateTPModel) -> dict[str, np.ndarray]:
+    return {"grid": model.grid, "rate_grid": model.rate_grid, "weights": model.weights_table,
+            "rate_weights": model.rate_weights_table, "vertices": model.vertices, "C": model.C, "D": model.D,
+            "singular_values": model.singular_values, "rate_singular_values": model.rate_singular_values}
+
+
+def _rate_header(model: RateTPModel) -> dict[str, Any]:
+    return {**dict(model.metadata), "format": FORMAT, "format_version": FORMAT_VERSION_RATE,
+            "parameters": list(model.parameters), "hull": model.hull, "rank": list(model.rank),
+            "kept": list(model.kept), "vertices": model.n_vertices, "states": model.states,
+            "domain": list(model.domain), "rate_domain": list(model.rate_domain)}
+
+
+def _hash_rate(arrays: Mapping[str, np.ndarray], header: Mapping[str, Any]) -> str:
+    parts: list[bytes | str] = []
+    for name in RATE_ARRAYS:
+        a = np.ascontiguousarray(arrays[name], dtype="<f8")
+        parts += [name, str(a.shape), a.tobytes()]
+    parts.append(canonical_json({k: v for k, v in header.items() if k not in UNHASHED}))
+    return content_hash(*parts)
+
+
+def save_rate(model: RateTPModel, path: str | Path) -> tuple[Path, Path]:
+    """Write a rate model as ``<stem>.npz`` / ``<stem>.json`` (format version 2), atomically, json last."""
+    npz, js = _paths(path)
+    buffer = io.BytesIO()
+    np.savez(buffer, **_rate_arrays(model))
+    header = _rate_header(model)
+    header["content_hash"] = model.content_hash
+    write_atomic(npz, buffer.getvalue())
+    write_json(js, header)
+    return npz, js
+
+
+def _load_rate(npz: Path, js: Path, header: dict) -> RateTPModel:
+    try:
+        with np.load(npz, allow_pickle=False) as data:
+            arrays = {name: np.array(data[name], dtype=float) for name in RATE_ARRAYS}
+    except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as err:
+        raise ModelFileError(f"{npz}: corrupt TP model arrays ({type(err).__name__}: {err})") from None
+    expected = header.get("content_hash")
+    if _hash_rate(arrays, header) != expected:
+        raise ModelFileError(f"{npz}: content hash mismatch: {npz.name} and {js.name} do not belong together "
+                             "or were modified")
+    fixed = ("format", "format_version", "parameters", "hull", "rank", "kept", "vertices", "states", "domain",
+             "rate_domain")
+    try:
+        model = RateTPModel(grid=arrays["grid"], weights_table=arrays["weights"], rate_grid=arrays["rate_grid"],
+                            rate_weights_table=arrays["rate_weights"], vertices=arrays["vertices"],
+                            C=arrays["C"], D=arrays["D"], hull=str(header["hull"]),
+                            singular_values=arrays["singular_values"],
+                            rate_singular_values=arrays["rate_singular_values"],
+                            rank=tuple(header["rank"]), kept=tuple(header["kept"]),
+                            metadata={k: v for k, v in header.items() if k not in fixed})
+    except (KeyError, TypeError, ValueError) as err:
+        raise ModelFileError(f"{js}: incomplete TP model header ({err})") from None
+    model.__dict__["content_hash"] = expected
     return model

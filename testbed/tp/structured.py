@@ -1,0 +1,518 @@
+"""The rate-aware structured TP model: the device's undelayed dynamics identified from its own runs, the delay
+written as a collocated transport scheduled by the delay and its rate, and the two-parameter TP model
+transformation of that qLPV model (one HOSVD and one convex hull per parameter mode).
+
+The model (state z = [v, x, w_1 .. w_N], m/s and m):
+
+- plant, identified from device runs (gray-box output error, ``identify_plant``):
+  v' = (F_h - b v - k w(1)) / m, x' = v;
+- delay, a known transport (not identified): w(s, t) = x(t - s tau(t)) on s in [0, 1], so w(0) = x and
+  w(1) = x(t - tau(t)), obeys w_t = -((1 - s tau'(t)) / tau(t)) w_s. Collocated at nodes 0 = s_0 < s_1 < ... <
+  s_N = 1 (w_0 = x is the plant's state), with the differentiation matrix D of those nodes:
+  w_j' = -(1 / tau) (D w)_j + (tau' / tau) s_j (D w)_j, j = 1..N.
+
+So A(tau, rate) = A0 + A1 / tau + A2 rate / tau: affine in 1/tau and rate/tau. Sampled on a grid of
+(tau, rate), the tensor has rank exactly 2 in each parameter mode (functions {1, 1/tau} and {1, rate}); the
+hull per mode is the closed two-vertex form, exact, and the TP model has 2 x 2 = 4 vertices, whatever N.
+With tau' = 0 the model is exact for every constant delay as N grows (the error falls to ~1e-10 m at N = 24);
+with the rate it also follows a varying delay, which no model scheduled by tau alone can (see README).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import scipy.optimize
+
+NODE_KINDS = ("chebyshev", "radau")
+
+
+def collocation_nodes(count: int, kind: str = "chebyshev") -> np.ndarray:
+    """Nodes 0 = s_0 < ... < s_N = 1 of the transport's collocation (N = count >= 1), dimensionless.
+
+    chebyshev: Chebyshev-Gauss-Lobatto, s_j = (1 - cos(j pi / N)) / 2; radau: 0 and the right Radau points.
+    """
+    if count < 1:
+        raise ValueError(f"collocation count {count}: must be >= 1")
+    if kind == "chebyshev":
+        return (1.0 - np.cos(np.pi * np.arange(count + 1) / count)) / 2.0
+    if kind == "radau":
+        from numpy.polynomial import legendre
+
+        c = np.zeros(count + 1)
+        c[count], c[count - 1] = 1.0, -1.0
+        r = np.sort(legendre.legroots(c).real)
+        return np.concatenate([[0.0], (r + 1.0) / 2.0])
+    raise ValueError(f"node kind {kind!r}: must be one of {', '.join(NODE_KINDS)}")
+
+
+def differentiation_matrix(nodes: np.ndarray) -> np.ndarray:
+    """D (N+1, N+1) with (D f)(s_i) = p'(s_i) for the interpolating polynomial p of f at the nodes
+    (barycentric form; rows sum to zero: the derivative of a constant is zero)."""
+    s = np.asarray(nodes, dtype=float)
+    diff = s[:, None] - s[None, :]
+    np.fill_diagonal(diff, 1.0)
+    w = 1.0 / np.prod(diff, axis=1)
+    D = (w[None, :] / w[:, None]) / diff
+    np.fill_diagonal(D, 0.0)
+    np.fill_diagonal(D, -D.sum(axis=1))
+    return D
+
+
+@dataclass(frozen=True)
+class PlantEstimate:
+    """The undelayed handle dynamics and the environment's gain: m (kg), b (N s/m), k (N/m)."""
+
+    m: float
+    b: float
+    k: float
+
+
+@dataclass(frozen=True)
+class TransportModel:
+    """A(tau, rate) = A0 + A1 / tau + A2 rate / tau, B, C (state [v, x, w_1..w_N]); units: 1/s, dimensionless."""
+
+    A0: np.ndarray
+    A1: np.ndarray
+    A2: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    nodes: np.ndarray
+
+    @property
+    def states(self) -> int:
+        return int(self.B.shape[0])
+
+    def A(self, tau, rate=0.0) -> np.ndarray:
+        """System matrix at delay tau (s) and rate (s/s); broadcast over arrays: (..., n, n)."""
+        tau, rate = np.asarray(tau, dtype=float), np.asarray(rate, dtype=float)
+        inv = (1.0 / tau)[..., None, None]
+        return self.A0 + inv * self.A1 + (rate / tau)[..., None, None] * self.A2
+
+    def slices(self, tau, rate=0.0) -> np.ndarray:
+        """[A | B] at (tau, rate): (..., n, n+1)."""
+        A = self.A(tau, rate)
+        B = np.broadcast_to(self.B[:, None], A.shape[:-2] + (self.states, 1))
+        return np.concatenate([A, B], axis=-1)
+
+
+def transport_model(plant: PlantEstimate, nodes: np.ndarray) -> TransportModel:
+    """The collocated model of the module docstring for the plant and collocation nodes (s_0 = 0, s_N = 1)."""
+    s = np.asarray(nodes, dtype=float)
+    if s[0] != 0.0 or s[-1] != 1.0 or np.any(np.diff(s) <= 0):
+        raise ValueError("collocation nodes must increase from 0 to 1")
+    N = len(s) - 1
+    n = N + 2
+    D = differentiation_matrix(s)
+    A0, A1, A2 = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
+    A0[0, 0] = -plant.b / plant.m
+    A0[0, -1] = -plant.k / plant.m  # the wall force of the delayed position w(1) = w_N
+    A0[1, 0] = 1.0
+    A1[2:, 1:] = -D[1:, :]
+    A2[2:, 1:] = s[1:, None] * D[1:, :]
+    B = np.zeros(n)
+    B[0] = 1.0 / plant.m
+    C = np.zeros(n)
+    C[1] = 1.0
+    return TransportModel(A0, A1, A2, B, C, s)
+
+
+# ----------------------------------------------------------------------------------------------- simulation
+
+
+def _expm_batch(M: np.ndarray) -> np.ndarray:
+    from testbed.online.surrogate import _expm_batch as expm
+
+    return expm(M)
+
+
+def simulate_constant(model: TransportModel, u: np.ndarray, tau: float, dt: float) -> np.ndarray:
+    """Output x (m) at the control instants of a ZOH force u (N) at constant delay tau (s): y_k = C z_k."""
+    from testbed.online.surrogate import _affine_scan
+
+    n = model.states
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n], M[:n, n] = model.A(tau), model.B
+    E = _expm_batch(M[None] * dt)[0]
+    K = len(u)
+    states, _ = _affine_scan(np.broadcast_to(E[:n, :n], (K, n, n)), E[None, :n, n] * np.asarray(u)[:, None],
+                             np.zeros(n))
+    return states @ model.C
+
+
+# ------------------------------------------------------------------------------------------- identification
+
+
+@dataclass(frozen=True)
+class PlantFit:
+    """What ``identify_plant`` found: the estimate, its start (regression on the sensors), the output-error
+    residual (max and RMS, m) over all runs, the Gauss-Newton iterations and the delays of the runs (s)."""
+
+    plant: PlantEstimate
+    start: PlantEstimate
+    max_residual: float
+    rms_residual: float
+    iterations: int
+    delays: tuple[float, ...]
+
+
+def regression_start(runs: list[dict], dt: float) -> PlantEstimate:
+    """A first estimate from the sensors alone: m v' + b v = F_h - F_wall (least squares, v' by central
+    differences) and F_wall(t) = k x(t - tau) (least squares, x interpolated at t - tau)."""
+    rows, rhs, xd, fw = [], [], [], []
+    for run in runs:
+        v, fh, f_wall = run["v_device"], run["f_operator"], run["f_wall"]
+        acc = (v[2:] - v[:-2]) / (2 * dt)
+        rows.append(np.column_stack([acc, v[1:-1]]))
+        # the force applied over the step is the held command: average the neighbouring samples' hold
+        rhs.append(0.5 * (fh[1:-1] + fh[:-2]) - f_wall[1:-1])
+        t = run["t"]
+        xd.append(np.interp(t - run["tau"], t, run["x_device"], left=0.0))
+        fw.append(f_wall)
+    (m, b), *_ = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)
+    x, f = np.concatenate(xd), np.concatenate(fw)
+    k = float(x @ f / (x @ x))
+    return PlantEstimate(float(m), float(b), k)
+
+
+def identify_plant(runs: list[dict], dt: float, *, nodes: int = 24) -> PlantFit:
+    """Gray-box output-error fit of (m, b, k) to device runs at constant delays.
+
+    runs: device traces (``t``, ``x_device``, ``v_device``, ``f_operator``, ``f_wall``, ``tau``), each at one
+    constant delay. The simulator is the transport model with ``nodes`` Chebyshev nodes (exact for a constant
+    delay to ~1e-10 m at 24), so the residual is the device's own deviation from the structure; the parameters
+    are fitted in log coordinates by Levenberg-Marquardt from ``regression_start``.
+    """
+    start = regression_start(runs, dt)
+    s = collocation_nodes(nodes)
+    scale = max(float(np.max(np.abs(r["x_device"]))) for r in runs)
+
+    def residual(theta: np.ndarray) -> np.ndarray:
+        plant = PlantEstimate(*np.exp(theta))
+        model = transport_model(plant, s)
+        return np.concatenate([(simulate_constant(model, r["f_operator"], float(r["tau"][0]), dt) - r["x_device"])
+                               / scale for r in runs])
+
+    theta0 = np.log([start.m, start.b, start.k])
+    sol = scipy.optimize.least_squares(residual, theta0, method="lm", x_scale=1.0, xtol=1e-12, ftol=1e-14,
+                                       gtol=1e-14, diff_step=1e-7)
+    res = sol.fun * scale
+    return PlantFit(PlantEstimate(*map(float, np.exp(sol.x))), start, float(np.max(np.abs(res))),
+                    float(math.sqrt(np.mean(res**2))), int(sol.nfev), tuple(float(r["tau"][0]) for r in runs))
+
+
+# ---------------------------------------------------------------------------------------- node optimization
+
+
+def optimize_nodes(plant: PlantEstimate, count: int, delays, inputs: list[np.ndarray], dt: float, *,
+                   reference_nodes: int = 30, max_iter: int = 1500) -> np.ndarray:
+    """Collocation nodes (count + 1, from 0 to 1) that minimise the 4-norm over the training runs of the
+    relative max output error against the ``reference_nodes``-node model, from Chebyshev by Nelder-Mead.
+
+    Training: every input of ``inputs`` (forces at dt) at every delay of ``delays`` (s), constant delays; the
+    nodes stay a collocation of the transport, so the rate term and the affine structure are unchanged. This
+    is how the shipped ``nodes`` of ``hifi_transform.toml`` were obtained (printed, rounded, stored there).
+    """
+    reference = transport_model(plant, collocation_nodes(reference_nodes))
+    refs = [(tau, u, simulate_constant(reference, u, tau, dt)) for tau in delays for u in inputs]
+
+    def nodes_of(p: np.ndarray) -> np.ndarray:
+        c = np.cumsum(np.exp(p))
+        return np.concatenate([[0.0], c / c[-1]])
+
+    def cost(p: np.ndarray) -> float:
+        model = transport_model(plant, nodes_of(p))
+        errors = [np.max(np.abs(simulate_constant(model, u, tau, dt) - y)) / np.max(np.abs(y)) for tau, u, y in refs]
+        return float(np.log(np.sum(np.asarray(errors) ** 4) ** 0.25))
+
+    p0 = np.log(np.diff(collocation_nodes(count)))
+    sol = scipy.optimize.minimize(cost, p0, method="Nelder-Mead",
+                                  options={"maxiter": max_iter, "xatol": 1e-6, "fatol": 1e-9})
+    return nodes_of(sol.x)
+
+
+# ---------------------------------------------------------------------------------------------- transform
+
+
+def delay_grid(lo: float, hi: float, points: int, spacing: str = "geometric") -> np.ndarray:
+    """The tau grid (s): geometric (constant ratio, so linear interpolation of the 1/tau-shaped weights has the
+    same relative error everywhere) or uniform."""
+    if spacing == "geometric":
+        return np.geomspace(lo, hi, points)
+    return np.linspace(lo, hi, points)
+
+
+@dataclass(frozen=True)
+class ModeHull:
+    """One parameter mode of the transformation: the HOSVD's singular values, its numerical rank, the kept
+    count and the convex weights (M, R) on the mode's grid."""
+
+    singular_values: np.ndarray
+    rank: int
+    kept: int
+    weights: np.ndarray
+
+
+def _unfold(S: np.ndarray, mode: int) -> np.ndarray:
+    return np.moveaxis(S, mode, 0).reshape(S.shape[mode], -1)
+
+
+def mode_hull(S: np.ndarray, mode: int, hull_kind: str, seed: int) -> ModeHull:
+    """HOSVD of the tensor S (M1, M2, n, n+1) along parameter mode ``mode`` (all above the rounding level
+    kept), then the convex hull ``hull_kind`` of the kept weighting functions (closed form for two)."""
+    from testbed.tp.hosvd import numerical_tol, rank
+    from testbed.tp.hull import hull
+
+    X = _unfold(S, mode)
+    U, s, _ = np.linalg.svd(X, full_matrices=False)
+    r = rank(s, numerical_tol(s, X.shape))
+    W = hull(U[:, :r], hull_kind, seed=seed)
+    return ModeHull(s, r, r, W)
+
+
+def tp_vertices(S: np.ndarray, W1: np.ndarray, W2: np.ndarray) -> np.ndarray:
+    """Vertex systems S x_1 pinv(W1) x_2 pinv(W2): (R1 R2, n, n+1), vertex (i, j) at index i R2 + j."""
+    core = np.tensordot(np.linalg.pinv(W1), S, axes=([1], [0]))
+    core = np.tensordot(np.linalg.pinv(W2), core, axes=([1], [1]))  # (R2, R1, n, n+1)
+    core = np.swapaxes(core, 0, 1)
+    return core.reshape((-1,) + S.shape[2:])
+
+
+# --------------------------------------------------------------------------------------------- configuration
+
+TRANSFORM_KIND = "structured"
+SPACINGS = ("geometric", "uniform")
+
+
+@dataclass(frozen=True)
+class StructuredSettings:
+    """The ``[transform]`` table of a structured transformation (``kind = "structured"``).
+
+    lo, hi, points, spacing: the delay grid (s; lo > 0: the transport's 1/tau); rate_lo, rate_hi, rate_points:
+    the rate grid (s/s; rate_points = 0 gives a model scheduled by tau alone, format version 1);
+    collocation: N, the delay states (Chebyshev nodes) unless ``nodes`` lists all N + 1 of them from 0 to 1;
+    hull: per mode ("cno" and "mvs" give the closed two-vertex form for rank 2); ident_delays (s),
+    ident_duration (s), ident_nodes: the device runs the plant is identified from and the simulator's nodes.
+    """
+
+    kind: str = TRANSFORM_KIND
+    lo: float = 0.002
+    hi: float = 0.07
+    points: int = 1001
+    spacing: str = "geometric"
+    rate_lo: float = -0.5
+    rate_hi: float = 0.5
+    rate_points: int = 11
+    collocation: int = 6
+    nodes: tuple[float, ...] | None = None
+    hull: str = "cno"
+    hull_seed: int = 1
+    ident_delays: tuple[float, ...] = (0.02, 0.05)
+    ident_duration: float = 2.0
+    ident_nodes: int = 24
+
+    def __post_init__(self) -> None:
+        from testbed.errors import ConfigError
+
+        if self.kind != TRANSFORM_KIND:
+            raise ConfigError(f"transform.kind = {self.kind!r}: expected {TRANSFORM_KIND!r}")
+        if not (0 < self.lo < self.hi) or not all(map(math.isfinite, (self.lo, self.hi))):
+            raise ConfigError(f"transform.lo, hi = {self.lo!r}, {self.hi!r}: need 0 < lo < hi (s): the transport "
+                              "is scheduled by 1/tau")
+        if self.points < 2:
+            raise ConfigError(f"transform.points = {self.points!r}: need at least 2 delays")
+        if self.spacing not in SPACINGS:
+            raise ConfigError(f"transform.spacing = {self.spacing!r}: must be one of {', '.join(SPACINGS)}")
+        if self.rate_points != 0 and (self.rate_points < 2 or not self.rate_lo < self.rate_hi):
+            raise ConfigError(f"transform.rate_points = {self.rate_points!r}: 0 (tau only) or >= 2 with "
+                              f"rate_lo < rate_hi (got {self.rate_lo!r}, {self.rate_hi!r})")
+        if not -1.0 < self.rate_lo and self.rate_points:
+            raise ConfigError(f"transform.rate_lo = {self.rate_lo!r}: a delay rate must exceed -1 (causality)")
+        if self.rate_points and not self.rate_hi < 1.0:
+            raise ConfigError(f"transform.rate_hi = {self.rate_hi!r}: a delay rate must stay below 1 (s/s): the "
+                              "transport's outflow speed (1 - tau') / tau must stay positive")
+        if self.nodes is not None:
+            s = np.asarray(self.nodes, dtype=float)
+            if len(s) < 2 or s[0] != 0.0 or s[-1] != 1.0 or np.any(np.diff(s) <= 0):
+                raise ConfigError(f"transform.nodes = {list(self.nodes)!r}: must increase strictly from 0 to 1")
+            object.__setattr__(self, "nodes", tuple(float(x) for x in s))
+            object.__setattr__(self, "collocation", len(s) - 1)
+        if self.collocation < 1:
+            raise ConfigError(f"transform.collocation = {self.collocation!r}: must be >= 1")
+        if not self.ident_delays or any(not d > 0 for d in self.ident_delays):
+            raise ConfigError(f"transform.ident_delays = {list(self.ident_delays)!r}: need positive delays (s)")
+        object.__setattr__(self, "ident_delays", tuple(float(d) for d in self.ident_delays))
+
+    def collocation_nodes(self) -> np.ndarray:
+        return np.asarray(self.nodes) if self.nodes is not None else collocation_nodes(self.collocation)
+
+    def grid(self) -> np.ndarray:
+        return delay_grid(self.lo, self.hi, self.points, self.spacing)
+
+    def rate_grid(self) -> np.ndarray:
+        return np.linspace(self.rate_lo, self.rate_hi, self.rate_points)
+
+
+@dataclass(frozen=True)
+class StructuredConfig:
+    """A structured transform file, validated: the device it identifies (plant table: the simulated device's
+    physics, which the model never reads), device settings, transform settings, excitation, resolved config."""
+
+    name: str
+    plant: object
+    device: object
+    settings: StructuredSettings
+    excitation: object
+    config: dict = field(default_factory=dict, compare=False, hash=False, repr=False)
+    source: str | None = field(default=None, compare=False)
+
+    @property
+    def settings_hash(self) -> str:
+        from testbed.io.provenance import (
+            canonical_json,
+            code_hash,
+            content_hash,
+            versions,
+        )
+        from testbed.physics.device import scene_path
+
+        v = versions()
+        return content_hash(canonical_json({"config": {k: x for k, x in self.config.items() if k != "name"},
+                                            "mujoco": v["mujoco"], "testbed": v["testbed"],
+                                            "code": code_hash(scene_path())}))
+
+
+_TOP = ("name", "description", "seed", "plant", "device", "transform")
+
+
+def is_structured(raw: dict) -> bool:
+    """Whether a raw transform configuration is a structured one (``[transform] kind = "structured"``)."""
+    table = raw.get("transform") if isinstance(raw, dict) else None
+    return isinstance(table, dict) and table.get("kind") == TRANSFORM_KIND
+
+
+def config_from_mapping(raw: dict, source: str) -> StructuredConfig:
+    """Validate a raw structured transform configuration (as read from TOML); errors name the file."""
+    from testbed.config.schema import build_dataclass, kinded, seed_value, to_table
+    from testbed.errors import ConfigError
+    from testbed.physics import inputs as _inputs
+    from testbed.physics.device import DeviceConfig, Environment, plan_delays
+    from testbed.physics.plant import ImpedanceParams
+
+    try:
+        for key in raw:
+            if key not in _TOP:
+                raise ConfigError(f"{key}: unknown key or table (allowed: {', '.join(_TOP)})")
+        seed = raw.get("seed")
+        if seed is not None:
+            seed_value("seed", seed)
+        plant = build_dataclass(ImpedanceParams, raw.get("plant", {}), "plant")
+        device = build_dataclass(DeviceConfig, raw.get("device", {}), "device")
+        table = dict(raw.get("transform", {}))
+        excitation_table = table.pop("excitation", {"kind": "prbs", "amplitude": 1.0, "hold": 0.15, "seed": 1})
+        settings = build_dataclass(StructuredSettings, table, "transform")
+        excitation = kinded("transform.excitation", excitation_table, _inputs.KINDS, {}, seed)
+        for tau in settings.ident_delays:
+            plan_delays(tau, tau, Environment(), device)
+    except ConfigError as err:
+        message = str(err)
+        raise ConfigError(message if message.startswith(source) else f"{source}: {message}") from None
+    name = raw.get("name") or Path(source).stem
+    resolved = {"name": name, "description": str(raw.get("description", ""))}
+    if seed is not None:
+        resolved["seed"] = seed
+    resolved.update({"plant": to_table(plant), "device": to_table(device),
+                     "transform": {**to_table(settings), "excitation": to_table(excitation, _inputs.KINDS)}})
+    return StructuredConfig(name, plant, device, settings, excitation, resolved, source)
+
+
+def load_config(path) -> StructuredConfig:
+    """Load a structured transform TOML file."""
+    from testbed.config.schema import read_toml
+
+    return config_from_mapping(read_toml(path), str(path))
+
+
+# -------------------------------------------------------------------------------------------------- build
+
+
+def identification_runs(config: StructuredConfig) -> list[dict]:
+    """The device runs the plant is identified from: the excitation at each identification delay."""
+    from testbed.physics.device import Environment, simulate
+    from testbed.physics.profiles import Constant
+
+    s = config.settings
+    return [simulate(config.plant, Environment(), config.device, Constant(tau), config.excitation,
+                     s.ident_duration).trace for tau in s.ident_delays]
+
+
+def build(config: StructuredConfig, *, plant_fit: PlantFit | None = None):
+    """The structured TP model of ``config``: identify the plant from the device, collocate the transport,
+    sample S(tau, rate) on the grid, HOSVD and hull per mode, vertices. Returns a ``RateTPModel`` (format 2),
+    or with ``rate_points = 0`` a one-parameter ``TPModel`` (format 1, tau only)."""
+    import time
+
+    from testbed.tp.tpmodel import RateTPModel, TPModel
+
+    s = config.settings
+    timings = {}
+    t0 = time.perf_counter()
+    fit = plant_fit if plant_fit is not None else identify_plant(identification_runs(config),
+                                                                 config.device.control_dt, nodes=s.ident_nodes)
+    timings["identification_s"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    model = transport_model(fit.plant, s.collocation_nodes())
+    C, D = model.C[None, :], np.zeros((1, 1))
+    grid = s.grid()
+    meta = {"kind": TRANSFORM_KIND, "settings_hash": config.settings_hash, "config": config.config,
+            "collocation_nodes": model.nodes.tolist(),
+            "plant": {"m": fit.plant.m, "b": fit.plant.b, "k": fit.plant.k,
+                      "start": {"m": fit.start.m, "b": fit.start.b, "k": fit.start.k},
+                      "max_residual_m": fit.max_residual, "rms_residual_m": fit.rms_residual,
+                      "evaluations": fit.iterations, "delays_s": list(fit.delays)}}
+    if s.rate_points == 0:
+        S = model.slices(grid)[:, None]  # (M1, 1, n, n+1)
+        h1 = mode_hull(S, 0, s.hull, s.hull_seed)
+        vertices = tp_vertices(S, h1.weights, np.ones((1, 1)))
+        S_hat = np.einsum("ir,rab->iab", h1.weights, vertices)
+        meta["reconstruction_error"] = float(np.max(np.abs(S_hat - S[:, 0])) / np.max(np.abs(S)))
+        timings["transform_s"] = time.perf_counter() - t1
+        meta["timings"] = timings
+        return TPModel(grid=grid, weights_table=h1.weights, vertices=vertices, C=C, D=D, hull=s.hull,
+                       singular_values=h1.singular_values, rank=h1.rank, kept=h1.kept, metadata=meta)
+    rates = s.rate_grid()
+    S = model.slices(grid[:, None], rates[None, :])  # (M1, M2, n, n+1)
+    h1, h2 = mode_hull(S, 0, s.hull, s.hull_seed), mode_hull(S, 1, s.hull, s.hull_seed)
+    vertices = tp_vertices(S, h1.weights, h2.weights)
+    R2 = h2.weights.shape[1]
+    S_hat = np.einsum("ir,js,rsab->ijab", h1.weights, h2.weights,
+                      vertices.reshape((-1, R2) + vertices.shape[1:]))
+    meta["reconstruction_error"] = float(np.max(np.abs(S_hat - S)) / np.max(np.abs(S)))
+    timings["transform_s"] = time.perf_counter() - t1
+    meta["timings"] = timings
+    return RateTPModel(grid=grid, weights_table=h1.weights, rate_grid=rates, rate_weights_table=h2.weights,
+                       vertices=vertices, C=C, D=D, hull=s.hull, singular_values=h1.singular_values,
+                       rate_singular_values=h2.singular_values, rank=(h1.rank, h2.rank), kept=(h1.kept, h2.kept),
+                       metadata=meta)
+
+
+def build_or_load(config: StructuredConfig, *, directory=None):
+    """The model of ``config``, reused from its cache entry (``$TESTBED_CACHE/tpmodels/<hash>``) or built
+    and written there."""
+    from testbed.errors import ModelFileError
+    from testbed.tp.tpmodel import load, save
+    from testbed.tp.transform import cache_dir
+
+    where = Path(directory) if directory is not None else cache_dir() / "tpmodels" / config.settings_hash[:16]
+    try:
+        model = load(where)
+        if model.metadata.get("settings_hash") == config.settings_hash:
+            return model
+    except ModelFileError:
+        pass
+    model = build(config)
+    save(model, where / "tpmodel")
+    return model
