@@ -20,6 +20,7 @@ from testbed.physics import device as dev
 from testbed.physics.inputs import PRBS, Square, Step
 from testbed.physics.plant import ImpedanceParams
 from testbed.physics.profiles import Constant, Sine
+from testbed.report.paper import TABLE2
 from testbed.tp import structured as st
 from testbed.tp import tpmodel
 
@@ -212,12 +213,13 @@ def test_rate_surrogate_on_a_sine_delay(rate_model):
     np.testing.assert_allclose(ys, sim.y[:200], atol=1e-15)
 
 
-def test_higher_order_model_below_one_tenth_of_the_papers_table2_error(plant_fit):
-    # the paper's Table 2 max error at 0.06393 s (1 N step at 0.1 s, 1 s): 1.30e-6 m
+@pytest.mark.parametrize("tau", [0.01375, 0.06393])
+def test_higher_order_model_below_one_tenth_of_the_papers_table2_error(plant_fit, tau):
+    # the paper's printed Table 2 max error (1 N step at 0.1 s, 1 s runs): 9.85e-7 m and 1.30e-5 m
     model = st.build(small_config(rate_points=0), plant_fit=plant_fit)
-    trace = run_device(Constant(0.06393), Step(1.0, 0.1), 1.0)
-    sim = sur.simulate(model, trace["f_operator"], np.full(len(trace["t"]), 0.06393), DT)
-    assert np.max(np.abs(sim.y - trace["x_device"])) < 0.1 * 1.30e-6
+    trace = run_device(Constant(tau), Step(1.0, 0.1), 1.0)
+    sim = sur.simulate(model, trace["f_operator"], np.full(len(trace["t"]), tau), DT)
+    assert np.max(np.abs(sim.y - trace["x_device"])) < 0.1 * TABLE2[tau][1]
 
 
 def test_shipped_rate_experiments_load():

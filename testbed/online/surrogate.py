@@ -42,10 +42,20 @@ def _expm_batch(M: np.ndarray) -> np.ndarray:
 def _clamp(model: TPModel | RateTPModel, tau_hat, rate_hat) -> tuple[np.ndarray, np.ndarray | None, int]:
     """Scheduling parameters clamped into the model's domain, and how many points were clamped."""
     if isinstance(model, RateTPModel):
-        rate = np.zeros(np.shape(tau_hat)) if rate_hat is None else rate_hat
-        return model.clamp(np.asarray(tau_hat, dtype=float), np.asarray(rate, dtype=float))
+        rate = np.zeros(np.shape(tau_hat)) if rate_hat is None else np.asarray(rate_hat, dtype=float)
+        return model.clamp(np.asarray(tau_hat, dtype=float), rate)
     tau, count = model.clamp(np.asarray(tau_hat, dtype=float))
     return tau, None, count
+
+
+def midpoint_delay(model: TPModel | RateTPModel, tau_hat, rate_hat, dt: float) -> np.ndarray:
+    """The delay a step is scheduled with (s): for a rate model the estimate carried to the step's midpoint,
+    tau_hat + rate_hat dt / 2 (the step holds it, so the hold is second-order accurate, as the device's own
+    per-step delay is); for a tau-only model tau_hat itself (it has no rate to carry it with)."""
+    tau_hat = np.asarray(tau_hat, dtype=float)
+    if isinstance(model, RateTPModel) and rate_hat is not None:
+        return tau_hat + 0.5 * dt * np.asarray(rate_hat, dtype=float)
+    return tau_hat
 
 
 def transitions(model: TPModel | RateTPModel, tau_hat: np.ndarray, dt: float,
@@ -121,7 +131,7 @@ def simulate(model: TPModel | RateTPModel, u: np.ndarray, tau_hat: np.ndarray, d
     [t_k, t_k+1); y_k is the output at t_k, as the device's x_k is.
     """
     u, tau_hat = np.asarray(u, dtype=float), np.asarray(tau_hat, dtype=float)
-    tau, rate, count = _clamp(model, tau_hat, rate_hat)
+    tau, rate, count = _clamp(model, midpoint_delay(model, tau_hat, rate_hat, dt), rate_hat)
     Phi, Gamma, W = transitions(model, tau, dt, rate)
     n = model.states
     x = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float).copy()
@@ -152,7 +162,9 @@ class Surrogate:
 
     def step(self, u: float, tau_hat: float, rate_hat: float = 0.0) -> float:
         """One control step with force u (N), delay tau_hat (s) and, for a rate model, rate rate_hat (s/s)."""
-        tau, rate, count = _clamp(self.model, np.array([float(tau_hat)]), np.array([float(rate_hat)]))
+        rate_hat = np.array([float(rate_hat)])
+        tau, rate, count = _clamp(self.model, midpoint_delay(self.model, np.array([float(tau_hat)]), rate_hat,
+                                                             self.dt), rate_hat)
         self.clamped += count
         key = (float(tau[0]), None if rate is None else float(rate[0]))
         if self._cache is None or self._cache[0] != key:

@@ -125,7 +125,48 @@ class Table:
         return np.interp(np.asarray(t, dtype=float), self.times, self.values)
 
 
-DelayProfile = Union[Constant, Sine, Uniform, Table]
+@dataclass(frozen=True)
+class Trapezoid:
+    """A smooth trapezoid (s): tau = base until ``start``, a raised-cosine rise by ``height`` over ``rise`` s,
+    held ``hold`` s, a raised-cosine fall over ``fall`` s (default: rise), then base again. Its rate is bounded,
+    max |tau'| = |height| pi / (2 min(rise, fall)), and continuous; a hold past the run's end makes it a ramp."""
 
-KINDS = {"constant": Constant, "sine": Sine, "uniform": Uniform, "table": Table}
+    base: float
+    height: float
+    start: float = 0.0
+    rise: float = 1.0
+    hold: float = 1.0
+    fall: float | None = None
+
+    def __post_init__(self) -> None:
+        schema.check_fields(self, _SPEC["trapezoid"])
+
+    @property
+    def fall_time(self) -> float:
+        """The fall's duration (s): ``fall``, or the rise's when not given."""
+        return self.rise if self.fall is None else self.fall
+
+    @property
+    def lo(self) -> float:
+        return min(self.base, self.base + self.height)
+
+    @property
+    def hi(self) -> float:
+        return max(self.base, self.base + self.height)
+
+    @property
+    def constant(self) -> bool:
+        return self.height == 0.0
+
+    def sample(self, t: np.ndarray, control_dt: float) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        up = np.clip((t - self.start) / self.rise, 0.0, 1.0)
+        down = np.clip((t - self.start - self.rise - self.hold) / self.fall_time, 0.0, 1.0)
+        shape = (1.0 - np.cos(np.pi * up)) / 2.0 - (1.0 - np.cos(np.pi * down)) / 2.0
+        return self.base + self.height * shape
+
+
+DelayProfile = Union[Constant, Sine, Uniform, Table, Trapezoid]
+
+KINDS = {"constant": Constant, "sine": Sine, "uniform": Uniform, "table": Table, "trapezoid": Trapezoid}
 assert tuple(KINDS) == schema.DELAY.names()  # the kinds of ``[delay]`` are declared in the schema

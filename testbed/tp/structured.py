@@ -267,9 +267,18 @@ def mode_hull(S: np.ndarray, mode: int, hull_kind: str, seed: int) -> ModeHull:
     from testbed.tp.hull import hull
 
     X = _unfold(S, mode)
-    U, s, _ = np.linalg.svd(X, full_matrices=False)
+    s = np.linalg.svd(X, compute_uv=False)  # all singular values, backward stable
     r = rank(s, numerical_tol(s, X.shape))
-    W = hull(U[:, :r], hull_kind, seed=seed)
+    # the r dominant left singular vectors from the Gram matrix: they are separated from the rest by the
+    # rounding level, so the Gram's squared conditioning costs them nothing (and the singular vectors of the
+    # long unfolding are never formed)
+    if X.shape[0] <= X.shape[1]:
+        _, V = np.linalg.eigh(X @ X.T)
+        U = V[:, ::-1][:, :r]
+    else:
+        _, V = np.linalg.eigh(X.T @ X)
+        U = X @ V[:, ::-1][:, :r] / s[:r]
+    W = hull(U, hull_kind, seed=seed)
     return ModeHull(s, r, r, W)
 
 
