@@ -228,3 +228,37 @@ def test_shipped_rate_experiments_load():
     assert exp.surrogate.transform.settings.rate_points > 0 and exp.estimator.rate_window == 0.04
     hifi = load_experiment(shipped_experiment("table2_constant_hifi.toml"))
     assert hifi.surrogate.transform.settings.rate_points == 0
+
+
+# ------------------------------------------------------------------------------------------ conformity study
+
+
+def test_trapezoid_profile_rate_bound_and_shape():
+    from testbed.physics.profiles import Trapezoid
+
+    p = Trapezoid(base=0.01, height=0.03, start=0.5, rise=0.4, hold=1.0)
+    t = np.arange(4001) * DT
+    tau = p.sample(t, DT)
+    assert tau[0] == 0.01 and abs(p.sample(np.array([1.4]), DT)[0] - 0.04) < 1e-15 and tau[-1] == 0.01
+    # raised cosine: max |tau'| = height pi / (2 rise), reached mid-rise
+    assert abs(np.max(np.abs(np.gradient(tau, t))) - 0.03 * np.pi / 0.8) < 1e-5
+    with pytest.raises(ConfigError, match="delay.rise"):
+        Trapezoid(base=0.01, height=0.01, rise=0.0)
+
+
+def test_conformity_rows_and_answer(rate_model):
+    from testbed.config.experiment import from_config
+    from testbed.report import conformity
+
+    exp = load_experiment(shipped_experiment("conformity_sine.toml"),
+                          ["sweep.delay.offset=[0.035]", "sweep.delay.amplitude=[0.01]", "sweep.delay.omega=[6.283185307179586, 18.84955592153876]",
+                           "run.duration=1.0"])
+    rows = conformity.conformity_rows([from_config(exp.config)], {"rate": rate_model})
+    assert [r["omega"] for r in rows] == [2 * np.pi, 6 * np.pi]  # whole periods in the 1 s run
+    for r in rows:
+        assert abs(r["max_rate"] - 0.01 * r["omega"]) < 1e-4 * r["max_rate"]  # amplitude omega, sampled at 1 kHz
+        assert abs(r["bandwidth"] - r["omega"]) < 1e-3 * r["omega"]  # RMS frequency of a whole-period sine
+        assert 0 < r["max_abs_error"] < 1e-5 and r["rms_error"] < r["max_abs_error"]
+    assert rows[1]["max_abs_error"] > rows[0]["max_abs_error"]  # the faster delay is followed less closely
+    assert "max|tau'|" in conformity.conformity_answer(rows)
+    assert conformity.conformity_figure(rows)[:8] == b"\x89PNG\r\n\x1a\n"

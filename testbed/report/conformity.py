@@ -153,8 +153,11 @@ def conformity_answer(rows: list[dict]) -> str:
              + ("and the bandwidth adds little once max |tau'| is fixed (|correlation| <= "
                 f"{max(rhos):.2f})" if max(rhos) < 0.5 else
                 f"and also with the bandwidth at a fixed max |tau'| (|correlation| up to {max(rhos):.2f})")
-             + ": a bounded gradient is what gives conformity; a model scheduled by the rate as well moves the "
-               "whole curve down rather than changing its slope.")
+             + ": a bounded gradient is what gives conformity, and a model scheduled by tau alone cannot do "
+               "better than a floor set by it.")
+    if len(models) >= 2:
+        text += (f" Scheduling by the rate as well follows the same curves {1 / max(ratios):.0f} to "
+                 f"{1 / min(ratios):.0f} times more closely.")
     return text
 
 
