@@ -251,8 +251,8 @@ def test_conformity_rows_and_answer(rate_model):
     from testbed.report import conformity
 
     exp = load_experiment(shipped_experiment("conformity_sine.toml"),
-                          ["sweep.delay.offset=[0.035]", "sweep.delay.amplitude=[0.01]", "sweep.delay.omega=[6.283185307179586, 18.84955592153876]",
-                           "run.duration=1.0"])
+                          ["sweep.delay.offset=[0.035]", "sweep.delay.amplitude=[0.01]",
+                           "sweep.delay.omega=[6.283185307179586, 18.84955592153876]", "run.duration=1.0"])
     rows = conformity.conformity_rows([from_config(exp.config)], {"rate": rate_model})
     assert [r["omega"] for r in rows] == [2 * np.pi, 6 * np.pi]  # whole periods in the 1 s run
     for r in rows:
