@@ -262,3 +262,11 @@ def test_conformity_rows_and_answer(rate_model):
     assert rows[1]["max_abs_error"] > rows[0]["max_abs_error"]  # the faster delay is followed less closely
     assert "max|tau'|" in conformity.conformity_answer(rows)
     assert conformity.conformity_figure(rows)[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_rate_model_figures_are_pngs(rate_model):
+    from testbed.report.rate_figures import rate_model_figures
+
+    figures = rate_model_figures(rate_model)
+    assert set(figures) == {"weights_tau.png", "weights_rate.png", "singular_values_modes.png"}
+    assert all(png[:8] == b"\x89PNG\r\n\x1a\n" for png in figures.values())
