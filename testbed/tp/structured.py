@@ -403,34 +403,66 @@ def is_structured(raw: dict) -> bool:
     return isinstance(table, dict) and table.get("kind") == TRANSFORM_KIND
 
 
+def _settings_spec():
+    """The schema of a structured ``[transform]`` table (the keys of ``StructuredSettings``)."""
+    from testbed.config import schema
+    from testbed.config.schema import Key, Table
+
+    return Table("transform", "A structured transformation (`kind = \"structured\"`, ``tp.structured``).", (
+        Key("kind", "str", "`structured`", REQUIRED_KIND, choices=(TRANSFORM_KIND,)),
+        Key("lo", "float", "smallest delay of the grid (> 0: the transport is scheduled by 1/tau)", 0.002, "s",
+            lo=0.0, lo_open=True),
+        Key("hi", "float", "largest delay of the grid", 0.07, "s", lo=0.0, lo_open=True),
+        Key("points", "int", "delays of the grid", 1001, lo=2, hi=100_000),
+        Key("spacing", "str", "`geometric` or `uniform` delay grid", "geometric", choices=SPACINGS),
+        Key("rate_lo", "float", "smallest rate of the grid", -0.5, "s/s", lo=-1.0, lo_open=True),
+        Key("rate_hi", "float", "largest rate of the grid", 0.5, "s/s", hi=1.0, hi_open=True),
+        Key("rate_points", "int", "rates of the grid (0: tau only, a one-parameter model)", 11, lo=0, hi=10_000),
+        Key("collocation", "int", "delay states N (Chebyshev nodes) unless `nodes` is given", 6, lo=1, hi=64),
+        Key("nodes", "floats", "all N + 1 collocation nodes, increasing from 0 to 1", None, lo=0.0, hi=1.0,
+            default_doc="Chebyshev"),
+        Key("hull", "str", "hull per mode (closed two-vertex form for rank 2)", "cno", choices=schema.HULL_KINDS),
+        Key("hull_seed", "seed", "random starts of CNO", 1, hi=2**63 - 1),
+        Key("ident_delays", "floats", "constant delays of the identification runs", (0.02, 0.05), "s", lo=0.0,
+            lo_open=True),
+        Key("ident_duration", "float", "excitation per identification run", 2.0, "s", lo=0.0, lo_open=True),
+        Key("ident_nodes", "int", "Chebyshev nodes of the identification's simulator", 24, lo=2, hi=64),
+    ), rules=(schema.Rule("hi", "must be > lo = {lo!r} (s)", lambda v: v["hi"] > v["lo"]),))
+
+
+REQUIRED_KIND = TRANSFORM_KIND
+
+
 def config_from_mapping(raw: dict, source: str) -> StructuredConfig:
     """Validate a raw structured transform configuration (as read from TOML); errors name the file."""
-    from testbed.config.schema import build_dataclass, kinded, seed_value, to_table
+    from testbed.config import schema
+    from testbed.config.load import build_dataclass, kinded, to_table
     from testbed.errors import ConfigError
     from testbed.physics import inputs as _inputs
     from testbed.physics.device import DeviceConfig, Environment, plan_delays
     from testbed.physics.plant import ImpedanceParams
 
     try:
-        for key in raw:
-            if key not in _TOP:
-                raise ConfigError(f"{key}: unknown key or table (allowed: {', '.join(_TOP)})")
-        seed = raw.get("seed")
-        if seed is not None:
-            seed_value("seed", seed)
+        top = schema.check_table(schema.TRANSFORM_TOP, {k: v for k, v in raw.items()
+                                                        if k not in ("plant", "device", "transform")})
+        seed = top["seed"]
         plant = build_dataclass(ImpedanceParams, raw.get("plant", {}), "plant")
         device = build_dataclass(DeviceConfig, raw.get("device", {}), "device")
-        table = dict(raw.get("transform", {}))
+        table = raw.get("transform", {})
+        if not isinstance(table, dict):
+            raise ConfigError("expected a table", key="transform", value=table)
+        table = dict(table)
         excitation_table = table.pop("excitation", {"kind": "prbs", "amplitude": 1.0, "hold": 0.15, "seed": 1})
-        settings = build_dataclass(StructuredSettings, table, "transform")
+        settings = StructuredSettings(**schema.check_table(_settings_spec(), table, "transform"))
         excitation = kinded("transform.excitation", excitation_table, _inputs.KINDS, {}, seed)
         for tau in settings.ident_delays:
             plan_delays(tau, tau, Environment(), device)
     except ConfigError as err:
-        message = str(err)
-        raise ConfigError(message if message.startswith(source) else f"{source}: {message}") from None
-    name = raw.get("name") or Path(source).stem
-    resolved = {"name": name, "description": str(raw.get("description", ""))}
+        if err.file is not None:
+            raise
+        raise ConfigError(err.reason, key=err.key, value=err.value, file=source) from None
+    name = top["name"] or Path(source).stem
+    resolved = {"name": name, "description": top["description"]}
     if seed is not None:
         resolved["seed"] = seed
     resolved.update({"plant": to_table(plant), "device": to_table(device),
@@ -440,7 +472,7 @@ def config_from_mapping(raw: dict, source: str) -> StructuredConfig:
 
 def load_config(path) -> StructuredConfig:
     """Load a structured transform TOML file."""
-    from testbed.config.schema import read_toml
+    from testbed.config.load import read_toml
 
     return config_from_mapping(read_toml(path), str(path))
 
