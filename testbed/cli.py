@@ -157,6 +157,14 @@ def _transform(args) -> int:
 
     if args.config:
         _refuse_other_kind(args.config, expected="transform")
+        from testbed.config.load import read_toml
+        from testbed.tp import structured
+
+        if structured.is_structured(read_toml(args.config)):  # [transform] kind = "structured" (rate-aware)
+            model = structured.build(structured.load_config(args.config, args.set))
+            for path in structured.write_outputs(model, Path(args.out), figures=args.figures):
+                print(path)
+            return 0
     config = load_config(args.config, args.set)
     out = Path(args.out)
     bar = _Bar()

@@ -470,11 +470,28 @@ def config_from_mapping(raw: dict, source: str) -> StructuredConfig:
     return StructuredConfig(name, plant, device, settings, excitation, resolved, source)
 
 
-def load_config(path) -> StructuredConfig:
-    """Load a structured transform TOML file."""
-    from testbed.config.load import read_toml
+def load_config(path, overrides=()) -> StructuredConfig:
+    """Load a structured transform TOML file; ``overrides``: ``key=value`` strings or (key, value) pairs."""
+    from testbed.config.load import apply_overrides, read_toml
 
-    return config_from_mapping(read_toml(path), str(path))
+    raw = read_toml(path)
+    apply_overrides(raw, overrides)
+    return config_from_mapping(raw, str(path))
+
+
+def write_outputs(model, out_dir, *, figures: bool = False) -> list[Path]:
+    """Write ``tpmodel.npz`` / ``tpmodel.json`` and, with ``figures`` for a rate model, the PNGs of its weights
+    per mode and singular values per mode (``report.rate_figures``) into ``out_dir``, each atomically."""
+    from testbed.io.provenance import write_atomic
+    from testbed.tp.tpmodel import save
+
+    out = Path(out_dir)
+    written = list(save(model, out / "tpmodel"))
+    if figures and hasattr(model, "rate_grid"):
+        from testbed.report.rate_figures import rate_model_figures
+
+        written += [write_atomic(out / name, png) for name, png in rate_model_figures(model).items()]
+    return written
 
 
 # -------------------------------------------------------------------------------------------------- build
