@@ -188,6 +188,7 @@ DELAYS = {
     "sine": 'kind = "sine"\noffset = 0.01\namplitude = 0.005\nomega = 60.0',
     "uniform": 'kind = "uniform"\nlo = 0.002\nhi = 0.012',
     "table": 'kind = "table"\npoints = [[0.0, 0.003], [0.05, 0.012]]',
+    "trapezoid": 'kind = "trapezoid"\nbase = 0.003\nheight = 0.009\nstart = 0.01\nrise = 0.02\nhold = 0.01',
 }
 
 
