@@ -15,7 +15,8 @@ So A(tau, rate) = A0 + A1 / tau + A2 rate / tau: affine in 1/tau and rate/tau. S
 (tau, rate), the tensor has rank exactly 2 in each parameter mode (functions {1, 1/tau} and {1, rate}); the
 hull per mode is the closed two-vertex form, exact, and the TP model has 2 x 2 = 4 vertices, whatever N.
 With tau' = 0 the model is exact for every constant delay as N grows (the error falls to ~1e-10 m at N = 24);
-with the rate it also follows a varying delay, which no model scheduled by tau alone can (see README).
+with the rate it also follows a varying delay, which no model scheduled by tau alone can
+(docs/structured-model.md).
 """
 
 from __future__ import annotations
@@ -409,7 +410,7 @@ def _settings_spec():
     from testbed.config.schema import Key, Table
 
     return Table("transform", "A structured transformation (`kind = \"structured\"`, ``tp.structured``).", (
-        Key("kind", "str", "`structured`", REQUIRED_KIND, choices=(TRANSFORM_KIND,)),
+        Key("kind", "str", "`structured`", TRANSFORM_KIND, choices=(TRANSFORM_KIND,)),
         Key("lo", "float", "smallest delay of the grid (> 0: the transport is scheduled by 1/tau)", 0.002, "s",
             lo=0.0, lo_open=True),
         Key("hi", "float", "largest delay of the grid", 0.07, "s", lo=0.0, lo_open=True),
@@ -429,8 +430,6 @@ def _settings_spec():
         Key("ident_nodes", "int", "Chebyshev nodes of the identification's simulator", 24, lo=2, hi=64),
     ), rules=(schema.Rule("hi", "must be > lo = {lo!r} (s)", lambda v: v["hi"] > v["lo"]),))
 
-
-REQUIRED_KIND = TRANSFORM_KIND
 
 
 def config_from_mapping(raw: dict, source: str) -> StructuredConfig:
