@@ -9,7 +9,8 @@ The data flows one way, one package per stage (each module's docstring says its 
   file (``tpmodel``);
 - ``online``: what runs beside the device: the delay estimate (``estimator``), the TP surrogate (``surrogate``);
 - ``config``: TOML helpers and checks (``schema``), experiments (``experiment``);
-- ``execution``: headless runs (``runner``), error norms (``metrics``), regression checks (``verify``);
+- ``execution``: the planning step (``plan``), headless runs (``runner``), the one trace type (``trace``),
+  error norms (``metrics``), regression checks (``verify``);
 - ``io``: every Rerun call (``record``), provenance, hashes and atomic writes (``provenance``);
 - ``report``: the paper's validation reproduced (``report``), its figures (``figures``), its numbers (``paper``);
 - ``cli``: the ``testbed`` command, a thin layer over this API.
@@ -37,6 +38,7 @@ __version__ = "0.1.0"
 _PUBLIC = {
     "Experiment": "testbed.config.experiment",
     "load_experiment": "testbed.config.experiment",
+    "plan": "testbed.execution.plan",
     "RunResult": "testbed.execution.runner",
     "run": "testbed.execution.runner",
 }

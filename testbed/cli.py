@@ -1,7 +1,7 @@
 """The ``testbed`` command: a thin layer over the Python API.
 
 Exit codes: 0 success; 1 a check found a deviation (``verify``); 2 bad input (one line on stderr, no traceback,
-nothing half-written).
+nothing half-written); 130 interrupted (SIGINT), 143 terminated (SIGTERM; ``run`` drops the run in progress).
 
 Start-up is kept short: this module imports only the standard library and ``testbed.errors`` at the top; every
 command imports what it needs inside its handler, so ``testbed --help`` and ``testbed <command> --help`` never
@@ -21,8 +21,8 @@ from testbed.errors import ConfigError, TestbedError
 
 #: ``testbed verify`` defaults, the same numbers as ``testbed.execution.verify.RTOL`` / ``ATOL`` (importing that
 #: module loads MuJoCo; ``tests/test_cli.py`` checks that the two agree)
-VERIFY_RTOL = 1e-9
-VERIFY_ATOL = 1e-12
+VERIFY_RTOL = 0.0  # no widening: each series is held to the bound derived from its conditioning
+VERIFY_ATOL = 0.0
 
 
 class _Parser(argparse.ArgumentParser):
@@ -83,35 +83,64 @@ def _roots(args) -> int:
     return 0
 
 
+class _Terminated(Exception):
+    """SIGTERM arrived (what ``timeout`` and schedulers send): unwound like Ctrl-C, the run in progress dropped."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
+def _run_line(i: int, n: int, result) -> str:
+    s = result.summary
+    bits = [f"[{i}/{n}] {result.name}: {s['status']}"]
+    step = s.get("step") or {}
+    if step.get("overshoot_percent") is not None:
+        bits.append(f"overshoot {step['overshoot_percent']:.1f} %, settling {step['settling_time']:.3f} s")
+    elif step.get("undefined_reason"):
+        bits.append(f"step metrics undefined ({step['undefined_reason']})")
+    sur = s.get("surrogate") or {}
+    if sur.get("max_abs_error") is not None:
+        bits.append(f"surrogate max error {sur['max_abs_error']:.3g} m")
+    if sur.get("stop_reason"):
+        bits.append(sur["stop_reason"])
+    if s["stop_reason"]:
+        bits.append(s["stop_reason"])
+    return ", ".join(bits)
+
+
 def _run(args) -> int:
+    import signal
     from pathlib import Path
 
     from testbed.config.experiment import load_experiment
-    from testbed.execution.runner import run
+    from testbed.execution.plan import plan
+    from testbed.execution.runner import run, sweep_rows, sweep_table
 
     _refuse_other_kind(args.experiment, expected="experiment")
     exp = load_experiment(args.experiment, args.set)
     out = Path(args.out) if args.out else Path(exp.output.dir) / exp.name
-    total = len(exp.runs())
-
-    def progress(i, n, result):
-        s = result.summary
-        bits = [f"[{i}/{n}] {result.name}: {s['status']}"]
-        if "step" in s and s["step"]["overshoot_percent"] is not None:
-            settle = s["step"]["settling_time"]
-            bits.append(f"overshoot {s['step']['overshoot_percent']:.1f} %, settling "
-                        + (f"{settle:.3f} s" if settle is not None else "not settled"))
-        for key in ("max_abs_error",):
-            if key in s.get("surrogate", {}):
-                bits.append(f"surrogate max error {s['surrogate'][key]:.3g} m")
-        if s["stop_reason"]:
-            bits.append(s["stop_reason"])
-        print(", ".join(bits), file=sys.stderr, flush=True)
-
-    print(f"running {exp.name}: {total} run(s) -> {out}", file=sys.stderr, flush=True)
-    results = run(exp, out, progress=progress)
+    planned = plan(exp, out, overwrite=args.overwrite, where="--out" if args.out else "output.dir")
+    if args.plan:
+        print(planned)
+        return 0
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        print(f"running {exp.name}: {len(planned.runs)} run(s) -> {out}", file=sys.stderr, flush=True)
+        bar = _Bar()
+        results = run(planned, progress=lambda i, n, r: print(_run_line(i, n, r), file=sys.stderr, flush=True),
+                      build_progress=bar)
+    except _Terminated:
+        print("testbed run: terminated (SIGTERM): the run in progress was dropped, finished runs are kept",
+              file=sys.stderr)
+        return 143
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     for result in results:
         print(result.recording or result.json_path)
+    if planned.summary_csv is not None:
+        print(planned.summary_csv)
+        print(sweep_table(sweep_rows(planned.sweep_keys, results)), file=sys.stderr)
     return 0
 
 
@@ -203,14 +232,18 @@ def _verify(args) -> int:
 
     result = verify(args.recording, rtol=args.rtol, atol=args.atol)
     for d in result.deviations:
+        if d.note.startswith("not compared"):
+            print(f"{d.key:<14} {d.note}")
+            continue
         where = f" at t = {d.at_time:.3f} s" if d.at_time is not None and d.max_abs > 0 else ""
         status = "ok" if d.ok else "DEVIATES"
-        print(f"{d.key:<14} max |re-run - recorded| = {d.max_abs:.3g}{where}  {status}"
+        print(f"{d.key:<14} max |re-run - recorded| = {d.max_abs:.3g}{where} (bound {d.bound:.3g})  {status}"
               + (f" ({d.note})" if d.note else ""))
     if result.model_note:
         print(f"note: {result.model_note}")
     verdict = "matches" if result.ok else "deviates from"
-    print(f"{result.name}: the re-run {verdict} the recording (rtol {args.rtol:g}, atol {args.atol:g})",
+    widened = f" (bounds widened by rtol {args.rtol:g}, atol {args.atol:g})" if args.rtol or args.atol else ""
+    print(f"{result.name}: the re-run {verdict} the recording within each series' derived bound{widened}",
           file=sys.stderr)
     return 0 if result.ok else 1
 
@@ -229,6 +262,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a key, e.g. --set delay.value=0.03 (value read as TOML; a swept key is then pinned); "
                         "--set 'sweep.delay.value=[0.01, 0.02]' sets a sweep")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the files of earlier runs of the same names (refused without it)")
+    p.add_argument("--plan", action="store_true",
+                   help="print what each run will do (physics, TP model built or cached, cost, files) and stop")
     p.set_defaults(handler=_run)
 
     p = sub.add_parser("margin", help="analytic delay margin of the impedance loop")
@@ -258,9 +295,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("verify", help="re-run the scenario stored in a recording and compare trace by trace")
     p.add_argument("recording", help="a .rrd written by testbed run or report")
-    p.add_argument("--rtol", type=_float, default=VERIFY_RTOL, help=f"relative tolerance (default {VERIFY_RTOL:g})")
+    p.add_argument("--rtol", type=_float, default=VERIFY_RTOL,
+                   help=f"widen every series' derived bound by rtol |recorded| (default {VERIFY_RTOL:g})")
     p.add_argument("--atol", type=_float, default=VERIFY_ATOL,
-                   help=f"absolute tolerance, series units (default {VERIFY_ATOL:g})")
+                   help=f"widen every series' derived bound by atol, series units (default {VERIFY_ATOL:g})")
     p.set_defaults(handler=_verify)
 
     p = sub.add_parser("plot", help="PNG figures of a recording, without a display",

@@ -38,7 +38,13 @@ def test_fig4_runs_and_files(fig4):
 def test_fig4_overshoot_grows_with_the_delay_and_the_last_run_is_past_the_margin(fig4):
     _, results = fig4
     overshoot = [r.summary["step"]["overshoot_percent"] for r in results]
-    assert overshoot[0] == 0.0 and all(a < b for a, b in zip(overshoot, overshoot[1:]))
+    settled = [o for o in overshoot if o is not None]
+    assert overshoot[0] == 0.0 and all(a < b for a, b in zip(settled, settled[1:], strict=False))
+    # past the margin (and at 0.07 s, 0.2 ms short of it) the response has not settled within 1 s: its "overshoot"
+    # would be that of a growing oscillation, so the step metrics are undefined, with the reason
+    last = results[-1].summary["step"]
+    assert last["overshoot_percent"] is None and last["settling_time"] is None
+    assert "not settled" in last["undefined_reason"]
     assert [r.summary["margin"]["beyond_margin"] for r in results] == [False] * 5 + [True]
     x = results[-1].trace["x_device"] - 0.0005
     t = results[-1].trace["t"]

@@ -108,10 +108,11 @@ def test_table2_runs_record_the_surrogate(table2):
     r = table2[2]
     assert r.experiment.delay.value == 0.04752
     trace = record.load_trace(r.recording)
-    for key in ("x_surrogate", "tau_hat", "error_x", "weight_1", "weight_2", "weight_3"):
+    for key in ("x_surrogate", "tau_hat", "error_x", "weights"):
         assert np.array_equal(trace[key], r.trace[key]), key
     assert np.array_equal(trace["error_x"], trace["x_device"] - trace["x_surrogate"])
-    w = np.column_stack([trace[f"weight_{i}"] for i in (1, 2, 3)])
+    w = trace["weights"]
+    assert w.shape == (len(trace["t"]), 3)
     assert np.allclose(w.sum(axis=1), 1.0) and w.min() >= -1e-12
     assert r.summary["surrogate"]["vertices"] == 3 and r.summary["surrogate"]["clamped"] == 0
 
@@ -218,4 +219,4 @@ def test_a_model_file_is_used_as_is(paper_transform, tmp_path):
     exp = load_experiment(path)
     (r,) = run(exp)
     assert r.summary["surrogate"]["model_hash"] == paper_transform[0].model.content_hash
-    assert exp.config["surrogate"]["model_hash"] == paper_transform[0].model.content_hash
+    assert r.config["surrogate"]["model_hash"] == paper_transform[0].model.content_hash  # recorded by the run

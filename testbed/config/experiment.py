@@ -7,7 +7,8 @@ the Cartesian product of those lists, in file order. Every key is checked agains
 the limits raise ``ConfigError`` naming the file and the key, before anything runs, for every point of a sweep.
 
 Optional ``[surrogate]`` and ``[estimator]`` tables put the TP surrogate beside the device (see ``SurrogateConfig``
-and ``estimator.Estimator``); the surrogate's TP model is resolved (and its delay domain checked) at load time.
+and ``estimator.Estimator``); loading resolves only the surrogate's paths: its TP model is resolved (built or
+reused, its delay domain and its plant checked) by the planning step, ``testbed.plan``.
 
 Seeds are explicit: a random component (uniform delay, PRBS, random-phase multisine, estimator noise) takes its
 ``seed`` key, or derives one from the top-level ``seed``; with neither the file is rejected. The derived seed is
@@ -79,11 +80,14 @@ class RunConfig:
 class SurrogateConfig:
     """The ``[surrogate]`` table.
 
-    model: "auto" (build the TP model of ``transform``, or reuse the cached one whose settings hash matches) or
-    the path of a TP model file (relative to the experiment file). transform: for "auto", the transform TOML
-    (relative to the experiment file; default: the shipped ``paper_transform.toml``), or its resolved table (as
-    stored in recordings, which makes them self-describing). clamp: allow tau_hat outside the model's delay
-    domain (clamped to it and counted); without it a profile outside the domain is rejected.
+    model: "auto" (the TP model of ``transform`` for this experiment's own plant and device: the transform file's
+    settings with its ``[plant]`` and ``[device]`` tables replaced by the experiment's; built, or reused from the
+    cache by settings hash) or the path of a TP model file (relative to the experiment file). transform: for
+    "auto", the transform TOML (relative to the experiment file; default: the shipped ``paper_transform.toml``),
+    or its resolved table (as stored in recordings, which makes them self-describing). clamp: allow tau_hat
+    outside the model's delay domain (clamped to it and counted); without it a profile outside the domain is
+    rejected. allow_mismatch: run a model file whose plant, environment or control rate differ from the
+    experiment's (the summary and the recording then say so); without it such a file is refused.
     """
 
     model: str = "auto"
@@ -97,20 +101,37 @@ class SurrogateConfig:
 
 @dataclass(frozen=True)
 class SurrogateSpec:
-    """A resolved ``[surrogate]``: the transform configuration ("auto") or the model file, and the domain (s)."""
+    """A ``[surrogate]`` table resolved without reading any file: which model ("auto": the transform TOML's path
+    or its resolved table inline; else the model file's path), clamp and allow_mismatch, and the content hash a
+    recording expects of its model file. The planning step (``testbed.execution.plan``) resolves the TP model
+    itself, checks its delay domain and whether it belongs to the experiment."""
 
     clamp: bool
-    domain: tuple[float, float]
-    transform: Any = None  # transform.TransformConfig for "auto"
+    allow_mismatch: bool = False
     model_path: Path | None = None
+    transform_path: Path | None = None
+    transform_json: str | None = None  # the resolved transform table, canonical JSON (hashable)
     model_hash: str | None = None
 
+    @property
+    def auto(self) -> bool:
+        return self.model_path is None
+
+    @property
+    def transform_table(self) -> dict[str, Any] | None:
+        import json
+
+        return json.loads(self.transform_json) if self.transform_json is not None else None
+
     def to_table(self) -> dict[str, Any]:
-        table: dict[str, Any] = {"clamp": self.clamp}
-        if self.transform is not None:
-            table.update(model="auto", transform=dict(self.transform.config))
+        table: dict[str, Any] = {"clamp": self.clamp, "allow_mismatch": self.allow_mismatch}
+        if self.auto:
+            table.update(model="auto", transform=self.transform_table if self.transform_json is not None
+                         else str(self.transform_path))
         else:
-            table.update(model=str(self.model_path), model_hash=self.model_hash)
+            table.update(model=str(self.model_path))
+            if self.model_hash is not None:
+                table["model_hash"] = self.model_hash
         return table
 
 
@@ -364,40 +385,33 @@ def _resolved(operator: _inputs.OperatorInput, device: DeviceConfig, run: RunCon
 
 
 def _surrogate(table: Any, source: str, delay: _profiles.DelayProfile) -> SurrogateSpec:
-    """Resolve the [surrogate] table: the transform config or the model file, and check the delay domain."""
-    from testbed.tp import tpmodel
-    from testbed.tp import transform
+    """Resolve the [surrogate] table to paths (nothing is read: the planning step loads the model and checks the
+    delay profile against its domain)."""
+    import json
 
+    del delay  # checked against the model's domain by the planning step
     cfg = build_dataclass(SurrogateConfig, table if isinstance(table, dict) else {"model": table}, "surrogate",
                           skip=("model_hash",))
     base = Path(source).parent if Path(source).is_file() else Path.cwd()
+    expected = table.get("model_hash") if isinstance(table, dict) else None
+    if expected is not None and not isinstance(expected, str):
+        raise ConfigError(f"surrogate.model_hash = {expected!r}: expected the model file's content hash (a string)")
     if cfg.model == "auto":
         if isinstance(cfg.transform, dict):  # resolved inline, e.g. from a recording
-            tcfg = transform.config_from_mapping(cfg.transform, f"{source} [surrogate.transform]")
-        elif isinstance(cfg.transform, str):
-            path = base / cfg.transform
-            if not path.is_file():
-                path = shipped_experiment(cfg.transform) if not Path(cfg.transform).is_absolute() else path
-            tcfg = transform.load_config(path)
-        else:
+            return SurrogateSpec(clamp=cfg.clamp, allow_mismatch=cfg.allow_mismatch,
+                                 transform_json=json.dumps(cfg.transform, sort_keys=True))
+        if not isinstance(cfg.transform, str) or not cfg.transform:
             raise ConfigError(f"surrogate.transform = {cfg.transform!r}: expected a transform TOML path")
-        spec = SurrogateSpec(clamp=cfg.clamp, domain=(tcfg.settings.lo, tcfg.settings.hi), transform=tcfg)
-    else:
-        path = Path(cfg.model)
-        path = path if path.is_absolute() else base / path
-        model = tpmodel.load(path)  # missing, corrupt or foreign: ModelFileError naming the file
-        spec = SurrogateSpec(clamp=cfg.clamp, domain=model.domain, model_path=path.resolve(),
-                             model_hash=model.content_hash)
-        expected = table.get("model_hash") if isinstance(table, dict) else None
-        if expected is not None and expected != spec.model_hash:
-            raise ConfigError(f"surrogate.model = {str(path)!r}: content hash {spec.model_hash[:12]}... is not the "
-                              f"recorded {str(expected)[:12]}...: a different model file")
-    lo, hi = spec.domain
-    if (delay.lo < lo or delay.hi > hi) and not cfg.clamp:
-        raise ConfigError(f"surrogate: the delay profile spans [{delay.lo:g}, {delay.hi:g}] s, outside the TP "
-                          f"model's delay domain [{lo:g}, {hi:g}] s; set surrogate.clamp = true to clamp tau_hat "
-                          "into it (counted)")
-    return spec
+        path = Path(cfg.transform)
+        if not path.is_absolute():
+            path = base / path if (base / path).is_file() else shipped_experiment(cfg.transform)
+        return SurrogateSpec(clamp=cfg.clamp, allow_mismatch=cfg.allow_mismatch, transform_path=path.resolve())
+    if not cfg.model:
+        raise ConfigError("surrogate.model = '': expected \"auto\" or the path of a TP model file")
+    path = Path(cfg.model)
+    path = path if path.is_absolute() else base / path
+    return SurrogateSpec(clamp=cfg.clamp, allow_mismatch=cfg.allow_mismatch, model_path=path.resolve(),
+                         model_hash=expected)
 
 
 # ------------------------------------------------------------------------------------------------ loading

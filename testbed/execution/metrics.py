@@ -7,18 +7,31 @@ import math
 import numpy as np
 
 
-def step_response(t: np.ndarray, x: np.ndarray, *, step_time: float, x_final: float, band: float = 0.02) -> dict:
+def _undefined(x_final: float, reason: str) -> dict:
+    return {"x_final": x_final, "overshoot_percent": None, "peak_time": None, "settling_time": None,
+            "rise_time": None, "undefined_reason": reason}
+
+
+def step_response(t: np.ndarray, x: np.ndarray, *, step_time: float, x_final: float, band: float = 0.02,
+                  stopped: str | None = None) -> dict:
     """Figures of a step response against its final value ``x_final`` (m).
 
     overshoot_percent: 100 (peak - x_final) / |x_final| in the step's direction (0 if it never exceeds x_final);
     peak_time: s after the step; settling_time: s after the step from which |x - x_final| stays within
-    band |x_final| to the end of the trace (None if it has not settled by then); rise_time: 10 % to 90 % (s).
+    band |x_final| to the end of the trace; rise_time: 10 % to 90 % (s).
+
+    The figures describe a response that settles: for a run that stopped (``stopped``, its reason) or that has
+    not settled within the band by the end of the trace they are all None, and ``undefined_reason`` says why
+    (an "overshoot" of a growing oscillation is not a step metric).
     """
     t, x = np.asarray(t, dtype=float), np.asarray(x, dtype=float)
     after = t >= step_time - 1e-9
-    if not after.any() or x_final == 0 or not np.isfinite(x_final):
-        return {"x_final": x_final, "overshoot_percent": None, "peak_time": None, "settling_time": None,
-                "rise_time": None}
+    if not after.any():
+        return _undefined(x_final, "the trace ends before the step")
+    if x_final == 0 or not np.isfinite(x_final):
+        return _undefined(x_final, f"the final value {x_final!r} m gives no relative band")
+    if stopped:
+        return _undefined(x_final, f"the run stopped before the end ({stopped})")
     ta, xa = t[after] - step_time, x[after]
     sign = math.copysign(1.0, x_final)
     rel = sign * xa / abs(x_final)  # 1 at the final value, in the step's direction
@@ -28,7 +41,7 @@ def step_response(t: np.ndarray, x: np.ndarray, *, step_time: float, x_final: fl
     if len(outside) == 0:
         settling = 0.0
     elif outside[-1] == len(rel) - 1:
-        settling = None
+        return _undefined(x_final, f"not settled within {100 * band:g} % of the final value by the end of the run")
     else:
         settling = float(ta[outside[-1] + 1])
     rise = None
@@ -36,7 +49,7 @@ def step_response(t: np.ndarray, x: np.ndarray, *, step_time: float, x_final: fl
     if len(above10) and len(above90):
         rise = float(ta[above90[0]] - ta[above10[0]])
     return {"x_final": x_final, "overshoot_percent": overshoot, "peak_time": float(ta[i_peak]),
-            "settling_time": settling, "rise_time": rise}
+            "settling_time": settling, "rise_time": rise, "undefined_reason": None}
 
 
 def error_norms(e: np.ndarray, dt: float) -> dict:

@@ -1,12 +1,16 @@
-"""Headless experiment runs: device loop, optional TP surrogate beside it, summary, recording and JSON per run.
+"""Headless experiment runs: execute a plan (``testbed.execution.plan``): device loop, optional TP surrogate
+beside it, summary, recording and JSON per run, and a sweep's table.
 
-``run(experiment, out_dir)`` is the Python API behind ``testbed run``: it returns one ``RunResult`` per run of the
-experiment (one per sweep point) and, with an output directory, writes ``<run>.rrd`` and ``<run>.json`` there.
+``run(experiment, out_dir)`` is the Python API behind ``testbed run``: it plans every run (every check before
+the first one), builds or loads the TP models, then runs them and returns one ``RunResult`` per run. With an
+output folder it writes ``<run>.rrd`` and ``<run>.json`` per run and, for a sweep, ``<name>.csv``; files of
+an earlier run of the same name are refused unless ``overwrite``. Nothing is built in the middle of running.
 """
 
 from __future__ import annotations
 
-import functools
+import csv
+import io
 import math
 import time
 from dataclasses import dataclass
@@ -15,26 +19,31 @@ from typing import Any, Callable
 
 import numpy as np
 
-from testbed.physics import device as _device
-from testbed.execution import metrics as _metrics
-from testbed.io import record as _record
-from testbed.online import surrogate as _surrogate
 from testbed.config.experiment import Experiment
+from testbed.execution import metrics as _metrics
+from testbed.execution import trace as _trace
+from testbed.execution.plan import Plan, RunPlan, plan, prepare
+from testbed.io import record as _record
+from testbed.io.provenance import versions, write_atomic, write_json
+from testbed.online import surrogate as _surrogate
+from testbed.physics import device as _device
 from testbed.physics.inputs import Step
 from testbed.physics.plant import delay_margin
-from testbed.io.provenance import versions, write_json
+
 
 @dataclass(frozen=True)
 class RunResult:
-    """One run: its name, trace (dict of arrays, see ``device.DeviceRun``), summary (JSON-able dict), the
-    experiment it ran, and the files written (None without an output directory)."""
+    """One run: its name, trace (``trace.Trace``), summary (JSON-able dict), the experiment it ran, the files
+    written (None without an output folder), the configuration it recorded and its TP model (or None)."""
 
     name: str
-    trace: dict[str, np.ndarray]
+    trace: _trace.Trace
     summary: dict[str, Any]
     experiment: Experiment
     recording: Path | None = None
     json_path: Path | None = None
+    config: dict[str, Any] | None = None
+    model: Any = None
 
 
 def _clean(value: Any) -> Any:
@@ -53,7 +62,7 @@ def _clean(value: Any) -> Any:
     return value
 
 
-def summarize(exp: Experiment, dev: _device.DeviceRun, trace: dict[str, np.ndarray]) -> dict[str, Any]:
+def summarize(exp: Experiment, dev: _device.DeviceRun, trace: _trace.Trace) -> dict[str, Any]:
     """The device part of a run's summary: status, step-response metrics, delay statistics, physics plan."""
     t, x = trace["t"], trace["x_device"]
     margin = delay_margin(exp.plant)
@@ -78,15 +87,15 @@ def summarize(exp: Experiment, dev: _device.DeviceRun, trace: dict[str, np.ndarr
         # the delayed loop's static gain is 1/k at any delay (e^{-s tau} = 1 at s = 0)
         summary["step"] = _metrics.step_response(t, x, step_time=exp.input.time,
                                                  x_final=exp.input.amplitude / exp.plant.k,
-                                                 band=exp.run.settling_band)
+                                                 band=exp.run.settling_band, stopped=dev.stopped)
     return summary
 
 
-def _scene_geometry(exp: Experiment, plan: _device.PhysicsPlan) -> dict:
+def _scene_geometry(exp: Experiment, plan_: _device.PhysicsPlan) -> dict:
     """Handle and wall boxes for the 3D view, from the compiled scene (m)."""
     import mujoco
 
-    model = _device.build_model(exp.plant, exp.environment, plan, interp=exp.device.interp)
+    model = _device.build_model(exp.plant, exp.environment, plan_, interp=exp.device.interp)
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
     wall = model.geom("wall")
@@ -97,92 +106,112 @@ def _scene_geometry(exp: Experiment, plan: _device.PhysicsPlan) -> dict:
     }
 
 
-@functools.lru_cache(maxsize=8)
-def _model_for(spec):
-    from testbed.tp import tpmodel
-    from testbed.tp.transform import build_or_load
-
-    if spec.transform is not None:
-        return build_or_load(spec.transform)
-    return tpmodel.load(spec.model_path)
-
-
-def surrogate_model(exp: Experiment):
-    """The TP model of the experiment's surrogate (built or loaded once per process), or None."""
-    return _model_for(exp.surrogate) if exp.surrogate is not None else None
-
-
 class _SurrogateStage:
     """The surrogate beside the device: tau_hat for the whole run up front (the estimator is a function of the
     delay path), then each block of the device loop advanced and compared as it completes (lockstep at the
-    control rate, block by block)."""
+    control rate, block by block). A surrogate that diverges (|x| past ``device.position_bound`` or not finite)
+    is stopped like the device: its series are NaN from there on, its status and reason say why."""
 
-    def __init__(self, exp: Experiment, model, plan: _device.PhysicsPlan) -> None:
+    def __init__(self, exp: Experiment, model, physics: _device.PhysicsPlan) -> None:
         self.exp, self.model = exp, model
         dt = exp.device.control_dt
         t = _device.control_times(exp.duration, dt)
-        self.tau_hat = exp.estimator.estimate(t, exp.delay.sample(t, dt), plan.dt, dt)
+        self.tau_hat = exp.estimator.estimate(t, exp.delay.sample(t, dt), physics.dt, dt)
         self.x = None
         self.clamped = 0
+        self.stopped: str | None = None
         self.parts: list[dict[str, np.ndarray]] = []
+
+    def _advance(self, block: dict[str, np.ndarray], tau_hat: np.ndarray) -> dict[str, np.ndarray]:
+        n, R = len(block["t"]), self.model.n_vertices
+        if self.stopped is not None:
+            return {"x_surrogate": np.full(n, np.nan), "error_x": np.full(n, np.nan),
+                    "weights": np.full((n, R), np.nan)}
+        with np.errstate(over="ignore", invalid="ignore"):
+            sim = _surrogate.simulate(self.model, block["f_operator"], tau_hat, self.exp.device.control_dt, self.x)
+        y, weights = np.array(sim.y), np.array(sim.weights)
+        bound = self.exp.device.position_bound
+        bad = ~(np.abs(y) < bound)
+        if bad.any():
+            k = int(np.argmax(bad))
+            value = y[k]
+            what = "not finite" if not math.isfinite(value) else f"|x| = {abs(value):.3g} m"
+            self.stopped = (f"surrogate stopped at t = {block['t'][k]:.3f} s: {what} passed device.position_bound "
+                            f"= {bound:g} m (the TP model diverges)")
+            y[k:], weights[k:] = np.nan, np.nan
+        self.x, self.clamped = sim.x_end, self.clamped + sim.clamped
+        return {"x_surrogate": y, "error_x": block["x_device"] - y, "weights": weights}
 
     def __call__(self, block: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         k0 = int(round(block["t"][0] / self.exp.device.control_dt)) if len(block["t"]) else 0
         tau_hat = self.tau_hat[k0:k0 + len(block["t"])]
-        out = dict(block)
-        out["tau_hat"] = tau_hat
+        added: dict[str, np.ndarray] = {"tau_hat": tau_hat}
         if self.model is not None:
-            sim = _surrogate.simulate(self.model, block["f_operator"], tau_hat, self.exp.device.control_dt, self.x)
-            self.x, self.clamped = sim.x_end, self.clamped + sim.clamped
-            out["x_surrogate"] = sim.y
-            out["error_x"] = block["x_device"] - sim.y
-            for r in range(sim.weights.shape[1]):
-                out[f"weight_{r + 1}"] = sim.weights[:, r]
-        self.parts.append({k: np.array(v) for k, v in out.items() if k not in block})
-        return out
+            added.update(self._advance(block, tau_hat))
+        self.parts.append({k: np.array(v) for k, v in added.items()})
+        return {**block, **added}
 
     def series(self) -> dict[str, np.ndarray]:
-        keys = self.parts[0].keys() if self.parts else ()
-        return {k: np.concatenate([p[k] for p in self.parts]) for k in keys}
+        return _trace.concatenate(self.parts)
 
-    def summary(self, trace: dict[str, np.ndarray]) -> dict[str, Any]:
+    def summary(self, trace: _trace.Trace, model_plan) -> dict[str, Any]:
         est = {**{f: getattr(self.exp.estimator, f) for f in ("kind", "bias", "noise", "quantization", "filter")},
                "max_abs_error_s": float(np.max(np.abs(trace["tau_hat"] - trace["tau"])))}
         out: dict[str, Any] = {"estimator": est}
         if self.model is not None:
             m = self.model
+            norms = _metrics.error_norms(trace["error_x"], self.exp.device.control_dt)
+            if self.stopped is not None:
+                norms = {key: None for key in norms}
+                norms["undefined_reason"] = "the surrogate was stopped: its error is not defined past the stop"
             out["surrogate"] = {
-                "model_hash": m.content_hash, "hull": m.hull, "vertices": m.n_vertices, "kept": m.kept,
+                "status": "completed" if self.stopped is None else "stopped", "stop_reason": self.stopped,
+                "model_hash": m.content_hash, "model_source": model_plan.source, "model_path": str(model_plan.path),
+                "hull": m.hull, "vertices": m.n_vertices, "kept": m.kept,
                 "domain": list(m.domain), "clamped": self.clamped,
                 "clamped_fraction": self.clamped / max(len(trace["t"]), 1),
-                **_metrics.error_norms(trace["error_x"], self.exp.device.control_dt),
+                "linearized_for": model_plan.linearized_for, "mismatches": list(model_plan.mismatches),
+                **norms,
             }
         return out
 
 
-def run_one(exp: Experiment, out_dir: str | Path | None = None) -> RunResult:
-    """Run a single experiment (no sweep) and write its files into ``out_dir`` if given.
+def _keys(run_plan: RunPlan, stage: _SurrogateStage | None) -> set[str]:
+    keys = set(_trace.DEVICE)
+    if stage is not None:
+        keys.add("tau_hat")
+        if stage.model is not None:
+            keys |= {"x_surrogate", "error_x", "weights"}
+    return keys
 
-    The recording is streamed while the device loop runs (Rerun encodes and writes on its own threads), then
-    completed with the summary and renamed into place; the JSON is written last, atomically too.
+
+def run_one(run_plan: RunPlan | Experiment, out_dir: str | Path | None = None, *, model=None,
+            overwrite: bool = False) -> RunResult:
+    """Run one planned run and write its files into ``out_dir`` if given.
+
+    run_plan: a ``RunPlan`` (from ``plan``), or a single-run experiment (planned here); model: its TP model
+    (default: loaded, or built when the plan says so). The recording is streamed while the device loop runs
+    (Rerun encodes and writes on its own threads), then completed with the summary and renamed into place; the
+    JSON is written last, atomically too.
     """
-    if exp.sweep:
-        raise ValueError("run_one takes a single run: use run() or experiment.runs() for a sweep")
+    if isinstance(run_plan, Experiment):
+        if run_plan.sweep:
+            raise ValueError("run_one takes a single run: use run() or experiment.runs() for a sweep")
+        (run_plan,) = plan(run_plan, out_dir, overwrite=overwrite).runs
+    exp = run_plan.experiment
+    if run_plan.model is not None and model is None:
+        model = next(iter(prepare(Plan((run_plan,))).values()))
     started = time.perf_counter()
     out = Path(out_dir) if out_dir is not None else None
-    model = surrogate_model(exp)
-    plan = _device.plan_physics(exp.delay, exp.environment, exp.device)
-    stage = _SurrogateStage(exp, model, plan) if exp.estimator is not None else None
-    keys = set(_device.TRACE_KEYS)
-    if stage is not None:
-        keys |= {"tau_hat"}
-        if model is not None:
-            keys |= {"x_surrogate", "error_x"} | {f"weight_{r + 1}" for r in range(model.n_vertices)}
+    physics = run_plan.physics
+    stage = _SurrogateStage(exp, model, physics) if exp.estimator is not None else None
+    config = _clean(run_plan.config)
     writer = None
     if out is not None and exp.output.record:
         out.mkdir(parents=True, exist_ok=True)
         writer = _record.RecordingWriter(out / f"{exp.name}.rrd", name=exp.name, control_dt=exp.device.control_dt,
-                                         keys=keys, scene=_scene_geometry(exp, plan) if exp.output.scene else None)
+                                         keys=_keys(run_plan, stage),
+                                         scene=_scene_geometry(exp, physics) if exp.output.scene else None)
 
     def on_block(block):
         if stage is not None:
@@ -193,12 +222,10 @@ def run_one(exp: Experiment, out_dir: str | Path | None = None) -> RunResult:
     try:
         dev = _device.simulate(exp.plant, exp.environment, exp.device, exp.delay, exp.input, exp.duration,
                                on_block=on_block if (stage or writer) else None)
-        trace = dict(dev.trace)
-        if stage is not None:
-            trace.update(stage.series())
+        trace = _trace.Trace.of({**dev.trace, **(stage.series() if stage is not None else {})})
         summary = summarize(exp, dev, trace)
         if stage is not None:
-            summary.update(stage.summary(trace))
+            summary.update(stage.summary(trace, run_plan.model))
         summary["timings"] = {
             "device_loop_s": dev.wall_time,
             "per_physics_step_us": dev.wall_time / max(dev.steps, 1) * 1e6,
@@ -206,7 +233,6 @@ def run_one(exp: Experiment, out_dir: str | Path | None = None) -> RunResult:
             "run_s": time.perf_counter() - started,
         }
         summary = _clean(summary)
-        config = _clean(dict(exp.config))
         vers = versions()
         rrd = writer.finish(config=config, summary=summary, versions=vers) if writer is not None else None
     except BaseException:
@@ -219,22 +245,90 @@ def run_one(exp: Experiment, out_dir: str | Path | None = None) -> RunResult:
         js = write_json(out / f"{exp.name}.json", {"name": exp.name, "config": config, "summary": summary,
                                                    "versions": vers,
                                                    "recording": rrd.name if rrd is not None else None})
-    return RunResult(exp.name, trace, summary, exp, rrd, js)
+    return RunResult(exp.name, trace, summary, exp, rrd, js, config, model)
 
 
-def run(experiment: Experiment, out_dir: str | Path | None = None, *,
-        progress: Callable[[int, int, RunResult], None] | None = None) -> list[RunResult]:
-    """Run every run of ``experiment`` (its sweep points, in order); see ``run_one``.
+# ----------------------------------------------------------------------------------------- sweep table
 
-    progress(i, n, result) is called after each run, for a command-line progress line.
+#: step metrics and error norms in a sweep's table, in column order
+STEP_COLUMNS = ("overshoot_percent", "peak_time", "settling_time", "rise_time")
+ERROR_COLUMNS = ("max_abs_error", "l2_error_samples", "l2_error_continuous", "rms_error")
+
+
+def sweep_rows(sweep_keys: tuple[str, ...], results: list[RunResult]) -> list[dict[str, Any]]:
+    """One row per run: its name, the swept values, status (and the surrogate's), step metrics (s, %), error
+    norms (m), and why a metric is undefined (empty when all are defined)."""
+    rows = []
+    for r in results:
+        s = r.summary
+        row: dict[str, Any] = {"run": r.name}
+        for key in sweep_keys:
+            node: Any = r.experiment.config
+            for part in key.split("."):
+                node = node.get(part) if isinstance(node, dict) else None
+            row[key] = node
+        row["status"] = s["status"]
+        sur = s.get("surrogate") or {}
+        row["surrogate_status"] = sur.get("status", "")
+        step = s.get("step") or {}
+        for key in STEP_COLUMNS:
+            row[key] = step.get(key)
+        for key in ERROR_COLUMNS:
+            row[key] = sur.get(key)
+        reasons = [text for text in (step.get("undefined_reason"), sur.get("undefined_reason"), s.get("stop_reason"))
+                   if text]
+        row["undefined_reason"] = "; ".join(dict.fromkeys(reasons))
+        rows.append(row)
+    return rows
+
+
+def sweep_csv(rows: list[dict[str, Any]]) -> str:
+    """The rows as CSV text; undefined values are empty cells."""
+    buffer = io.StringIO()
+    if rows:
+        writer = csv.DictWriter(buffer, fieldnames=list(rows[0]), lineterminator="\n")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: ("" if v is None else f"{v:.6g}" if isinstance(v, float) else v)
+                             for k, v in row.items()})
+    return buffer.getvalue()
+
+
+def sweep_table(rows: list[dict[str, Any]]) -> str:
+    """The rows as an aligned text table for a terminal; undefined values are "-" (the reason is its column)."""
+    if not rows:
+        return ""
+    keys = [k for k in rows[0] if k != "run"]
+    cells = [[("-" if r[k] is None or r[k] == "" else f"{r[k]:.4g}" if isinstance(r[k], float) else str(r[k]))
+              for k in keys] for r in rows]
+    widths = [max(len(k), *(len(c[i]) for c in cells)) for i, k in enumerate(keys)]
+    lines = ["  ".join(k.ljust(w) for k, w in zip(keys, widths, strict=True))]
+    lines += ["  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) for row in cells]
+    return "\n".join(line.rstrip() for line in lines)
+
+
+# ------------------------------------------------------------------------------------------------- run
+
+
+def run(experiment: Experiment | Plan, out_dir: str | Path | None = None, *, overwrite: bool = False,
+        progress: Callable[[int, int, RunResult], None] | None = None,
+        build_progress: Callable[[str, int, int], None] | None = None) -> list[RunResult]:
+    """Run every run of ``experiment`` (its sweep points, in order), or of a ``Plan``; see ``run_one``.
+
+    Every run is planned and checked first (``plan``: destinations, earlier files unless ``overwrite``, models,
+    domains), then every TP model is built or loaded (``prepare``), then the runs go. progress(i, n, result)
+    is called after each run; build_progress(stage, done, total) while a TP model is built.
     """
-    runs = experiment.runs()
-    for single in runs:  # resolve every TP model first: a bad model file stops the run before any output
-        surrogate_model(single)
+    planned = experiment if isinstance(experiment, Plan) else plan(experiment, out_dir, overwrite=overwrite)
+    models = prepare(planned, progress=build_progress)
     results = []
-    for i, single in enumerate(runs):
-        result = run_one(single, out_dir)
+    n = len(planned.runs)
+    for i, run_plan in enumerate(planned.runs):
+        model = models[run_plan.model.path] if run_plan.model is not None else None
+        result = run_one(run_plan, planned.out_dir, model=model)
         results.append(result)
         if progress is not None:
-            progress(i + 1, len(runs), result)
+            progress(i + 1, n, result)
+    if planned.summary_csv is not None:
+        write_atomic(planned.summary_csv, sweep_csv(sweep_rows(planned.sweep_keys, results)))
     return results

@@ -2,47 +2,94 @@
 
 A recording is self-describing (``record.load_metadata``): its resolved configuration rebuilds the experiment
 (the TP model of a surrogate run included: its transform configuration is stored inline). ``verify(path)``
-re-runs it without writing anything and compares every recorded series with the new one: a sample matches when
-|new - recorded| <= atol + rtol |recorded| (units of the series: m, m/s, N, s).
+re-runs it without writing anything and compares every recorded series with the new one, each at the bound its
+declaration in ``trace.SERIES`` derives from its conditioning (``trace.tolerance``; the table is in the
+docstring of ``testbed.execution.trace``): a sample matches when |new - recorded| <= bound + rtol |recorded|
+(units of the series: m, m/s, N, s), NaN matching NaN. ``rtol`` and ``atol`` (default 0) widen every bound for
+a comparison across code changes; they are never needed for the same code on another machine.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from testbed.io import record
-from testbed.errors import ConfigError, ModelFileError, RecordingError
 from testbed.config.experiment import from_config
-from testbed.execution.runner import run_one
+from testbed.errors import ConfigError, ModelFileError, RecordingError
+from testbed.execution import trace as _trace
+from testbed.io import record
 
-#: defaults of ``testbed verify``: same code, same machine -> identical traces; these leave room for rounding only
-RTOL = 1e-9
-ATOL = 1e-12
+#: defaults of ``testbed verify``: no widening beyond each series' derived bound
+RTOL = 0.0
+ATOL = 0.0
 
 
 @dataclass(frozen=True)
 class Deviation:
-    """The largest deviation of one series: max |new - recorded|, at which time (s), and whether it is within
-    tolerance; ``note`` explains a series that could not be compared (missing, other length)."""
+    """The largest deviation of one series: max |new - recorded|, at which time (s), the bound it was held to
+    and whether it is within; ``note`` explains a series that could not be compared (missing, other length,
+    not compared by its declaration)."""
 
     key: str
     max_abs: float
     at_time: float | None
     ok: bool
     note: str = ""
+    bound: float = 0.0
 
 
 @dataclass(frozen=True)
 class Verification:
-    """The outcome: ``ok`` when every series matches; ``deviations`` per series; the recording's run name."""
+    """The outcome: ``ok`` when every compared series matches; ``deviations`` per series; the run name."""
 
     name: str
     ok: bool
     deviations: tuple[Deviation, ...]
     model_note: str = ""
+
+
+def model_output_bound(model, u: np.ndarray, tau_hat: np.ndarray, dt: float) -> float:
+    """First-order bound (m) on the surrogate output's change when every non-structural entry of the model's
+    system S = [A | B] moves by sqrt(eps) relative (the accuracy of the identified slices, optimizer end points):
+    sum over entries of max_k |y(S + sqrt(eps) S_ij E_ij) - y(S)|. Structural entries (equal in every vertex,
+    the canonical form's 1 and 0) are exact and left out."""
+    from testbed.online.surrogate import simulate
+
+    valid = np.isfinite(u) & np.isfinite(tau_hat)
+    u, tau_hat = u[valid], tau_hat[valid]
+    if not len(u):
+        return 0.0
+    rho = float(np.sqrt(_trace.EPS))
+    V = np.array(model.vertices)
+    y0 = simulate(model, u, tau_hat, dt).y
+    total = np.zeros_like(y0)
+    for i in range(V.shape[1]):
+        for j in range(V.shape[2]):
+            if np.all(V[:, i, j] == V[0, i, j]):
+                continue
+            Vp = V.copy()
+            Vp[:, i, j] *= 1 + rho
+            total += np.abs(simulate(dataclasses.replace(model, vertices=Vp), u, tau_hat, dt).y - y0)
+    finite = total[np.isfinite(total)]
+    return float(np.max(finite)) if finite.size else 0.0
+
+
+def _largest(new: np.ndarray, old: np.ndarray, t: np.ndarray, bound: float, rtol: float):
+    """(max deviation, time of it, within bound); NaN matches NaN, inf matches the same inf."""
+    same = (new == old) | (np.isnan(new) & np.isnan(old))
+    with np.errstate(invalid="ignore"):
+        diff = np.where(same, 0.0, np.abs(new - old))
+    diff = np.where(np.isnan(diff), np.inf, diff)  # NaN against a number: a deviation
+    flat_diff = diff.reshape(len(diff), -1).max(axis=1) if diff.ndim > 1 else diff
+    limit = bound + rtol * np.abs(np.where(np.isfinite(old), old, 0.0))
+    ok = bool(np.all(diff <= limit))
+    if not len(flat_diff):
+        return 0.0, None, ok
+    i = int(np.argmax(flat_diff))
+    return float(flat_diff[i]), float(t[i]) if len(t) > i else None, ok
 
 
 def verify(path: str | Path, *, rtol: float = RTOL, atol: float = ATOL) -> Verification:
@@ -51,6 +98,9 @@ def verify(path: str | Path, *, rtol: float = RTOL, atol: float = ATOL) -> Verif
     Raises RecordingError for a file that is unreadable, truncated, not self-describing or of another layout
     version (including a configuration that no longer rebuilds an experiment).
     """
+    from testbed.execution.plan import plan
+    from testbed.execution.runner import run_one
+
     if not (rtol >= 0 and atol >= 0):
         raise ConfigError(f"--rtol {rtol}, --atol {atol}: tolerances must be >= 0")
     path = Path(path)
@@ -61,26 +111,39 @@ def verify(path: str | Path, *, rtol: float = RTOL, atol: float = ATOL) -> Verif
         raise RecordingError(f"{path}: its configuration does not rebuild an experiment: {err}") from None
     if exp.sweep:
         raise RecordingError(f"{path}: its configuration is a sweep, not a single run")
-    fresh = run_one(exp, None)
-    deviations = []
+    try:
+        (run_plan,) = plan(exp).runs
+    except ConfigError as err:
+        raise RecordingError(f"{path}: its configuration does not plan a run: {err}") from None
+    fresh = run_one(run_plan)
     t = recorded["t"]
+    steps = max(len(t) - 1, 1)
+    substeps = run_plan.physics.substeps
+    model_bound = 0.0
+    if "x_surrogate" in recorded and fresh.model is not None:
+        model_bound = model_output_bound(fresh.model, np.asarray(recorded["f_operator"]),
+                                         np.asarray(recorded["tau_hat"]), exp.device.control_dt)
+    deviations = []
     for key, old in recorded.items():
+        series = _trace.spec(key)
         new = fresh.trace.get(key)
+        if series.compare == "none":
+            deviations.append(Deviation(key, 0.0, None, True, f"not compared: {series.why}"))
+            continue
         if new is None:
             deviations.append(Deviation(key, float("inf"), None, False, "missing from the re-run"))
             continue
-        if len(new) != len(old):
+        if new.shape != old.shape:
             deviations.append(Deviation(key, float("inf"), None, False,
-                                        f"{len(new)} samples re-run, {len(old)} recorded"))
+                                        f"{new.shape} re-run, {old.shape} recorded"))
             continue
-        diff = np.abs(new - old)
-        bad = ~(diff <= atol + rtol * np.abs(old))  # NaN counts as a deviation
-        i = int(np.nanargmax(np.where(np.isnan(diff), np.inf, diff))) if len(diff) else 0
-        deviations.append(Deviation(key, float(diff[i]) if len(diff) else 0.0,
-                                    float(t[i]) if len(t) > i else None, not bool(bad.any())))
+        bound = _trace.tolerance(series, recorded, steps=steps, substeps=substeps, model_bound=model_bound) + atol
+        largest, at, ok = _largest(np.asarray(new), np.asarray(old), t, bound, rtol)
+        deviations.append(Deviation(key, largest, at, ok, "", bound))
     note = ""
-    recorded_hash = meta["summary"].get("surrogate", {}).get("model_hash")
-    fresh_hash = fresh.summary.get("surrogate", {}).get("model_hash")
-    if recorded_hash and recorded_hash != fresh_hash:
-        note = f"the TP model was rebuilt with another content hash ({fresh_hash[:12]} vs {recorded_hash[:12]})"
+    recorded_hash = (meta["summary"].get("surrogate") or {}).get("model_hash")
+    fresh_hash = (fresh.summary.get("surrogate") or {}).get("model_hash")
+    if recorded_hash and fresh_hash and recorded_hash != fresh_hash:
+        note = (f"the TP model was rebuilt with another content hash ({fresh_hash[:12]} vs {recorded_hash[:12]}): "
+                "its hull is not unique to rounding, its S(tau) is (compared through x_surrogate)")
     return Verification(exp.name, all(d.ok for d in deviations), tuple(deviations), note)

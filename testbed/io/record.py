@@ -1,14 +1,10 @@
 """Rerun recordings: every Rerun call of the package lives here (writing, the blueprint, reading back).
 
 Layout (version ``LAYOUT_VERSION``), on a ``sim_time`` timeline (s) and an integer ``step`` timeline (control steps):
-
-    /device/x, /device/v             handle position (m) and velocity (m/s)
-    /force/operator, /force/wall     F_h and F_e as it reaches the handle (N)
-    /delay/tau, /delay/tau_hat       true and estimated delay (s)
-    /surrogate/x, /error/x           TP surrogate position and device - surrogate (m)
-    /surrogate/weights/<i>           TP weighting functions at tau_hat
-    /scene/handle, /scene/wall       3D view (true scale, m)
-    /meta                            static: layout version, resolved config, summary, versions (JSON strings)
+every series of ``testbed.execution.trace.SERIES`` at its entity path (``/device/x``, ``/force/wall``,
+``/delay/tau_hat``, ``/surrogate/x``, ...; a column series such as the TP weights at ``<entity>/<i>``, i = 1..R),
+``/scene/handle`` and ``/scene/wall`` for the 3D view (true scale, m), and ``/meta`` (static: layout version,
+resolved config, summary, versions as JSON strings).
 
 The recording alone says how it was made: ``load_metadata(path)["config"]`` rebuilds the experiment.
 Samples are buffered by the run and sent as columns, never logged row by row. Files are written under a
@@ -28,23 +24,12 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from testbed.errors import RecordingError
+from testbed.execution import trace as _trace
 from testbed.io.provenance import temporary_path
 
 LAYOUT_VERSION = 1
 APPLICATION_ID = "testbed"
 
-#: trace key -> entity path of the scalar series
-SERIES = {
-    "x_device": "/device/x",
-    "v_device": "/device/v",
-    "f_operator": "/force/operator",
-    "f_wall": "/force/wall",
-    "tau": "/delay/tau",
-    "tau_hat": "/delay/tau_hat",
-    "x_surrogate": "/surrogate/x",
-    "error_x": "/error/x",
-}
-WEIGHTS = "/surrogate/weights"
 _META = "/meta"
 #: the 3D scene is updated every this many control steps
 SCENE_EVERY = 10
@@ -75,8 +60,8 @@ def blueprint(trace_keys: set[str]) -> rrb.Blueprint:
         plots.append(rrb.TimeSeriesView(name="Error x device - surrogate (m)", origin="/error"))
     plots.append(rrb.TimeSeriesView(name="Forces (N)", origin="/force"))
     plots.append(rrb.TimeSeriesView(name="Delay (s)", origin="/delay"))
-    if any(key.startswith("weight_") for key in trace_keys):
-        plots.append(rrb.TimeSeriesView(name="TP weights", origin=WEIGHTS))
+    if "weights" in trace_keys:
+        plots.append(rrb.TimeSeriesView(name="TP weights", origin=_trace.BY_NAME["weights"].entity))
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(*plots),
@@ -132,7 +117,7 @@ class RecordingWriter:
     BATCH_ROWS = 8192
 
     def send(self, block: Mapping[str, np.ndarray]) -> None:
-        """Queue a block of the trace: ``t`` and any series of ``SERIES`` and ``weight_<i>``, all one length.
+        """Queue a block of the trace: ``t`` and any series of ``trace.SERIES``, all one length.
 
         Blocks are sent as columns once ``BATCH_ROWS`` rows are queued (and by ``finish``); Rerun then encodes
         and writes them on its own threads while the run goes on.
@@ -153,20 +138,15 @@ class RecordingWriter:
         steps = np.rint(block["t"] / self.control_dt).astype(np.int64)
         indexes = [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=block["t"])]
         for key in sorted(block):
-            if key in SERIES:
-                entity = SERIES[key]
-            elif key.startswith("weight_"):
-                entity = f"{WEIGHTS}/{key[len('weight_'):]}"
-            else:
+            series = _trace.BY_NAME.get(key)
+            if series is None or not series.entity:
                 continue
-            values = block[key]
-            keep = _changes(values)
-            if keep is not None:  # piecewise constant (a constant delay, a step): its corners say it all
-                self.rec.send_columns(entity, indexes=[rr.TimeColumn("step", sequence=steps[keep]),
-                                                       rr.TimeColumn("sim_time", duration=block["t"][keep])],
-                                      columns=rr.Scalars.columns(scalars=values[keep]))
+            if series.columns:
+                columns = np.asarray(block[key])
+                for i in range(columns.shape[1]):
+                    self._send_series(f"{series.entity}/{i + 1}", columns[:, i], steps, block["t"], indexes)
             else:
-                self.rec.send_columns(entity, indexes=indexes, columns=rr.Scalars.columns(scalars=values))
+                self._send_series(series.entity, block[key], steps, block["t"], indexes)
         if self.scene is not None and "x_device" in block:
             # the 3D view moves at SCENE_EVERY control steps (100 Hz at 1 kHz): plenty for the eye
             pick = np.flatnonzero(steps % SCENE_EVERY == 0)
@@ -175,6 +155,15 @@ class RecordingWriter:
             self.rec.send_columns("/scene/handle", indexes=[rr.TimeColumn("step", sequence=steps[pick]),
                                                             rr.TimeColumn("sim_time", duration=block["t"][pick])],
                                   columns=rr.Transform3D.columns(translation=translation))
+
+    def _send_series(self, entity: str, values: np.ndarray, steps: np.ndarray, t: np.ndarray, indexes) -> None:
+            keep = _changes(values)
+            if keep is not None:  # piecewise constant (a constant delay, a step): its corners say it all
+                self.rec.send_columns(entity, indexes=[rr.TimeColumn("step", sequence=steps[keep]),
+                                                       rr.TimeColumn("sim_time", duration=t[keep])],
+                                      columns=rr.Scalars.columns(scalars=values[keep]))
+            else:
+                self.rec.send_columns(entity, indexes=indexes, columns=rr.Scalars.columns(scalars=values))
 
     def finish(self, *, config: Mapping[str, Any], summary: Mapping[str, Any],
                versions: Mapping[str, str]) -> Path:
@@ -277,15 +266,15 @@ def load_metadata(path: str | Path) -> dict[str, Any]:
     return _meta_from(_chunks(path), path)
 
 
-def load_trace(path: str | Path) -> dict[str, np.ndarray]:
-    """Read a recording back into the dict of arrays a run's ``.trace`` has (same keys, same values).
+def load_trace(path: str | Path) -> _trace.Trace:
+    """Read a recording back into the ``Trace`` a run's ``.trace`` is (same series, same values).
 
     ``t`` is rebuilt as step * control_dt from the stored config, exactly as the run computed it.
     """
     return load_recording(path)[1]
 
 
-def load_recording(path: str | Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+def load_recording(path: str | Path) -> tuple[dict[str, Any], _trace.Trace]:
     """(``load_metadata``, ``load_trace``) of one recording, read once."""
     path = Path(path)
     chunks = _chunks(path)
@@ -293,17 +282,26 @@ def load_recording(path: str | Path) -> tuple[dict[str, Any], dict[str, np.ndarr
     return meta, _trace_from(chunks, meta, path)
 
 
-def _trace_from(chunks, meta: dict[str, Any], path: Path) -> dict[str, np.ndarray]:
+def _series_of(entity: str) -> tuple[str, int | None] | None:
+    """(series name, column index or None) of a recorded entity path, or None for an entity that is no series."""
+    series = _trace.BY_ENTITY.get(entity)
+    if series is not None and not series.columns:
+        return series.name, None
+    parent, _, last = entity.rpartition("/")
+    series = _trace.BY_ENTITY.get(parent)
+    if series is not None and series.columns and last.isdigit() and int(last) >= 1:
+        return series.name, int(last) - 1
+    return None
+
+
+def _trace_from(chunks, meta: dict[str, Any], path: Path) -> _trace.Trace:
     control_dt = float(meta["config"].get("device", {}).get("control_dt", 1e-3))
-    by_entity = {entity: key for key, entity in SERIES.items()}
-    parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+    device_x = _trace.BY_NAME["x_device"].entity
+    parts: dict[tuple[str, int | None], list[tuple[np.ndarray, np.ndarray]]] = {}
     for chunk in chunks:
         entity = chunk.entity_path
-        if entity in by_entity:
-            key = by_entity[entity]
-        elif entity.startswith(WEIGHTS + "/"):
-            key = "weight_" + entity[len(WEIGHTS) + 1:]
-        else:
+        key = _series_of(entity)
+        if key is None:
             continue
         batch = chunk.to_record_batch()
         names = batch.schema.names
@@ -314,26 +312,34 @@ def _trace_from(chunks, meta: dict[str, Any], path: Path) -> dict[str, np.ndarra
         if len(values) != len(step):
             raise RecordingError(f"{path}: {entity} has {len(values)} values for {len(step)} steps")
         parts.setdefault(key, []).append((step, np.asarray(values, dtype=float)))
-    if "x_device" not in parts:
-        raise RecordingError(f"{path}: no {SERIES['x_device']} series: not a testbed run recording")
+    if ("x_device", None) not in parts:
+        raise RecordingError(f"{path}: no {device_x} series: not a testbed run recording")
+
     def joined(key):
         step = np.concatenate([p[0] for p in parts[key]])
         values = np.concatenate([p[1] for p in parts[key]])
         order = np.argsort(step, kind="stable")
         return step[order], values[order]
 
-    steps_ref, _ = joined("x_device")  # the device position is sent at every step
+    steps_ref, _ = joined(("x_device", None))  # the device position is sent at every step
     if len(steps_ref) and (np.any(np.diff(steps_ref) != 1) or steps_ref[0] != 0):
-        raise RecordingError(f"{path}: {SERIES['x_device']} is not sampled at every step: truncated?")
-    trace: dict[str, np.ndarray] = {}
+        raise RecordingError(f"{path}: {device_x} is not sampled at every step: truncated?")
+    series: dict[str, np.ndarray] = {"t": steps_ref * control_dt}
+    columns: dict[str, dict[int, np.ndarray]] = {}
     for key in parts:
         step, values = joined(key)
         # series sent sparsely (piecewise constant) are filled with the latest value at each step
         at = np.searchsorted(step, steps_ref, side="right") - 1
         if len(step) == 0 or at[0] < 0 or step[-1] != steps_ref[-1]:
-            raise RecordingError(f"{path}: series {key} does not cover the run's steps")
-        trace[key] = values[at]
-    trace["t"] = steps_ref * control_dt
-    ordered = {"t": trace.pop("t")}
-    ordered.update(trace)
-    return ordered
+            raise RecordingError(f"{path}: series {key[0]} does not cover the run's steps")
+        name, column = key
+        if column is None:
+            series[name] = values[at]
+        else:
+            columns.setdefault(name, {})[column] = values[at]
+    for name, by_index in columns.items():
+        if sorted(by_index) != list(range(len(by_index))):
+            raise RecordingError(f"{path}: series {name} has columns {sorted(i + 1 for i in by_index)}: one "
+                                 "is missing")
+        series[name] = np.column_stack([by_index[i] for i in range(len(by_index))])
+    return _trace.Trace.of(series)

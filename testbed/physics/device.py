@@ -41,8 +41,6 @@ MAX_SUBSTEPS = 64
 INTERPOLATIONS = schema.INTERPOLATIONS
 #: the scene's sensors, in the column order of the loop's sample rows
 SENSORS = ("x", "v", "f_operator", "f_wall")
-#: the keys of a device trace
-TRACE_KEYS = ("t", "x_device", "v_device", "f_operator", "f_wall", "tau")
 
 
 def scene_path(name: str = "haptic_slider.xml") -> Path:

@@ -42,10 +42,10 @@ def _figures(name: str, tr: dict[str, np.ndarray], meta: dict[str, Any]) -> dict
     elif "tau" in tr:
         out["delay"] = figures.traces([{"ylabel": "tau (ms)", "lines": [(t, tr["tau"] * 1e3, "tau")]}],
                                       f"{head}: delay")
-    weights = sorted((k for k in tr if k.startswith("weight_")), key=lambda k: int(k.split("_")[1]))
-    if weights:
-        out["weights"] = figures.traces([{"ylabel": "weight (1)", "lines": [(t, tr[k], k.replace("_", " "))
-                                                                            for k in weights]}],
+    if "weights" in tr:  # (K, R): one column per vertex
+        w = tr["weights"]
+        out["weights"] = figures.traces([{"ylabel": "weight (1)", "lines": [(t, w[:, r], f"weight {r + 1}")
+                                                                            for r in range(w.shape[1])]}],
                                         f"{head}: TP weights at tau_hat")
     return out
 

@@ -84,7 +84,7 @@ def build(out_dir: str | Path, *, say: Say = _stderr, progress: Progress | None 
             if progress is not None:
                 progress(name, done, total)
 
-        results[name] = run(exp, out / "runs" / name, progress=run_progress)
+        results[name] = run(exp, out / "runs" / name, progress=run_progress, overwrite=True)  # its own folder
         timings[f"{name}_s"] = time.perf_counter() - t0
 
     say("[3/3] figures, report.md, report.json")

@@ -28,7 +28,7 @@ GOLDEN = {
 def main() -> None:
     for name, overrides in GOLDEN.items():
         exp = load_experiment(shipped_experiment(f"{name}.toml"), [*overrides, "output.scene=false"])
-        (result,) = run(exp, HERE)
+        (result,) = run(exp, HERE, overwrite=True)
         (HERE / f"{result.name}.json").unlink()  # the recording alone is the golden
         print(result.recording, f"{result.recording.stat().st_size / 1e3:.0f} kB")
 

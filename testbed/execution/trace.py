@@ -1,0 +1,195 @@
+"""The one trace type: every series a run can produce, declared once (name, unit, entity path, how ``verify``
+compares it and why), and ``Trace``, the arrays of one run that the device loop's output is wrapped in, the
+recorder logs, ``record.load_trace`` returns, ``verify`` compares and the report reads.
+
+Adding a series (a controller's force, a channel's packet ages) is one entry in ``SERIES``; a stage that
+produces it fills it in the ``Trace`` (``Trace.with_series``), and recording, reading back and ``verify`` follow.
+
+How a series is compared (``Series.compare``; the bound is |re-run - recorded| <= bound, sample by sample,
+NaN equal to NaN; ``tolerance`` computes it, ``verify`` supplies the scales):
+
+- ``"exact"``: bit for bit. For series computed by integer arithmetic or a seeded generator only.
+- ``"elementwise"``: 4 ulp of the series' peak, 4 eps max|s|: a closed-form function of time evaluated
+  elementwise (a delay profile, an operator force, an estimate of the delay); numpy's transcendental kernels
+  (sin, exp) may differ by an ulp or two between CPUs (SIMD dispatch), nothing accumulates.
+- ``"integration"``: the rounding a stable RK4 loop accumulates, 4 s N eps max|s|: 4 stages per physics step, s
+  physics steps per control step, N control steps, each stage adding at most an eps-relative error that a stable
+  loop carries forward without growth (MuJoCo's C code: no BLAS, one thread; same wheel, same bits, which is
+  what is measured across mujoco 4.0.1 and 4.1.0). A change of the physics by 1e-6 relative moves x by
+  ~1e-6 max|x|, about 1e6 times more than this bound over 1000 steps.
+- ``"model"``: the TP surrogate's output. Its TP model is rebuilt by the re-run, and the identified slices
+  S_i = [A_i | B_i] are optimizer end points, known only to about sqrt(eps) relative (a smooth minimum is
+  located to sqrt(eps) of its argument; measured 1.5e-8 between two BLAS kernels); the bound is the first-order
+  response of the output to a relative change of sqrt(eps) in every non-structural entry of S, summed in
+  absolute value (``verify`` computes it by perturbing the re-run's model). The hull's weights are not unique
+  to rounding (CNO's Nelder-Mead end point): S(tau) = sum_r w_r S_r and its output are, and are what is compared.
+- ``"difference"``: a difference of two series (``Series.of``): the sum of their bounds.
+- ``"none"``: recorded for display, not compared, with the reason.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+EPS = float(np.finfo(float).eps)
+
+#: comparison rules of ``verify`` (see the module docstring)
+COMPARISONS = ("exact", "elementwise", "integration", "model", "difference", "none")
+
+
+@dataclass(frozen=True)
+class Series:
+    """One series of a trace: its key, unit, Rerun entity path and description; how ``verify`` compares it
+    (``compare``, one of ``COMPARISONS``) and why; ``columns``: True for a (K, R) series recorded one entity per
+    column (``entity/<i>``, i = 1..R); ``optional``: produced only by some runs (a surrogate, a controller);
+    ``of``: for ``compare = "difference"``, the two series it is the difference of."""
+
+    name: str
+    unit: str
+    entity: str
+    doc: str
+    compare: str
+    why: str
+    optional: bool = True
+    columns: bool = False
+    of: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.compare not in COMPARISONS:
+            raise ValueError(f"series {self.name}: compare = {self.compare!r} is not one of {COMPARISONS}")
+
+
+_DEVICE_WHY = ("MuJoCo's RK4 loop: accumulated rounding of a stable loop, 4 s N eps max|s| (bit-identical "
+               "on the supported mujoco range, measured 4.0.1 vs 4.1.0)")
+
+#: every series a run can produce, in recording order; ``t`` first
+SERIES: tuple[Series, ...] = (
+    Series("t", "s", "", "control instants k control_dt (the step timeline)", "exact",
+           "integer step times the control period", optional=False),
+    Series("x_device", "m", "/device/x", "handle position", "integration", _DEVICE_WHY, optional=False),
+    Series("v_device", "m/s", "/device/v", "handle velocity", "integration", _DEVICE_WHY, optional=False),
+    Series("f_operator", "N", "/force/operator", "operator force F_h (zero-order held)", "elementwise",
+           "a closed-form input evaluated elementwise (4 ulp of its peak)", optional=False),
+    Series("f_wall", "N", "/force/wall", "environment force F_e as it reaches the handle (delayed)",
+           "integration", _DEVICE_WHY, optional=False),
+    Series("tau", "s", "/delay/tau", "delay applied at each control instant", "elementwise",
+           "a closed-form or seeded profile evaluated elementwise (4 ulp of its peak)", optional=False),
+    Series("tau_hat", "s", "/delay/tau_hat", "estimated delay that schedules the surrogate", "elementwise",
+           "a function of the delay schedule and a seeded noise, elementwise (4 ulp of its peak)"),
+    Series("x_surrogate", "m", "/surrogate/x", "TP surrogate position (NaN after it was stopped)", "model",
+           "the output of S(tau_hat) = sum_r w_r S_r, hull-invariant; slices known to sqrt(eps): first-order "
+           "sensitivity of the output to that"),
+    Series("error_x", "m", "/error/x", "device - surrogate position", "difference",
+           "x_device - x_surrogate: the sum of their bounds", of=("x_device", "x_surrogate")),
+    Series("weights", "1", "/surrogate/weights", "TP weighting functions at tau_hat, one column per vertex",
+           "none", "not unique to rounding: the hull (CNO's Nelder-Mead end point) moves them by ~1e-7 between "
+           "BLAS kernels while S(tau) = sum_r w_r S_r does not; x_surrogate checks S(tau)", columns=True),
+    # declared for the stages that come next: they fill them, recording and verify follow
+    Series("u_control", "N", "/control/u", "controller force", "integration",
+           "computed inside the device loop from its state: the loop's accumulated rounding"),
+    Series("passivity_energy", "J", "/passivity/energy", "passivity observer energy", "integration",
+           "a running sum over the loop's signals: the loop's accumulated rounding"),
+    Series("passivity_damping", "N s/m", "/passivity/damping", "passivity controller damping", "integration",
+           "computed from the loop's signals: the loop's accumulated rounding"),
+    Series("rate_hat", "1", "/delay/rate_hat", "estimated delay rate d tau / dt", "elementwise",
+           "a function of the delay schedule, elementwise (4 ulp of its peak)"),
+)
+
+BY_NAME: dict[str, Series] = {s.name: s for s in SERIES}
+BY_ENTITY: dict[str, Series] = {s.entity: s for s in SERIES if s.entity}
+#: the series every device run has
+DEVICE = tuple(s.name for s in SERIES if not s.optional)
+
+
+def spec(name: str) -> Series:
+    """The declaration of series ``name`` (KeyError naming the known ones otherwise)."""
+    try:
+        return BY_NAME[name]
+    except KeyError:
+        raise KeyError(f"{name!r} is not a declared series (known: {', '.join(BY_NAME)})") from None
+
+
+@dataclass(frozen=True)
+class Trace(Mapping):
+    """The series of one run, all sampled at the same control instants ``t`` (s): a read-only mapping from
+    series name (``SERIES``) to array, ``t`` first, then in declaration order. A ``columns`` series is (K, R).
+
+    Build one with ``Trace.of(mapping)``: unknown names and series of another length are refused.
+    """
+
+    arrays: Mapping[str, np.ndarray] = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, values: Mapping[str, np.ndarray]) -> Trace:
+        if "t" not in values:
+            raise ValueError("a trace needs its time series 't'")
+        n = len(values["t"])
+        ordered = {}
+        for s in SERIES:
+            if s.name in values:
+                a = np.array(values[s.name], dtype=float, copy=True)
+                if len(a) != n or (a.ndim != (2 if s.columns else 1)):
+                    raise ValueError(f"series {s.name}: shape {a.shape} for {n} samples")
+                a.setflags(write=False)
+                ordered[s.name] = a
+        unknown = set(values) - set(ordered)
+        if unknown:
+            raise ValueError(f"not declared series: {', '.join(sorted(unknown))} (see trace.SERIES)")
+        return cls(ordered)
+
+    def with_series(self, **values: np.ndarray) -> Trace:
+        """A trace with more series (or replaced ones)."""
+        return Trace.of({**self.arrays, **values})
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.arrays[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.arrays)
+
+    def __len__(self) -> int:
+        return len(self.arrays)
+
+    @property
+    def samples(self) -> int:
+        return len(self.arrays["t"])
+
+    def specs(self) -> tuple[Series, ...]:
+        return tuple(BY_NAME[name] for name in self.arrays)
+
+
+def concatenate(parts: list[Mapping[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Blocks of the same series joined in time (the keys every block has)."""
+    if not parts:
+        return {}
+    keys = [k for k in parts[0] if all(k in p for p in parts)]
+    return {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in keys}
+
+
+def tolerance(series: Series, recorded: Mapping[str, np.ndarray], *, steps: int, substeps: int,
+              model_bound: float = 0.0) -> float:
+    """The bound of ``series.compare`` for its recorded series (units of the series; see the module docstring).
+
+    recorded: the recorded trace (a difference needs the series it is made of); steps: control steps of the
+    run; substeps: physics steps per control step; model_bound: the surrogate output's first-order bound (m),
+    computed by ``verify`` from the re-run's model.
+    """
+    rule = series.compare
+    if rule == "difference":
+        return sum(tolerance(BY_NAME[name], recorded, steps=steps, substeps=substeps, model_bound=model_bound)
+                   for name in series.of)
+    values = np.asarray(recorded[series.name], dtype=float)
+    finite = values[np.isfinite(values)]
+    peak = float(np.max(np.abs(finite))) if finite.size else 0.0
+    if rule == "exact":
+        return 0.0
+    if rule == "elementwise":
+        return 4 * EPS * peak
+    if rule == "integration":
+        return 4 * substeps * max(steps, 1) * EPS * peak
+    if rule == "model":
+        return model_bound
+    return float("inf")
