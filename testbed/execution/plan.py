@@ -8,7 +8,8 @@ bad destinations, files of earlier runs, two runs of the same name, a model for 
 outside the model's domain. ``prepare(plan)`` then builds or loads the TP models, before any run starts; the
 runner only runs.
 
-Planning reads the transform TOML, the model files and the cache entries' headers; it writes nothing.
+Planning reads the transform TOML, the model files and the cache entries; it writes nothing (a probe file shows
+that the output folder takes files, and is removed at once).
 """
 
 from __future__ import annotations
@@ -267,9 +268,23 @@ def check_destination(out_dir: Path, where: str) -> None:
     base = _existing_ancestor(out_dir)
     if not base.is_dir():
         raise ConfigError(f"{where} {out_dir}: {base} is a file, so the folder cannot be made")
-    if not os.access(base, os.W_OK | os.X_OK):
+    if not _writable(base):
         what = "folder" if base == out_dir else f"folder {base} (where it would be made)"
         raise ConfigError(f"{where} {out_dir}: the {what} is not writable")
+
+
+def _writable(folder: Path) -> bool:
+    """The folder takes a new file: its mode allows it and a probe file can be made (and is removed at once):
+    the mode alone misleads root, a read-only file system or an immutable folder."""
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return False
+    probe = folder / f".testbed-probe.{os.getpid()}.tmp"
+    try:
+        probe.touch(exist_ok=True)
+        probe.unlink()
+    except OSError:
+        return False
+    return True
 
 
 def _outputs(exp: Experiment, out_dir: Path) -> tuple[Path, ...]:
