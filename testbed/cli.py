@@ -83,12 +83,12 @@ def _roots(args) -> int:
     return 0
 
 
-class _Terminated(Exception):
-    """SIGTERM arrived (what ``timeout`` and schedulers send): unwound like Ctrl-C, the run in progress dropped."""
-
-
 def _on_sigterm(signum, frame):
-    raise _Terminated()
+    """SIGTERM (what ``timeout`` and schedulers send): the run in progress stops at its next block and is
+    dropped, like Ctrl-C."""
+    from testbed.execution.runner import request_stop
+
+    request_stop()
 
 
 def _run_line(i: int, n: int, result) -> str:
@@ -115,7 +115,7 @@ def _run(args) -> int:
 
     from testbed.config.experiment import load_experiment
     from testbed.execution.plan import plan
-    from testbed.execution.runner import run, sweep_rows, sweep_table
+    from testbed.execution.runner import Terminated, run, sweep_rows, sweep_table
 
     _refuse_other_kind(args.experiment, expected="experiment")
     exp = load_experiment(args.experiment, args.set)
@@ -130,7 +130,7 @@ def _run(args) -> int:
         bar = _Bar()
         results = run(planned, progress=lambda i, n, r: print(_run_line(i, n, r), file=sys.stderr, flush=True),
                       build_progress=bar)
-    except _Terminated:
+    except Terminated:
         print("testbed run: terminated (SIGTERM): the run in progress was dropped, finished runs are kept",
               file=sys.stderr)
         return 143

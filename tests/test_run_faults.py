@@ -17,6 +17,7 @@ import pytest
 from testbed import plan, run
 from testbed.cli import main
 from testbed.config.experiment import load_experiment, shipped_experiment
+from testbed.errors import TestbedError
 from testbed.io import record
 from testbed.tp import tpmodel
 
@@ -127,7 +128,7 @@ def test_a_diverging_surrogate_is_stopped_and_the_sweep_goes_on(tmp_path, capsys
         assert sur["status"] == "stopped" and "passed device.position_bound" in sur["stop_reason"]
         assert sur["max_abs_error"] is None and "stopped" in sur["undefined_reason"]
     # the recording of a stopped surrogate verifies against itself: NaN after the stop matches NaN
-    rrd = sorted(out.glob("*.rrd"))[0]
+    rrd = min(out.glob("*.rrd"))
     trace = record.load_trace(rrd)
     assert np.isnan(trace["x_surrogate"][-1]) and np.isfinite(trace["x_surrogate"][0])
     capsys.readouterr()
@@ -201,9 +202,9 @@ def test_sigterm_is_handled_like_sigint(tmp_path):
                              "--set", "run.duration=600.0", "--set", "sweep.delay.value=[0.02]"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
-    while not list(out.glob(".*.tmp")) and time.monotonic() < deadline and proc.poll() is None:
+    while not list(out.glob(".*.rrd.*.tmp")) and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.05)
-    assert list(out.glob(".*.tmp")), "the run did not start"
+    assert list(out.glob(".*.rrd.*.tmp")), "the run did not start"
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 143
@@ -316,3 +317,29 @@ def test_a_surrogate_beside_the_wall_says_what_it_was_linearized_for(tmp_path, c
     assert main(["run", str(exp), "--out", str(tmp_path / "o2"), "--set", "environment.kind='wall'",
                  "--set", "environment.damping=5.0"]) == 2
     assert "damping 5 N s/m" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("case", ["TESTBED_CACHE names a file", "a cache entry's model file is a folder",
+                                  "a read-only cache"])
+def test_a_cache_that_cannot_take_the_model_is_refused_before_the_build(tmp_path, monkeypatch, case, capsys,
+                                                                        request):
+    """An "auto" surrogate whose model is still to build: the cache is checked before the transformation runs."""
+    exp = load_experiment(shipped_experiment("table2_constant.toml"), ["delay.value=0.03", "plant.k=1999.0"])
+    if case == "TESTBED_CACHE names a file":
+        (tmp_path / "cache").write_text("x")
+        monkeypatch.setenv("TESTBED_CACHE", str(tmp_path / "cache"))
+        expected = "is a file"
+    elif case == "a read-only cache":
+        folder = request.getfixturevalue("read_only_folder")
+        monkeypatch.setenv("TESTBED_CACHE", str(folder))
+        expected = "not writable"
+    else:
+        monkeypatch.setenv("TESTBED_CACHE", str(tmp_path / "cache"))
+        (entry,) = {r.model.cache_entry for r in plan(exp).runs}
+        (entry / "tpmodel.npz").mkdir(parents=True)
+        expected = "is a folder, not a model file"
+    start = time.perf_counter()
+    with pytest.raises(TestbedError) as err:  # exit 2 from the CLI, one line
+        plan(exp)
+    assert expected in str(err.value) and "\n" not in str(err.value)
+    assert time.perf_counter() - start < 5  # before the transformation, not after

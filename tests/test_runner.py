@@ -8,13 +8,13 @@ import sys
 
 import numpy as np
 import pytest
+from reference import solve_delayed, step_force, undelayed_step
 from scipy.optimize import brentq
 
-from reference import solve_delayed, step_force, undelayed_step
 from testbed import load_experiment, run
-from testbed.io import record
 from testbed.cli import main
 from testbed.config.experiment import shipped_experiment
+from testbed.io import record
 
 
 @pytest.fixture(scope="module")

@@ -173,8 +173,8 @@ def _linearized_for(exp: Experiment, k: float) -> tuple[str | None, tuple[str, .
     what = (f"the wall in permanent contact: a spring F_e = k (x - x_wall) with k = {k:g} N/m; the unilateral "
             f"contact (no pull off the wall at x_wall = {env.x_wall:g} m) is not in the model")
     if env.damping != 0.0:
-        return what, (f"environment: model spring without damping, experiment wall with damping "
-                      f"{env.damping:g} N s/m",)
+        mismatch = f"environment: model spring without damping, experiment wall with damping {env.damping:g} N s/m"
+        return what, (mismatch,)
     return what, ()
 
 
@@ -213,9 +213,12 @@ def _model_plan(exp: Experiment) -> ModelPlan:
                     cached, digest = True, model.content_hash
             except ModelFileError:
                 pass  # a damaged entry is rebuilt
-        elif entry.exists() and not entry.is_dir():
-            raise ConfigError(f"{where}TP model cache entry {entry} is a file, not a folder: remove it or set "
-                              "TESTBED_CACHE to a folder")
+        if not cached:  # it will be built there: the cache must take it (checked now, not after the build)
+            for part in (path, path.with_suffix(".json")):
+                if part.is_dir():
+                    raise ConfigError(f"{where}TP model cache entry {entry}: {part.name} is a folder, not a model "
+                                      "file: remove it")
+            check_destination(entry, "TP model cache (TESTBED_CACHE)")
         linearized, env_mismatch = _linearized_for(exp, exp.plant.k)
         if env_mismatch and not spec.allow_mismatch:
             raise ConfigError(f"{where}surrogate: {env_mismatch[0]}; set surrogate.allow_mismatch = true to run "
@@ -319,7 +322,7 @@ def plan_run(exp: Experiment, out_dir: Path | None = None) -> RunPlan:
     if exp.surrogate is not None:
         model = _model_plan(exp)
         _check_domain(exp, model)
-    samples = int(round(exp.duration / exp.device.control_dt)) + 1
+    samples = round(exp.duration / exp.device.control_dt) + 1
     columns = len(_trace.DEVICE) + (3 + 8 if model is not None else 1 if exp.estimator is not None else 0)
     memory = samples * columns * _BYTES_PER_VALUE + physics.nsample * 8 * 4
     if memory > MEMORY_LIMIT:

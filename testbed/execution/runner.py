@@ -13,9 +13,10 @@ import csv
 import io
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -29,6 +30,32 @@ from testbed.online import surrogate as _surrogate
 from testbed.physics import device as _device
 from testbed.physics.inputs import Step
 from testbed.physics.plant import delay_margin
+
+
+class Terminated(Exception):
+    """A stop was requested (SIGTERM): the run in progress is dropped (its temporary files removed)."""
+
+
+class _StopRequest:
+    """Cooperative stop (``request_stop``, e.g. from a SIGTERM handler): honoured between blocks of a run, where
+    nothing is half-done (raising inside the recorder's calls could leave its locks taken); outside a run the
+    request raises at once."""
+
+    active = False
+    requested = False
+
+
+def request_stop() -> None:
+    """Ask the run in progress to stop at its next block (or raise ``Terminated`` now when none is)."""
+    if not _StopRequest.active:
+        raise Terminated()
+    _StopRequest.requested = True
+
+
+def _check_stop() -> None:
+    if _StopRequest.requested:
+        _StopRequest.requested = False
+        raise Terminated()
 
 
 @dataclass(frozen=True)
@@ -70,7 +97,7 @@ def summarize(exp: Experiment, dev: _device.DeviceRun, trace: _trace.Trace) -> d
         "name": exp.name,
         "status": "completed" if dev.stopped is None else "stopped",
         "stop_reason": dev.stopped,
-        "samples": int(len(t)),
+        "samples": len(t),
         "simulated_time": float(t[-1]),
         "peak_abs_x": float(np.max(np.abs(x))),
         "peak_abs_f_wall": float(np.max(np.abs(trace["f_wall"]))),
@@ -143,7 +170,7 @@ class _SurrogateStage:
         return {"x_surrogate": y, "error_x": block["x_device"] - y, "weights": weights}
 
     def __call__(self, block: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        k0 = int(round(block["t"][0] / self.exp.device.control_dt)) if len(block["t"]) else 0
+        k0 = round(block["t"][0] / self.exp.device.control_dt) if len(block["t"]) else 0
         tau_hat = self.tau_hat[k0:k0 + len(block["t"])]
         added: dict[str, np.ndarray] = {"tau_hat": tau_hat}
         if self.model is not None:
@@ -185,6 +212,49 @@ def _keys(run_plan: RunPlan, stage: _SurrogateStage | None) -> set[str]:
     return keys
 
 
+def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: float):
+    """The device loop with the surrogate beside it, streamed into the recording: (summary, trace, recording
+    path or None, versions). A failure or a stop request aborts the recording (nothing left on disk)."""
+    exp, physics = run_plan.experiment, run_plan.physics
+    writer = None
+    try:
+        _check_stop()
+        if out is not None and exp.output.record:
+            out.mkdir(parents=True, exist_ok=True)
+            writer = _record.RecordingWriter(out / f"{exp.name}.rrd", name=exp.name,
+                                             control_dt=exp.device.control_dt, keys=_keys(run_plan, stage),
+                                             scene=_scene_geometry(exp, physics) if exp.output.scene else None)
+
+        def on_block(block):
+            _check_stop()
+            if stage is not None:
+                block = stage(block)
+            if writer is not None:
+                writer.send(block)
+
+        dev = _device.simulate(exp.plant, exp.environment, exp.device, exp.delay, exp.input, exp.duration,
+                               on_block=on_block)
+        _check_stop()
+        trace = _trace.Trace.of({**dev.trace, **(stage.series() if stage is not None else {})})
+        summary = summarize(exp, dev, trace)
+        if stage is not None:
+            summary.update(stage.summary(trace, run_plan.model))
+        summary["timings"] = {
+            "device_loop_s": dev.wall_time,
+            "per_physics_step_us": dev.wall_time / max(dev.steps, 1) * 1e6,
+            "real_time_factor": float(trace["t"][-1]) / dev.wall_time if dev.wall_time > 0 else None,
+            "run_s": time.perf_counter() - started,
+        }
+        summary = _clean(summary)
+        vers = versions()
+        rrd = writer.finish(config=config, summary=summary, versions=vers) if writer is not None else None
+    except BaseException:
+        if writer is not None:
+            writer.abort()
+        raise
+    return summary, trace, rrd, vers
+
+
 def run_one(run_plan: RunPlan | Experiment, out_dir: str | Path | None = None, *, model=None,
             overwrite: bool = False) -> RunResult:
     """Run one planned run and write its files into ``out_dir`` if given.
@@ -203,42 +273,13 @@ def run_one(run_plan: RunPlan | Experiment, out_dir: str | Path | None = None, *
         model = next(iter(prepare(Plan((run_plan,))).values()))
     started = time.perf_counter()
     out = Path(out_dir) if out_dir is not None else None
-    physics = run_plan.physics
-    stage = _SurrogateStage(exp, model, physics) if exp.estimator is not None else None
+    stage = _SurrogateStage(exp, model, run_plan.physics) if exp.estimator is not None else None
     config = _clean(run_plan.config)
-    writer = None
-    if out is not None and exp.output.record:
-        out.mkdir(parents=True, exist_ok=True)
-        writer = _record.RecordingWriter(out / f"{exp.name}.rrd", name=exp.name, control_dt=exp.device.control_dt,
-                                         keys=_keys(run_plan, stage),
-                                         scene=_scene_geometry(exp, physics) if exp.output.scene else None)
-
-    def on_block(block):
-        if stage is not None:
-            block = stage(block)
-        if writer is not None:
-            writer.send(block)
-
+    _StopRequest.active = True  # a stop request now waits for the next block, where the recording is aborted
     try:
-        dev = _device.simulate(exp.plant, exp.environment, exp.device, exp.delay, exp.input, exp.duration,
-                               on_block=on_block if (stage or writer) else None)
-        trace = _trace.Trace.of({**dev.trace, **(stage.series() if stage is not None else {})})
-        summary = summarize(exp, dev, trace)
-        if stage is not None:
-            summary.update(stage.summary(trace, run_plan.model))
-        summary["timings"] = {
-            "device_loop_s": dev.wall_time,
-            "per_physics_step_us": dev.wall_time / max(dev.steps, 1) * 1e6,
-            "real_time_factor": float(trace["t"][-1]) / dev.wall_time if dev.wall_time > 0 else None,
-            "run_s": time.perf_counter() - started,
-        }
-        summary = _clean(summary)
-        vers = versions()
-        rrd = writer.finish(config=config, summary=summary, versions=vers) if writer is not None else None
-    except BaseException:
-        if writer is not None:
-            writer.abort()
-        raise
+        summary, trace, rrd, vers = _execute(run_plan, out, stage, config, started)
+    finally:
+        _StopRequest.active = False
     js = None
     if out is not None:
         summary["timings"]["total_s"] = time.perf_counter() - started
@@ -320,6 +361,7 @@ def run(experiment: Experiment | Plan, out_dir: str | Path | None = None, *, ove
     is called after each run; build_progress(stage, done, total) while a TP model is built.
     """
     planned = experiment if isinstance(experiment, Plan) else plan(experiment, out_dir, overwrite=overwrite)
+    _StopRequest.requested = False
     models = prepare(planned, progress=build_progress)
     results = []
     n = len(planned.runs)
