@@ -9,6 +9,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -132,7 +133,9 @@ def test_a_diverging_surrogate_is_stopped_and_the_sweep_goes_on(tmp_path, capsys
     trace = record.load_trace(rrd)
     assert np.isnan(trace["x_surrogate"][-1]) and np.isfinite(trace["x_surrogate"][0])
     capsys.readouterr()
-    assert main(["verify", str(rrd)]) == 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # no flood of overflow warnings either
+        assert main(["verify", str(rrd)]) == 0
     # the sweep table: one row per run, the undefined error norms left empty, with the reason
     table = (out / "exp.csv").read_text().splitlines()
     assert len(table) == 3 and table[0].startswith("run,delay.value,status,surrogate_status")

@@ -54,25 +54,25 @@ class Verification:
 def model_output_bound(model, u: np.ndarray, tau_hat: np.ndarray, dt: float) -> float:
     """First-order bound (m) on the surrogate output's change when every non-structural entry of the model's
     system S = [A | B] moves by sqrt(eps) relative (the accuracy of the identified slices, optimizer end points):
-    sum over entries of max_k |y(S + sqrt(eps) S_ij E_ij) - y(S)|. Structural entries (equal in every vertex,
-    the canonical form's 1 and 0) are exact and left out."""
+    sum over entries of max_k |y(S + sqrt(eps) S_ij E_ij) - y(S)|, over the samples given (those before a
+    stopped surrogate's stop). Structural entries (equal in every vertex, the canonical form's 1 and 0) are
+    exact and left out."""
     from testbed.online.surrogate import simulate
 
-    valid = np.isfinite(u) & np.isfinite(tau_hat)
-    u, tau_hat = u[valid], tau_hat[valid]
     if not len(u):
         return 0.0
     rho = float(np.sqrt(_trace.EPS))
     V = np.array(model.vertices)
-    y0 = simulate(model, u, tau_hat, dt).y
-    total = np.zeros_like(y0)
-    for i in range(V.shape[1]):
-        for j in range(V.shape[2]):
-            if np.all(V[:, i, j] == V[0, i, j]):
-                continue
-            Vp = V.copy()
-            Vp[:, i, j] *= 1 + rho
-            total += np.abs(simulate(dataclasses.replace(model, vertices=Vp), u, tau_hat, dt).y - y0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        y0 = simulate(model, u, tau_hat, dt).y
+        total = np.zeros_like(y0)
+        for i in range(V.shape[1]):
+            for j in range(V.shape[2]):
+                if np.all(V[:, i, j] == V[0, i, j]):
+                    continue
+                Vp = V.copy()
+                Vp[:, i, j] *= 1 + rho
+                total += np.abs(simulate(dataclasses.replace(model, vertices=Vp), u, tau_hat, dt).y - y0)
     finite = total[np.isfinite(total)]
     return float(np.max(finite)) if finite.size else 0.0
 
@@ -121,8 +121,10 @@ def verify(path: str | Path, *, rtol: float = RTOL, atol: float = ATOL) -> Verif
     substeps = run_plan.physics.substeps
     model_bound = 0.0
     if "x_surrogate" in recorded and fresh.model is not None:
-        model_bound = model_output_bound(fresh.model, np.asarray(recorded["f_operator"]),
-                                         np.asarray(recorded["tau_hat"]), exp.device.control_dt)
+        finite = np.isfinite(recorded["x_surrogate"])
+        until = int(np.argmin(finite)) if not finite.all() else len(finite)  # a stopped surrogate: up to its stop
+        model_bound = model_output_bound(fresh.model, np.asarray(recorded["f_operator"][:until]),
+                                         np.asarray(recorded["tau_hat"][:until]), exp.device.control_dt)
     deviations = []
     for key, old in recorded.items():
         series = _trace.spec(key)
