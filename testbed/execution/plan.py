@@ -313,14 +313,25 @@ def _check_outputs(files: list[Path], overwrite: bool) -> None:
 # ---------------------------------------------------------------------------------------------- planning
 
 
-def plan_run(exp: Experiment, out_dir: Path | None = None) -> RunPlan:
-    """Plan one run (no sweep): physics, model, cost, outputs (see ``plan``)."""
+def _model_key(exp: Experiment) -> tuple:
+    """What a run's model plan depends on: sweep points that share it share one plan (checking a sweep stays
+    linear in its size, with one model look-up per distinct model)."""
+    return (exp.surrogate, exp.plant, exp.environment, exp.device.control_dt, exp.device.interp, exp.source)
+
+
+def plan_run(exp: Experiment, out_dir: Path | None = None, *, models: dict | None = None) -> RunPlan:
+    """Plan one run (no sweep): physics, model, cost, outputs (see ``plan``); ``models`` memoizes model plans
+    across the runs of a sweep."""
     if exp.sweep:
         raise ConfigError(f"{exp.name}: a sweep plans one run per point: use plan()")
     physics = plan_physics(exp.delay, exp.environment, exp.device)
     model = None
     if exp.surrogate is not None:
-        model = _model_plan(exp)
+        models = {} if models is None else models
+        key = _model_key(exp)
+        if key not in models:
+            models[key] = _model_plan(exp)
+        model = models[key]
         _check_domain(exp, model)
     samples = round(exp.duration / exp.device.control_dt) + 1
     columns = len(_trace.DEVICE) + (3 + 8 if model is not None else 1 if exp.estimator is not None else 0)
@@ -353,7 +364,8 @@ def plan(experiment: Experiment, out_dir: str | Path | None = None, *, overwrite
                               f"{i + 1} are both named {single.name!r}: their files would overwrite each other "
                               "(give distinct values)")
         names[single.name] = i
-    planned = tuple(plan_run(single, out) for single in runs)
+    models: dict = {}
+    planned = tuple(plan_run(single, out, models=models) for single in runs)
     csv = out / f"{experiment.name}.csv" if out is not None and experiment.sweep else None
     if out is not None:
         files = [f for r in planned for f in r.outputs] + ([csv] if csv is not None else [])
