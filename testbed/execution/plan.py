@@ -67,7 +67,8 @@ class ModelPlan:
         elif self.cached:
             what = f"cached TP model {self.path} (content hash {self.content_hash[:12]})"
         else:
-            what = f"TP model to build into the cache entry {self.cache_entry} (settings hash {self.settings_hash[:12]})"
+            what = (f"TP model to build into the cache entry {self.cache_entry} "
+                    f"(settings hash {self.settings_hash[:12]})")
         extra = [f"domain [{self.domain[0]:g}, {self.domain[1]:g}] s"]
         if self.linearized_for:
             extra.append(f"linearized for {self.linearized_for}")
