@@ -20,21 +20,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from testbed.config import schema
 from testbed.config.experiment import Experiment
 from testbed.errors import ConfigError, ModelFileError
-from testbed.execution import trace as _trace
 from testbed.physics.device import PhysicsPlan, plan_physics
 
-#: refuse a run that needs more memory than this (bytes): its trace, the blocks in flight and the recorder's
-MEMORY_LIMIT = 8 * 2**30
 #: the longest file name most file systems take (bytes); a run's temporary name adds ``.<pid>.tmp``
 NAME_MAX = 255
 #: rough cost of one physics step with the surrogate and the recording beside it (s), for the time estimate
 STEP_COST_S = 15e-6
 #: rough cost of building the paper's TP model (s), for the time estimate
 BUILD_COST_S = 30.0
-#: bytes a run keeps per sample and series: the trace, the block in flight, the recorder's batch
-_BYTES_PER_VALUE = 8 * 3
 
 
 @dataclass(frozen=True)
@@ -335,12 +331,8 @@ def plan_run(exp: Experiment, out_dir: Path | None = None, *, models: dict | Non
         model = models[key]
         _check_domain(exp, model)
     samples = round(exp.duration / exp.device.control_dt) + 1
-    columns = len(_trace.DEVICE) + (3 + 8 if model is not None else 1 if exp.estimator is not None else 0)
-    memory = samples * columns * _BYTES_PER_VALUE + physics.nsample * 8 * 4
-    if memory > MEMORY_LIMIT:
-        raise ConfigError(f"{exp.source or exp.name}: run.duration = {exp.duration:g} s at control_dt = "
-                          f"{exp.device.control_dt:g} s needs about {memory / 2**30:.1f} GiB, above the "
-                          f"{MEMORY_LIMIT / 2**30:.0f} GiB a run may take")
+    # the estimate the experiment's limit is checked with at load (schema.MAX_RUN_MEMORY), not checked again
+    memory = schema.run_memory(samples - 1, physics.substeps, not exp.delay.constant)
     estimated = (samples - 1) * physics.substeps * STEP_COST_S
     outputs = _outputs(exp, out_dir) if out_dir is not None else ()
     return RunPlan(exp, physics, model, samples, memory, estimated, outputs)
