@@ -222,12 +222,16 @@ def test_higher_order_model_below_one_tenth_of_the_papers_table2_error(plant_fit
     assert np.max(np.abs(sim.y - trace["x_device"])) < 0.1 * TABLE2[tau][1]
 
 
-def test_shipped_rate_experiments_load():
+def test_shipped_rate_experiments_plan_their_structured_models():
+    from testbed.execution.plan import plan
+
     exp = load_experiment(shipped_experiment("fig10_sine_delay_rate.toml"))
-    assert isinstance(exp.surrogate.transform, st.StructuredConfig)
-    assert exp.surrogate.transform.settings.rate_points > 0 and exp.estimator.rate_window == 0.04
-    hifi = load_experiment(shipped_experiment("table2_constant_hifi.toml"))
-    assert hifi.surrogate.transform.settings.rate_points == 0
+    (run,) = plan(exp).runs
+    assert isinstance(run.model.transform, st.StructuredConfig)
+    assert run.model.transform.settings.rate_points > 0 and exp.estimator.rate_window == 0.04
+    assert run.model.domain == (0.002, 0.07)
+    hifi = plan(load_experiment(shipped_experiment("table2_constant_hifi.toml")))
+    assert all(r.model.transform.settings.rate_points == 0 for r in hifi.runs)
 
 
 # ------------------------------------------------------------------------------------------ conformity study
