@@ -25,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from testbed.config.schema import shipped_experiment
+from testbed.config.load import shipped_experiment
 from testbed.online import surrogate
 from testbed.online.estimator import Estimator
 from testbed.physics import device

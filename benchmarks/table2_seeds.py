@@ -19,11 +19,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from testbed import load_experiment  # noqa: E402
+from testbed.config.load import shipped_experiment  # noqa: E402
 from testbed.online import surrogate  # noqa: E402
-from testbed.tp import transform  # noqa: E402
-from testbed.config.schema import shipped_experiment  # noqa: E402
 from testbed.physics.device import simulate_grid  # noqa: E402
 from testbed.report.paper import TABLE2  # noqa: E402
+from testbed.tp import transform  # noqa: E402
 
 
 def main() -> None:

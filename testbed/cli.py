@@ -191,7 +191,13 @@ def _transform(args) -> int:
 
         if structured.is_structured(read_toml(args.config)):  # [transform] kind = "structured" (rate-aware)
             model = structured.build(structured.load_config(args.config, args.set))
-            for path in structured.write_outputs(model, Path(args.out), figures=args.figures):
+            written = structured.write_outputs(model, Path(args.out))
+            if args.figures and hasattr(model, "rate_grid"):  # a rate model: weights and singular values per mode
+                from testbed.io.provenance import write_atomic
+                from testbed.report.rate_figures import rate_model_figures
+
+                written += [write_atomic(Path(args.out) / name, png) for name, png in rate_model_figures(model).items()]
+            for path in written:
                 print(path)
             return 0
     config = load_config(args.config, args.set)

@@ -7,10 +7,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from testbed.physics import device
-from testbed.physics import inputs
-from testbed.physics import profiles
 from testbed.errors import ConfigError
+from testbed.physics import device, inputs, profiles
 from testbed.physics.plant import ImpedanceParams, impedance_roots
 
 P = ImpedanceParams()

@@ -5,11 +5,9 @@ Reference: the method of steps in tests/reference.py (scipy DOP853 at rtol 1e-13
 
 import numpy as np
 import pytest
-
 from reference import solve_delayed, solve_wall, step_force, undelayed_step
-from testbed.physics import device
-from testbed.physics import inputs
-from testbed.physics import profiles
+
+from testbed.physics import device, inputs, profiles
 from testbed.physics.plant import ImpedanceParams
 
 P = ImpedanceParams(1.0, 100.0, 2000.0)

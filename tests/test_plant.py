@@ -15,8 +15,8 @@ import pytest
 import scipy.optimize
 import scipy.special
 
-from testbed.physics import plant
 from testbed.errors import ConfigError
+from testbed.physics import plant
 
 PAPER = plant.ImpedanceParams(m=1.0, b=100.0, k=2000.0)
 W_C_PAPER = 19.6256161  # rad/s

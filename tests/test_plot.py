@@ -7,7 +7,7 @@ import pytest
 
 from testbed import load_experiment, run
 from testbed.cli import main
-from testbed.config.schema import shipped_experiment
+from testbed.config.load import shipped_experiment
 
 DATA = Path(__file__).resolve().parent / "data"
 

@@ -12,7 +12,7 @@ import pytest
 from reference import solve_delayed, step_force
 
 from testbed.config.experiment import load_experiment
-from testbed.config.schema import shipped_experiment
+from testbed.config.load import shipped_experiment
 from testbed.errors import ConfigError
 from testbed.online import surrogate as sur
 from testbed.online.estimator import Estimator, trailing_slope
@@ -23,6 +23,7 @@ from testbed.physics.profiles import Constant, Sine
 from testbed.report.paper import TABLE2
 from testbed.tp import structured as st
 from testbed.tp import tpmodel
+from testbed.tp.lti import affine_scan, expm_batch
 
 P = ImpedanceParams(1.0, 100.0, 2000.0)
 DT = 1e-3
@@ -163,8 +164,8 @@ def test_rate_term_follows_a_varying_delay_and_frozen_model_does_not():
         n = model.states
         M = np.zeros((len(t), n + 1, n + 1))
         M[:, :n, :n], M[:, :n, n] = A, model.B
-        E = sur._expm_batch(M * DT)
-        states, _ = sur._affine_scan(E[:, :n, :n], E[:, :n, n] * trace["f_operator"][:, None], np.zeros(n))
+        E = expm_batch(M * DT)
+        states, _ = affine_scan(E[:, :n, :n], E[:, :n, n] * trace["f_operator"][:, None], np.zeros(n))
         return states @ model.C
 
     with_rate = np.max(np.abs(simulate(rate) - trace["x_device"]))

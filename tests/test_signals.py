@@ -5,9 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from testbed.physics import inputs
-from testbed.physics import profiles
 from testbed.errors import ConfigError
+from testbed.physics import inputs, profiles
 
 DT = 1e-3
 

@@ -9,14 +9,15 @@ import scipy.linalg
 from scipy.integrate import solve_ivp
 
 from testbed import load_experiment, run
+from testbed.cli import main
+from testbed.config.load import shipped_experiment
 from testbed.execution import metrics
 from testbed.io import record
 from testbed.online import surrogate
-from testbed.tp import tpmodel
-from testbed.cli import main
-from testbed.config.schema import shipped_experiment
 from testbed.online.estimator import Estimator
 from testbed.report.paper import TABLE2
+from testbed.tp import tpmodel
+from testbed.tp.lti import expm_batch
 
 DT = 1e-3
 
@@ -55,7 +56,7 @@ def test_batched_exponential_matches_scipy(model):
     A, B = model.system(np.linspace(0, 0.07, 50))
     M = np.zeros((50, 3, 3))
     M[:, :2, :2], M[:, :2, 2:] = A, B
-    mine = surrogate._expm_batch(M * DT)
+    mine = expm_batch(M * DT)
     ref = np.array([scipy.linalg.expm(m * DT) for m in M])
     assert np.max(np.abs(mine - ref)) < 1e-13
 

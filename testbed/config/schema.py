@@ -755,16 +755,3 @@ def depth(value: Any) -> int:
             return deepest
         stack.extend((child, level + 1) for child in children)
     return deepest
-
-
-_MOVED = ("apply_override", "build_dataclass", "derive_seed", "kinded", "parse_override", "read_toml",
-          "require_seed", "set_dotted", "shipped_experiment", "to_table")
-
-
-def __getattr__(name: str) -> Any:
-    """The TOML helpers that lived here before ``testbed.config.load``: still importable from this module."""
-    if name in _MOVED:
-        from testbed.config import load
-
-        return getattr(load, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

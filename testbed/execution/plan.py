@@ -158,7 +158,7 @@ def _transform_for(exp: Experiment):
         if structured.is_structured(read_toml(spec.transform_path)):
             return structured.load_config(spec.transform_path, own)
         return transform.load_config(spec.transform_path, own)
-    from testbed.config.schema import apply_override
+    from testbed.config.load import apply_override
 
     raw = spec.transform_table
     for key, value in own:

@@ -22,9 +22,9 @@ import numpy as np
 
 from testbed.config.experiment import Experiment
 from testbed.execution import metrics as _metrics
-from testbed.execution import trace as _trace
 from testbed.execution.plan import Plan, RunPlan, plan, prepare
 from testbed.io import record as _record
+from testbed.io import trace as _trace
 from testbed.io.provenance import versions, write_atomic, write_json
 from testbed.online import surrogate as _surrogate
 from testbed.physics import device as _device

@@ -1,1 +1,2 @@
-"""Input and output: every Rerun call (recordings), provenance, hashes and atomic writes."""
+"""Input and output: the trace type (every recorded series), every Rerun call (recordings), provenance, hashes and
+atomic writes."""

@@ -35,7 +35,7 @@ SHIPPED_EXPERIMENTS = ("conformity_sine.toml", "conformity_trapezoid.toml")
 
 def conformity_models(names: Mapping[str, str] = SHIPPED_MODELS) -> dict:
     """label -> TP model, each built from its shipped transform file or reused from the cache."""
-    from testbed.config.schema import read_toml, shipped_experiment
+    from testbed.config.load import read_toml, shipped_experiment
     from testbed.tp import structured, transform
 
     models = {}

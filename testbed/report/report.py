@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from testbed.config.experiment import Experiment, load_experiment
-from testbed.config.schema import shipped_experiment
+from testbed.config.load import shipped_experiment
 from testbed.execution.runner import RunResult, run
 from testbed.io.provenance import versions, write_atomic, write_json
 from testbed.physics.plant import ImpedanceParams, delay_margin, impedance_roots

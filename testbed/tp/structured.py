@@ -22,11 +22,28 @@ with the rate it also follows a varying delay, which no model scheduled by tau a
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import scipy.optimize
+from numpy.polynomial import legendre
+
+from testbed.config import schema
+from testbed.config.load import apply_overrides, build_dataclass, kinded, read_toml, to_table
+from testbed.config.schema import Key, Table
+from testbed.errors import ConfigError, ModelFileError
+from testbed.io.provenance import canonical_json, code_hash, content_hash, versions
+from testbed.physics import inputs as _inputs
+from testbed.physics.device import DeviceConfig, Environment, plan_delays, scene_path, simulate
+from testbed.physics.plant import ImpedanceParams
+from testbed.physics.profiles import Constant
+from testbed.tp.hosvd import numerical_tol, rank
+from testbed.tp.hull import hull
+from testbed.tp.lti import affine_scan, expm_batch
+from testbed.tp.tpmodel import RateTPModel, TPModel, load, save
+from testbed.tp.transform import cache_dir
 
 NODE_KINDS = ("chebyshev", "radau")
 
@@ -41,7 +58,6 @@ def collocation_nodes(count: int, kind: str = "chebyshev") -> np.ndarray:
     if kind == "chebyshev":
         return (1.0 - np.cos(np.pi * np.arange(count + 1) / count)) / 2.0
     if kind == "radau":
-        from numpy.polynomial import legendre
 
         c = np.zeros(count + 1)
         c[count], c[count - 1] = 1.0, -1.0
@@ -124,22 +140,14 @@ def transport_model(plant: PlantEstimate, nodes: np.ndarray) -> TransportModel:
 # ----------------------------------------------------------------------------------------------- simulation
 
 
-def _expm_batch(M: np.ndarray) -> np.ndarray:
-    from testbed.online.surrogate import _expm_batch as expm
-
-    return expm(M)
-
-
 def simulate_constant(model: TransportModel, u: np.ndarray, tau: float, dt: float) -> np.ndarray:
     """Output x (m) at the control instants of a ZOH force u (N) at constant delay tau (s): y_k = C z_k."""
-    from testbed.online.surrogate import _affine_scan
-
     n = model.states
     M = np.zeros((n + 1, n + 1))
     M[:n, :n], M[:n, n] = model.A(tau), model.B
-    E = _expm_batch(M[None] * dt)[0]
+    E = expm_batch(M[None] * dt)[0]
     K = len(u)
-    states, _ = _affine_scan(np.broadcast_to(E[:n, :n], (K, n, n)), E[None, :n, n] * np.asarray(u)[:, None],
+    states, _ = affine_scan(np.broadcast_to(E[:n, :n], (K, n, n)), E[None, :n, n] * np.asarray(u)[:, None],
                              np.zeros(n))
     return states @ model.C
 
@@ -264,8 +272,6 @@ def _unfold(S: np.ndarray, mode: int) -> np.ndarray:
 def mode_hull(S: np.ndarray, mode: int, hull_kind: str, seed: int) -> ModeHull:
     """HOSVD of the tensor S (M1, M2, n, n+1) along parameter mode ``mode`` (all above the rounding level
     kept), then the convex hull ``hull_kind`` of the kept weighting functions (closed form for two)."""
-    from testbed.tp.hosvd import numerical_tol, rank
-    from testbed.tp.hull import hull
 
     X = _unfold(S, mode)
     s = np.linalg.svd(X, compute_uv=False)  # all singular values, backward stable
@@ -325,7 +331,6 @@ class StructuredSettings:
     ident_nodes: int = 24
 
     def __post_init__(self) -> None:
-        from testbed.errors import ConfigError
 
         if self.kind != TRANSFORM_KIND:
             raise ConfigError(f"transform.kind = {self.kind!r}: expected {TRANSFORM_KIND!r}")
@@ -381,13 +386,6 @@ class StructuredConfig:
 
     @property
     def settings_hash(self) -> str:
-        from testbed.io.provenance import (
-            canonical_json,
-            code_hash,
-            content_hash,
-            versions,
-        )
-        from testbed.physics.device import scene_path
 
         v = versions()
         return content_hash(canonical_json({"config": {k: x for k, x in self.config.items() if k != "name"},
@@ -406,8 +404,6 @@ def is_structured(raw: dict) -> bool:
 
 def _settings_spec():
     """The schema of a structured ``[transform]`` table (the keys of ``StructuredSettings``)."""
-    from testbed.config import schema
-    from testbed.config.schema import Key, Table
 
     return Table("transform", "A structured transformation (`kind = \"structured\"`, ``tp.structured``).", (
         Key("kind", "str", "`structured`", TRANSFORM_KIND, choices=(TRANSFORM_KIND,)),
@@ -434,12 +430,6 @@ def _settings_spec():
 
 def config_from_mapping(raw: dict, source: str) -> StructuredConfig:
     """Validate a raw structured transform configuration (as read from TOML); errors name the file."""
-    from testbed.config import schema
-    from testbed.config.load import build_dataclass, kinded, to_table
-    from testbed.errors import ConfigError
-    from testbed.physics import inputs as _inputs
-    from testbed.physics.device import DeviceConfig, Environment, plan_delays
-    from testbed.physics.plant import ImpedanceParams
 
     try:
         top = schema.check_table(schema.TRANSFORM_TOP, {k: v for k, v in raw.items()
@@ -471,26 +461,16 @@ def config_from_mapping(raw: dict, source: str) -> StructuredConfig:
 
 def load_config(path, overrides=()) -> StructuredConfig:
     """Load a structured transform TOML file; ``overrides``: ``key=value`` strings or (key, value) pairs."""
-    from testbed.config.load import apply_overrides, read_toml
 
     raw = read_toml(path)
     apply_overrides(raw, overrides)
     return config_from_mapping(raw, str(path))
 
 
-def write_outputs(model, out_dir, *, figures: bool = False) -> list[Path]:
-    """Write ``tpmodel.npz`` / ``tpmodel.json`` and, with ``figures`` for a rate model, the PNGs of its weights
-    per mode and singular values per mode (``report.rate_figures``) into ``out_dir``, each atomically."""
-    from testbed.io.provenance import write_atomic
-    from testbed.tp.tpmodel import save
-
-    out = Path(out_dir)
-    written = list(save(model, out / "tpmodel"))
-    if figures and hasattr(model, "rate_grid"):
-        from testbed.report.rate_figures import rate_model_figures
-
-        written += [write_atomic(out / name, png) for name, png in rate_model_figures(model).items()]
-    return written
+def write_outputs(model, out_dir) -> list[Path]:
+    """Write ``tpmodel.npz`` / ``tpmodel.json`` into ``out_dir``, atomically (the figures of a rate model,
+    ``testbed.report.rate_figures``, are drawn by the caller)."""
+    return list(save(model, Path(out_dir) / "tpmodel"))
 
 
 # -------------------------------------------------------------------------------------------------- build
@@ -498,8 +478,6 @@ def write_outputs(model, out_dir, *, figures: bool = False) -> list[Path]:
 
 def identification_runs(config: StructuredConfig) -> list[dict]:
     """The device runs the plant is identified from: the excitation at each identification delay."""
-    from testbed.physics.device import Environment, simulate
-    from testbed.physics.profiles import Constant
 
     s = config.settings
     return [simulate(config.plant, Environment(), config.device, Constant(tau), config.excitation,
@@ -510,9 +488,7 @@ def build(config: StructuredConfig, *, plant_fit: PlantFit | None = None):
     """The structured TP model of ``config``: identify the plant from the device, collocate the transport,
     sample S(tau, rate) on the grid, HOSVD and hull per mode, vertices. Returns a ``RateTPModel`` (format 2),
     or with ``rate_points = 0`` a one-parameter ``TPModel`` (format 1, tau only)."""
-    import time
 
-    from testbed.tp.tpmodel import RateTPModel, TPModel
 
     s = config.settings
     timings = {}
@@ -559,9 +535,6 @@ def build(config: StructuredConfig, *, plant_fit: PlantFit | None = None):
 def build_or_load(config: StructuredConfig, *, directory=None):
     """The model of ``config``, reused from its cache entry (``$TESTBED_CACHE/tpmodels/<hash>``) or built
     and written there."""
-    from testbed.errors import ModelFileError
-    from testbed.tp.tpmodel import load, save
-    from testbed.tp.transform import cache_dir
 
     where = Path(directory) if directory is not None else cache_dir() / "tpmodels" / config.settings_hash[:16]
     try:

@@ -22,22 +22,31 @@ import dataclasses
 import functools
 import math
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import numpy as np
 
-from testbed.tp import hosvd as _hosvd
-from testbed.tp import hull as _hull
+from testbed.config.load import (
+    apply_override,
+    build_dataclass,
+    kinded,
+    parse_override,
+    read_toml,
+    shipped_experiment,
+    to_table,
+)
+from testbed.config.schema import seed_value
+from testbed.errors import ConfigError, IdentificationError
 from testbed.ident import identify as _identify
+from testbed.io.provenance import canonical_json, code_hash, content_hash, versions
 from testbed.physics import inputs as _inputs
 from testbed.physics.device import DeviceConfig, Environment, control_times, plan_delays, scene_path, simulate_grid
-from testbed.errors import ConfigError, IdentificationError
-from testbed.config.schema import (apply_override, build_dataclass, kinded, parse_override, read_toml, seed_value,
-                     shipped_experiment, to_table)
 from testbed.physics.plant import ImpedanceParams, delay_margin, impedance_roots
-from testbed.io.provenance import canonical_json, code_hash, content_hash, versions
+from testbed.tp import hosvd as _hosvd
+from testbed.tp import hull as _hull
 from testbed.tp.tpmodel import TPModel
 
 Progress = Callable[[str, int, int], None]
@@ -453,8 +462,8 @@ def write_outputs(result: TransformResult, out_dir: str | Path, *, figures: bool
     """Write ``tpmodel.npz`` / ``tpmodel.json`` (the model), ``tpmodel_exact.*`` (all singular values kept) and,
     with ``figures``, the PNGs (Figs. 5, 6, 7 and the singular values) into ``out_dir``. Figures are drawn
     before anything is written; every file is written atomically."""
-    from testbed.report import figures as _figures
     from testbed.io.provenance import write_atomic
+    from testbed.report import figures as _figures
     from testbed.tp.tpmodel import save
 
     out = Path(out_dir)

@@ -16,7 +16,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent.parent))
 
 from testbed import load_experiment, run  # noqa: E402
-from testbed.config.schema import shipped_experiment  # noqa: E402
+from testbed.config.load import shipped_experiment  # noqa: E402
 
 GOLDEN = {
     "table2_constant": ["delay.value=0.04752"],

@@ -1,0 +1,113 @@
+"""The package's shape (issue 10): the data flows one way, so no module imports from a later stage, and the
+import graph has no cycle. Every ``import`` counts, at module level or inside a function, except the CLI's,
+which is the top of the graph. The stage order is the paper's pipeline; the test reads the sources with ``ast``
+(it imports nothing)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import testbed
+
+PACKAGE = Path(testbed.__file__).resolve().parent
+
+#: stage of each module or package, in the order the data flows; a module may import from its own stage or an
+#: earlier one. The validation primitives (config.schema) and provenance sit at the bottom because every stage
+#: checks its input and hashes its output; experiments (config.experiment) sit above what they compose.
+STAGES = {
+    "testbed.errors": 0, "testbed._compat": 0, "testbed": 0,
+    "testbed.io.provenance": 1, "testbed.config.schema": 1, "testbed.config": 1,
+    "testbed.physics": 2,
+    "testbed.ident": 3,
+    "testbed.tp": 4,
+    "testbed.online": 5, "testbed.control": 5,
+    "testbed.config.experiment": 6, "testbed.io.record": 6, "testbed.io": 6,
+    "testbed.execution": 7,
+    "testbed.report": 8,
+    "testbed.cli": 9, "testbed.__main__": 9,
+}
+
+
+def module_name(path: Path) -> str:
+    rel = path.relative_to(PACKAGE.parent).with_suffix("")
+    parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
+    return ".".join(parts)
+
+
+def stage(name: str) -> int:
+    """The stage of the longest prefix of ``name`` that has one."""
+    parts = name.split(".")
+    for i in range(len(parts), 0, -1):
+        key = ".".join(parts[:i])
+        if key in STAGES:
+            return STAGES[key]
+    raise AssertionError(f"{name}: no stage assigned in tests/test_layout.py")
+
+
+def imports(path: Path) -> set[str]:
+    """Every testbed module that ``path`` imports (absolute names)."""
+    return imports_of(module_name(path), path.name == "__init__.py", path.read_text())
+
+
+def imports_of(name: str, is_package: bool, source: str) -> set[str]:
+    """Every testbed module that the source of module ``name`` imports (absolute names)."""
+    package = name if is_package else name.rpartition(".")[0]
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names if a.name.split(".")[0] == "testbed"}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                mod = ".".join([*base, node.module] if node.module else base)
+            else:
+                mod = node.module or ""
+            if mod.split(".")[0] != "testbed":
+                continue
+            for alias in node.names:  # ``from testbed.tp import hull`` imports the module testbed.tp.hull
+                sub = f"{mod}.{alias.name}"
+                out.add(sub if (PACKAGE.parent / Path(*sub.split("."))).with_suffix(".py").exists() else mod)
+    out.discard(name)
+    return out
+
+
+def graph() -> dict[str, set[str]]:
+    return {module_name(p): imports(p) for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+def test_no_module_imports_from_a_later_stage():
+    upward = [f"{mod} (stage {stage(mod)}) imports {dep} (stage {stage(dep)})"
+              for mod, deps in graph().items() for dep in sorted(deps)
+              if dep != "testbed" and stage(dep) > stage(mod)]
+    assert not upward, upward
+
+
+def test_the_import_graph_has_no_cycle():
+    g = {m: {d for d in deps if d != "testbed"} for m, deps in graph().items()}
+    state: dict[str, int] = {}
+    cycle: list[str] = []
+
+    def visit(m: str, path: list[str]) -> bool:
+        state[m] = 1
+        for d in sorted(g.get(m, ())):
+            if state.get(d) == 1:
+                cycle.extend([*path, m, d])
+                return True
+            if d not in state and visit(d, [*path, m]):
+                return True
+        state[m] = 2
+        return False
+
+    assert not any(visit(m, []) for m in sorted(g) if m not in state), " -> ".join(cycle)
+
+
+def test_the_checker_sees_upward_and_relative_imports():
+    """The checker itself, on sources it is handed: a function-level import of the report stage from physics,
+    in absolute and in relative form, is found and is upward."""
+    absolute = "def f():\n    from testbed.report import figures\n"
+    relative = "def f():\n    from ..report.figures import fig4\n"
+    for source in (absolute, relative):
+        found = imports_of("testbed.physics.device", False, source)
+        assert found == {"testbed.report.figures"}
+        assert stage("testbed.report.figures") > stage("testbed.physics.device")
