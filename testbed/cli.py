@@ -182,7 +182,7 @@ class _Bar:
 def _transform(args) -> int:
     from pathlib import Path
 
-    from testbed.tp.transform import load_config, transform, write_outputs
+    from testbed.tp.transform import check_folder, grid_cost, load_config, transform, write_outputs
 
     if args.config:
         _refuse_other_kind(args.config, expected="transform")
@@ -190,18 +190,27 @@ def _transform(args) -> int:
         from testbed.tp import structured
 
         if structured.is_structured(read_toml(args.config)):  # [transform] kind = "structured" (rate-aware)
-            model = structured.build(structured.load_config(args.config, args.set))
+            structured_config = structured.load_config(args.config, args.set)
+            check_folder(Path(args.out), "--out", ())  # before the work, not after it
+            model = structured.build(structured_config)
             for path in structured.write_outputs(model, Path(args.out), figures=args.figures):
                 print(path)
             return 0
-    config = load_config(args.config, args.set)
-    out = Path(args.out)
+    config = load_config(args.config, args.set)  # refuses a keep above the rank bound and an enormous grid
+    out = check_folder(Path(args.out), "--out")  # before the work, not after it
     bar = _Bar()
     if bar.live:
-        print(f"transforming {config.name}: {config.settings.points} delays in [{config.settings.lo:g}, "
-              f"{config.settings.hi:g}] s -> {out}", file=sys.stderr, flush=True)
+        s = config.settings
+        cost = grid_cost(s, config.device)
+        print(f"transforming {config.name}: {s.points} delays in [{s.lo:g}, {s.hi:g}] s -> {out} "
+              f"(estimated {cost.seconds:.0f} s)", file=sys.stderr, flush=True)
     result = transform(config, progress=bar)
-    written = write_outputs(result, out, figures=args.figures)
+    pngs = {}
+    if args.figures:
+        from testbed.report.figures import transform_figures
+
+        pngs = transform_figures(result.model, result.exact)  # drawn before anything is written
+    written = write_outputs(result, out, pngs=pngs)
     md = result.model.metadata
     t = md["timings"]
     print(f"rank {result.model.rank}, kept {result.model.kept}, {result.model.n_vertices} {result.model.hull} "

@@ -13,7 +13,15 @@ import scipy.optimize
 from scipy.signal import cont2discrete, lfilter
 
 from testbed.errors import IdentificationError
-from testbed.ident.identify import OEModel, arx, continuous_model, d2c, discrete_model, nrmse_fit, oe
+from testbed.ident.identify import (
+    OEModel,
+    arx,
+    continuous_model,
+    d2c,
+    discrete_model,
+    nrmse_fit,
+    oe,
+)
 
 TS = 1e-3  # s
 N = 2000
@@ -308,6 +316,51 @@ def test_nrmse_fit_hand_values():
     assert nrmse_fit([1.0, 2.0, 3.0], [1.0, 2.0, 4.0]) == pytest.approx(100 * (1 - 1 / math.sqrt(2)))
     assert nrmse_fit([1.0, 2.0, 3.0], [2.0, 2.0, 2.0]) == pytest.approx(0.0)
     assert nrmse_fit([1.0, 2.0, 3.0], [1.0, 2.0, 3.0]) == 100.0
+
+
+def test_warm_start_needs_few_iterations():
+    """A neighbour's model is a start within a few Gauss-Newton steps of the optimum: fewer Jacobian evaluations
+    than the cold (IV) start, and the same optimum. (The time per call is measured by
+    benchmarks/bench_identify.py, warm against cold, side by side.)"""
+    u = _binary(N, seed=9)
+    y = lfilter(np.r_[0.0, COMPLEX["b"]], np.r_[1.0, COMPLEX["f"]], u)
+    y = y + 0.05 * np.random.default_rng(10).standard_normal(N)
+    neighbour = (COMPLEX["b"] * 1.1, COMPLEX["f"] + np.array([0.002, -0.002]))
+    warm = oe(y, u, 2, 2, 1, TS, init=neighbour)
+    cold = oe(y, u, 2, 2, 1, TS)
+    assert warm.converged and cold.converged
+    assert warm.iterations <= 10
+    np.testing.assert_allclose(np.r_[warm.b, warm.f], np.r_[cold.b, cold.f], rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize("static_gain", [None, 2.0])
+def test_criterion_jacobian_is_the_derivative_of_the_simulation(static_gain):
+    """The analytic Jacobian of the OE criterion (filtered signals, through the static-gain elimination) against
+    central differences of a simulation written independently (lfilter of B q^-1 / F with b_nb from the
+    constraint), at a point that is not the cached one and at one that is."""
+    from testbed.ident.identify import _OECriterion
+
+    u = _binary(400, seed=13)
+    y = lfilter(np.r_[0.0, REAL["b"]], np.r_[1.0, REAL["f"]], u)
+    criterion = _OECriterion(y, u, 2, 2, 1, static_gain)
+    theta = np.array([2.1e-3, -1.88, 0.89]) if static_gain else np.array([2.1e-3, -0.9e-3, -1.88, 0.89])
+
+    def simulate(th):
+        f = th[-2:]
+        b = np.r_[th[0], static_gain * (1 + f.sum()) - th[0]] if static_gain else th[:2]
+        return lfilter(np.r_[0.0, b], np.r_[1.0, f], u)
+
+    numeric = np.empty((len(u), theta.size))
+    for k in range(theta.size):
+        h = 1e-6 * max(abs(theta[k]), 1e-3)
+        step = np.zeros(theta.size)
+        step[k] = h
+        numeric[:, k] = (simulate(theta + step) - simulate(theta - step)) / (2 * h)
+    scale = np.max(np.abs(numeric), axis=0)
+    fresh = criterion.jacobian(theta)  # nothing cached at theta yet
+    np.testing.assert_allclose(fresh / scale, numeric / scale, atol=1e-6)
+    np.testing.assert_allclose(criterion.residual(theta), simulate(theta) - y, rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(criterion.jacobian(theta), fresh)  # the cached simulation gives the same
 
 
 # ----------------------------------------------------------------------------------------------------- d2c

@@ -7,12 +7,10 @@ import warnings
 import numpy as np
 import pytest
 
-from testbed.tp import hull
-from testbed.tp import tpmodel
-from testbed.tp import transform
 from testbed.cli import main
-from testbed.errors import IdentificationError, ModelFileError
+from testbed.errors import ConfigError, IdentificationError, ModelFileError
 from testbed.physics.plant import ImpedanceParams, impedance_roots
+from testbed.tp import hosvd, hull, tpmodel, transform
 
 SMALL = ["transform.points=12", "transform.duration=1.0"]
 
@@ -88,13 +86,14 @@ def test_static_gain_is_the_springs_at_every_delay(paper_transform):
 
 def test_a_static_test_that_does_not_settle_is_refused():
     """Close to the margin the loop rings for seconds (Re(lambda_1) = -0.076 1/s at 0.0695 s): no static gain."""
-    config = transform.load_config(overrides=["transform.lo=0.0695", "transform.hi=0.07", "transform.points=2"])
+    config = transform.load_config(overrides=["transform.lo=0.0695", "transform.hi=0.07", "transform.points=2",
+                                              "transform.keep=2"])
     with pytest.raises(IdentificationError, match="static test .* did not settle"):
         transform.measure_static_gain(config)
 
 
 def test_hull_of_the_paper_model(paper_transform):
-    result, path = paper_transform
+    result, _ = paper_transform
     model = result.model
     assert model.hull == "cno" and model.n_vertices == 3  # the paper's 3 vertices for 3 singular values
     fine = np.linspace(0, 0.07, 2001)
@@ -115,7 +114,7 @@ def test_hull_of_the_paper_model(paper_transform):
 
 @pytest.mark.parametrize("kind", ["snnn", "cno", "mvs"])
 def test_every_hull_is_convex_and_reproducible(small, kind):
-    U = transform._hosvd.hosvd(small.grid.SD, keep=3).U
+    U = hosvd.hosvd(small.grid.SD, keep=3).U
     W1 = hull.hull(U, kind, seed=5, sn_tol=1e-4)
     W2 = hull.hull(U, kind, seed=5, sn_tol=1e-4)
     assert np.array_equal(W1, W2)
@@ -248,3 +247,151 @@ def test_progress_bar_only_on_a_terminal(monkeypatch):
         bar("identify", 137, 137)
         text = stream.getvalue()
         assert ("137/137" in text and "#" * 30 in text) == shown and (text == "") != shown
+
+
+# ------------------------------------------------------------------------------ checks before any work
+
+
+def _no_identification(monkeypatch):
+    """Make any simulation of the grid fail the test: what is checked must be checked before it."""
+    from testbed.tp import grid
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("the grid identification ran")
+
+    monkeypatch.setattr(grid, "simulate_grid", forbidden)
+
+
+RANKS = [  # (nb, nf, nk, static_gain, points) -> the rank bound, by hand (see settings.rank_bound)
+    ((2, 2, 1, "measured", 137), 4),  # the paper: a1, a2, beta1, beta2 = g a2, and the constant 1 of A
+    ((2, 2, 1, "free", 137), 5),  # a1, a2, beta1, beta2, the constant
+    ((2, 2, 1, 5e-4, 137), 4),  # a given gain is a fixed gain
+    ((3, 3, 1, "free", 137), 7),  # three a, three beta, the constant (A has two ones)
+    ((3, 3, 1, "measured", 137), 6),
+    ((1, 1, 1, "free", 137), 2),  # n = 1: A = [-a1], B = [beta1], nothing constant
+    ((1, 1, 1, "measured", 137), 1),  # beta1 = g a1: every slice a multiple of [-1 | g]
+    ((2, 2, 0, "measured", 137), 5),  # feedthrough D = b1 varies: beta2 = (g - b1) a2 is not linear
+    ((2, 2, 1, "free", 3), 3),  # three slices span at most three dimensions
+]
+
+
+@pytest.mark.parametrize("orders, expected", RANKS, ids=[str(r[0]) for r in RANKS])
+def test_rank_bound_by_hand(orders, expected):
+    nb, nf, nk, gain, points = orders
+    settings = transform.TransformSettings(nb=nb, nf=nf, nk=nk, static_gain=gain, points=points)
+    assert transform.rank_bound(settings)[0] == expected
+
+
+def test_the_rank_bound_is_reached_by_the_identified_tensor(small):
+    """The bound is tight for the paper's realization: the 12-delay grid has numerical rank 4 = the bound."""
+    assert small.model.rank == transform.rank_bound(small_settings())[0] == 4
+
+
+def small_settings():
+    return transform.load_config(overrides=SMALL).settings
+
+
+def test_keep_above_the_rank_is_refused_before_the_identification(tmp_path, capsys, monkeypatch):
+    _no_identification(monkeypatch)
+    out = tmp_path / "o"
+    assert main(["transform", "--out", str(out), "--set", "transform.keep=5"]) == 2
+    err = capsys.readouterr().err
+    assert "transform.keep = 5: the model tensor has rank at most 4" in err, err
+    assert "the largest keep allowed is 4" in err and err.count("\n") == 1
+    assert not out.exists()
+    transform.load_config(overrides=["transform.keep=4"])  # the bound itself is allowed
+
+
+def test_an_enormous_grid_is_refused_with_its_cost(monkeypatch):
+    _no_identification(monkeypatch)
+    with pytest.raises(ConfigError, match=r"transform.points = 100000.*GiB, above the limit of 1 GiB"):
+        transform.load_config(overrides=["transform.points=100000"])
+    with pytest.raises(ConfigError, match=r"transform.points = 20000.*MuJoCo steps, above the limit.*estimated "
+                                          r"\d+ min"):
+        transform.load_config(overrides=["transform.points=20000"])
+
+
+def test_grid_cost_by_hand():
+    """Delays of at least 3 ms need one physics step per control step (1 ms steps resolve them with 3 samples),
+    so the steps are delays x control steps: (10 grid + 9 midpoints) x 1000."""
+    config = transform.load_config(overrides=["transform.lo=0.003", "transform.hi=0.06", "transform.points=10",
+                                              "transform.duration=1.0"])
+    cost = transform.grid_cost(config.settings, config.device)
+    assert (cost.delays, cost.samples, cost.physics_steps) == (19, 1001, 19 * 1000)
+    assert cost.trace_bytes == 10 * 1001 * 8
+
+
+def test_out_naming_a_file_is_refused_before_the_work(tmp_path, capsys, monkeypatch):
+    _no_identification(monkeypatch)
+    target = tmp_path / "a_file"
+    target.write_text("mine")
+    assert main(["transform", "--out", str(target)] + [a for s in SMALL for a in ("--set", s)]) == 2
+    err = capsys.readouterr().err
+    assert f"--out: {target} is a file, not a folder" in err and err.count("\n") == 1
+    assert target.read_text() == "mine"
+
+
+# ------------------------------------------------------------------------------------------------ cache
+
+
+def test_cache_naming_a_file_or_a_path_through_one(tmp_path, monkeypatch):
+    _no_identification(monkeypatch)
+    config = transform.load_config(overrides=SMALL)
+    target = tmp_path / "cachefile"
+    target.write_text("")
+    for root in (target, target / "below"):
+        monkeypatch.setenv("TESTBED_CACHE", str(root))
+        with pytest.raises(ConfigError, match=f"TESTBED_CACHE={root}: {target} is a file, not a folder"):
+            transform.cached_models(config)
+
+
+def test_a_directory_where_a_model_file_goes(tmp_path, monkeypatch):
+    _no_identification(monkeypatch)
+    monkeypatch.setenv("TESTBED_CACHE", str(tmp_path))
+    config = transform.load_config(overrides=SMALL)
+    (transform.cache_entry(config) / "tpmodel.npz").mkdir(parents=True)
+    with pytest.raises(ConfigError, match="tpmodel.npz is a directory where a file is to be written; remove it"):
+        transform.cached_models(config)
+
+
+@pytest.fixture
+def read_only(tmp_path):
+    """A folder that refuses new files, for root too (an immutable inode: chattr +i) or by mode for a user."""
+    import os
+    import shutil
+    import subprocess
+
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    if os.geteuid() == 0:
+        if shutil.which("chattr") is None or subprocess.run(["chattr", "+i", str(folder)], check=False).returncode:
+            pytest.skip("root, and no chattr +i on this file system: no folder refuses root's writes")
+        yield folder
+        subprocess.run(["chattr", "-i", str(folder)], check=True)
+    else:
+        folder.chmod(0o555)
+        yield folder
+        folder.chmod(0o755)
+
+
+def test_a_read_only_cache_is_refused_before_the_build_but_a_complete_entry_is_used(read_only, monkeypatch):
+    _no_identification(monkeypatch)
+    monkeypatch.setenv("TESTBED_CACHE", str(read_only))
+    config = transform.load_config(overrides=SMALL)
+    with pytest.raises(ConfigError, match=f"TESTBED_CACHE={read_only}: cannot write into {read_only} "):
+        transform.cached_models(config)
+    assert list(read_only.iterdir()) == []
+
+
+def test_a_corrupt_entry_is_rebuilt(tmp_path, monkeypatch):
+    monkeypatch.setenv("TESTBED_CACHE", str(tmp_path))
+    config = transform.load_config(overrides=SMALL + ["transform.validation=false"])
+    entry, model, _ = transform.cached_models(config)
+    assert transform.lookup(config).status == "reused"
+    npz = entry / "tpmodel.npz"
+    npz.write_bytes(npz.read_bytes()[:100])  # truncated
+    found = transform.lookup(config)
+    assert found.status == "corrupt" and "tpmodel.npz" in found.reason
+    _, rebuilt, _ = transform.cached_models(config)
+    assert rebuilt.content_hash == model.content_hash  # same settings, same model
+    assert transform.lookup(config).status == "reused"

@@ -408,6 +408,142 @@ def _p_norm_newton(theta: np.ndarray, p: float, error, jacobian, tol: float, max
     return theta, max_iter, False
 
 
+class _OECriterion:
+    """The OE simulation error of one record as a function of the free parameters theta, and its Jacobian.
+
+    theta = (b1 .. b_nb, f1 .. f_nf), or with a fixed ``static_gain`` (b1 .. b_(nb-1), f1 .. f_nf): the last
+    numerator coefficient is then b_nb = static_gain F(1) - (b1 + ... + b_(nb-1)). The simulation of the last
+    theta asked for (u / F and y_hat) is kept, so that the Jacobian at the point whose residual was just
+    evaluated (what both optimisers do) filters only y_hat / F; the cache is keyed by the parameter vector's
+    value, one entry.
+    """
+
+    def __init__(self, y: np.ndarray, u: np.ndarray, nb: int, nf: int, nk: int, static_gain: float | None):
+        self.y, self.u, self.nb, self.nf, self.nk = y, u, nb, nf, nk
+        self.static_gain = static_gain
+        self.fixed = static_gain is not None
+        self.n = y.size
+        self._theta: np.ndarray | None = None
+        self._simulation: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    @property
+    def free(self) -> int:
+        """Number of free parameters."""
+        return self.nb + self.nf - self.fixed
+
+    def theta(self, b: np.ndarray, f: np.ndarray) -> np.ndarray:
+        """The free parameters of the coefficients (b, f) (b_nb dropped when the static gain is fixed)."""
+        return np.r_[b[: self.nb - 1], f] if self.fixed else np.r_[b, f]
+
+    def coefficients(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(b (nb,), f (nf,)) of the free parameters theta."""
+        nb = self.nb
+        f = theta[nb - self.fixed:]
+        if not self.fixed:
+            return theta[:nb], f
+        b = np.empty(nb)
+        b[:-1] = theta[: nb - 1]
+        b[-1] = self.static_gain * (1.0 + f.sum()) - b[:-1].sum()
+        return b, f
+
+    def simulation(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(F's coefficients [1, f], u / F, y_hat = B q^-nk (u / F)) at theta, reused when theta is the last one."""
+        if self._theta is not None and np.array_equal(self._theta, theta):
+            return self._simulation
+        b, f = self.coefficients(theta)
+        den = np.r_[1.0, f]
+        n, nk = self.n, self.nk
+        with np.errstate(over="ignore", invalid="ignore"):
+            u_f = lfilter([1.0], den, self.u)  # u / F
+            y_hat = np.zeros(n)
+            for i in range(self.nb):  # B q^-nk (u / F)
+                s = nk + i
+                y_hat[s:] += b[i] * u_f[: n - s]
+        self._theta, self._simulation = theta.copy(), (den, u_f, y_hat)
+        return self._simulation
+
+    def residual(self, theta: np.ndarray) -> np.ndarray:
+        """y_hat - y at theta; a simulation that overflowed gives the constant _BLOWUP."""
+        r = self.simulation(theta)[2] - self.y
+        if not np.all(np.isfinite(r)):
+            return np.full(self.n, _BLOWUP)
+        return r
+
+    def jacobian(self, theta: np.ndarray) -> np.ndarray:
+        """d y_hat / d theta (n, free): filtered signals, through the static-gain constraint when it is fixed."""
+        nb, nf, n = self.nb, self.nf, self.n
+        den, u_f, y_hat = self.simulation(theta)
+        with np.errstate(over="ignore", invalid="ignore"):
+            w_f = lfilter([1.0], den, y_hat)  # y_hat / F
+        full = np.zeros((n, nb + nf), order="F")
+        for i in range(nb):  # d y_hat / d b_(i+1) = q^-(nk+i) u / F
+            s = self.nk + i
+            full[s:, i] = u_f[: n - s]
+        for i in range(1, nf + 1):  # d y_hat / d f_i = -q^-i y_hat / F
+            full[i:, nb + i - 1] = -w_f[: n - i]
+        if self.fixed:  # chain rule through b_nb = static_gain (1 + sum f) - sum(b_1 .. b_(nb-1))
+            jac = np.empty((n, self.free), order="F")
+            jac[:, : nb - 1] = full[:, : nb - 1] - full[:, nb - 1 : nb]
+            jac[:, nb - 1 :] = full[:, nb:] + self.static_gain * full[:, nb - 1 : nb]
+        else:
+            jac = full
+        if not np.all(np.isfinite(jac)):
+            np.nan_to_num(jac, copy=False, nan=0.0, posinf=_BLOWUP, neginf=-_BLOWUP)
+        return jac
+
+
+def _levenberg_marquardt(criterion: _OECriterion, theta: np.ndarray, tol: float, max_iter: int
+                         ) -> tuple[np.ndarray, int, int]:
+    """Least-squares OE fit from theta by MINPACK's Levenberg-Marquardt (``least_squares(method="lm")``) with
+    the analytic Jacobian: (theta, MINPACK status (> 0 converged), Jacobian evaluations)."""
+    result = scipy.optimize.least_squares(
+        criterion.residual,
+        theta,
+        jac=criterion.jacobian,
+        method="lm",
+        x_scale="jac",
+        ftol=tol,
+        xtol=tol,
+        gtol=tol,
+        max_nfev=max_iter,
+    )
+    return result.x, int(result.status), int(result.njev if result.njev is not None else result.nfev)
+
+
+def _oe_arguments(nb, nf, nk, Ts, max_iter, tol, static_gain, norm) -> tuple:
+    """``oe``'s scalar arguments checked and normalised (IdentificationError naming the argument)."""
+    nb = _integer(nb, "nb", 1)
+    nf = _integer(nf, "nf", 1)
+    nk = _integer(nk, "nk", 0)
+    Ts = _sample_time(Ts)
+    max_iter = _integer(max_iter, "max_iter", 1)
+    if isinstance(tol, bool) or not isinstance(tol, numbers.Real) or not np.finfo(float).eps <= tol < 1:
+        raise IdentificationError(f"tol = {tol!r} must be a number in [machine epsilon, 1)")
+    if static_gain is not None:
+        if isinstance(static_gain, bool) or not isinstance(static_gain, numbers.Real) or not math.isfinite(
+                static_gain):
+            raise IdentificationError(f"static_gain = {static_gain!r} must be a finite number ([y]/[u])")
+        static_gain = float(static_gain)
+    if isinstance(norm, bool) or not isinstance(norm, numbers.Real) or not 2 <= norm < math.inf:
+        raise IdentificationError(f"norm = {norm!r} must be a finite number >= 2 (p of the criterion sum |e|^p)")
+    return nb, nf, nk, Ts, max_iter, float(tol), static_gain, float(norm)
+
+
+def _estimated_model(criterion: _OECriterion, theta: np.ndarray, Ts: float, iterations: int,
+                     converged: bool) -> OEModel:
+    """The OEModel of the final theta with its statistics (fit, loss; converged also needs a finite
+    simulation and a stable F)."""
+    b, f = (c.copy() for c in criterion.coefficients(theta))
+    y, y_hat = criterion.y, criterion.simulation(theta)[2]
+    error = y - y_hat
+    finite = bool(np.all(np.isfinite(error)))
+    loss = float(np.mean(error**2)) if finite else math.inf
+    fit = nrmse_fit(y, y_hat) if finite else -math.inf
+    stable = bool(np.all(np.abs(np.roots(np.r_[1.0, f])) < 1.0))
+    return OEModel(b=b, f=f, nk=criterion.nk, Ts=Ts, fit_percent=fit, loss=loss, iterations=iterations,
+                   converged=bool(converged and finite and stable))
+
+
 def oe(
     y: object,
     u: object,
@@ -447,124 +583,23 @@ def oe(
     nk + max(nb, nf) + 10 (nb + nf)), an input with no energy or not persistently exciting of order nb + nf,
     or a constant output.
     """
-    nb = _integer(nb, "nb", 1)
-    nf = _integer(nf, "nf", 1)
-    nk = _integer(nk, "nk", 0)
-    Ts = _sample_time(Ts)
-    max_iter = _integer(max_iter, "max_iter", 1)
-    if isinstance(tol, bool) or not isinstance(tol, numbers.Real) or not np.finfo(float).eps <= tol < 1:
-        raise IdentificationError(f"tol = {tol!r} must be a number in [machine epsilon, 1)")
-    if static_gain is not None:
-        if isinstance(static_gain, bool) or not isinstance(static_gain, numbers.Real) or not math.isfinite(
-                static_gain):
-            raise IdentificationError(f"static_gain = {static_gain!r} must be a finite number ([y]/[u])")
-        static_gain = float(static_gain)
-    if isinstance(norm, bool) or not isinstance(norm, numbers.Real) or not 2 <= norm < math.inf:
-        raise IdentificationError(f"norm = {norm!r} must be a finite number >= 2 (p of the criterion sum |e|^p)")
-    norm = float(norm)
+    nb, nf, nk, Ts, max_iter, tol, static_gain, norm = _oe_arguments(nb, nf, nk, Ts, max_iter, tol,
+                                                                      static_gain, norm)
     y, u = _data(y, u, nb + nf, nk + max(nb, nf), nb + nf)
-
-    if init is None:
-        b0, f0 = _iv_start(y, u, nb, nf, nk)
-    else:
-        b0, f0 = _start(init, nb, nf)
-
-    n = y.size
-    fixed = static_gain is not None
-    p = nb + nf - fixed  # free parameters: (b1 .. b_nb, f) or, with a static gain, (b1 .. b_(nb-1), f)
-    last: dict[str, object] = {}
-
-    def coefficients(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        f = theta[nb - fixed:]
-        if not fixed:
-            return theta[:nb], f
-        b = np.empty(nb)
-        b[:-1] = theta[: nb - 1]
-        b[-1] = static_gain * (1.0 + f.sum()) - b[:-1].sum()
-        return b, f
-
-    def simulate(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        b, f = coefficients(theta)
-        den = np.r_[1.0, f]
-        with np.errstate(over="ignore", invalid="ignore"):
-            u_f = lfilter([1.0], den, u)  # u / F
-            y_hat = np.zeros(n)
-            for i in range(nb):  # B q^-nk (u / F)
-                s = nk + i
-                y_hat[s:] += b[i] * u_f[: n - s]
-        return den, u_f, y_hat
-
-    def residual(theta: np.ndarray) -> np.ndarray:
-        den, u_f, y_hat = simulate(theta)
-        last.update(theta=theta.copy(), den=den, u_f=u_f, y_hat=y_hat)
-        r = y_hat - y
-        if not np.all(np.isfinite(r)):
-            return np.full(n, _BLOWUP)
-        return r
-
-    def jacobian(theta: np.ndarray) -> np.ndarray:
-        if "theta" in last and np.array_equal(last["theta"], theta):
-            den, u_f, y_hat = last["den"], last["u_f"], last["y_hat"]
-        else:
-            den, u_f, y_hat = simulate(theta)
-        with np.errstate(over="ignore", invalid="ignore"):
-            w_f = lfilter([1.0], den, y_hat)  # y_hat / F
-        full = np.zeros((n, nb + nf), order="F")
-        for i in range(nb):  # d y_hat / d b_(i+1) = q^-(nk+i) u / F
-            s = nk + i
-            full[s:, i] = u_f[: n - s]
-        for i in range(1, nf + 1):  # d y_hat / d f_i = -q^-i y_hat / F
-            full[i:, nb + i - 1] = -w_f[: n - i]
-        if fixed:  # chain rule through b_nb = static_gain (1 + sum f) - sum(b_1 .. b_(nb-1))
-            jac = np.empty((n, p), order="F")
-            jac[:, : nb - 1] = full[:, : nb - 1] - full[:, nb - 1 : nb]
-            jac[:, nb - 1 :] = full[:, nb:] + static_gain * full[:, nb - 1 : nb]
-        else:
-            jac = full
-        if not np.all(np.isfinite(jac)):
-            np.nan_to_num(jac, copy=False, nan=0.0, posinf=_BLOWUP, neginf=-_BLOWUP)
-        return jac
-
-    theta = np.r_[b0[: nb - 1], f0] if fixed else np.r_[b0, f0]
-    iterations, status = 0, 1
+    b0, f0 = _iv_start(y, u, nb, nf, nk) if init is None else _start(init, nb, nf)
+    criterion = _OECriterion(y, u, nb, nf, nk, static_gain)
+    theta = criterion.theta(b0, f0)
+    iterations, converged = 0, True
     # a p > 2 criterion is refined from the least-squares optimum, or straight from a warm start (a neighbour's
     # model is already near this one's p-norm optimum)
     if norm == 2 or init is None:
-        result = scipy.optimize.least_squares(
-            residual,
-            theta,
-            jac=jacobian,
-            method="lm",
-            x_scale="jac",
-            ftol=tol,
-            xtol=tol,
-            gtol=tol,
-            max_nfev=max_iter,
-        )
-        theta, status = result.x, result.status
-        iterations += int(result.njev if result.njev is not None else result.nfev)
+        theta, status, iterations = _levenberg_marquardt(criterion, theta, tol, max_iter)
+        converged = status > 0
     if norm != 2:
-        # ``residual`` caches the simulation of the accepted step, which ``jacobian`` then reuses
-        theta, steps, done = _p_norm_newton(theta, norm, residual, jacobian, tol, max_iter)
+        theta, steps, converged = _p_norm_newton(theta, norm, criterion.residual, criterion.jacobian, tol,
+                                                 max_iter)
         iterations += steps
-        status = 1 if done else 0
-    b, f = (c.copy() for c in coefficients(theta))
-    _, _, y_hat = simulate(theta)
-    error = y - y_hat
-    finite = bool(np.all(np.isfinite(error)))
-    loss = float(np.mean(error**2)) if finite else math.inf
-    fit = nrmse_fit(y, y_hat) if finite else -math.inf
-    stable = bool(np.all(np.abs(np.roots(np.r_[1.0, f])) < 1.0))
-    return OEModel(
-        b=b,
-        f=f,
-        nk=nk,
-        Ts=Ts,
-        fit_percent=fit,
-        loss=loss,
-        iterations=iterations,
-        converged=bool(status > 0 and finite and stable),
-    )
+    return _estimated_model(criterion, theta, Ts, iterations, converged)
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -232,7 +232,7 @@ def _alpha(N: np.ndarray) -> np.ndarray | None:
     return alpha if alpha.min() > 1e-12 else None
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _minors(d: int) -> tuple[np.ndarray, np.ndarray]:
     """Row indices of the d + 1 leave-one-out minors of a (d + 1, d) matrix, and their cofactor signs."""
     rows = np.array([[j for j in range(d + 1) if j != k] for k in range(d + 1)])

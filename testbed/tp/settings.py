@@ -1,0 +1,330 @@
+"""The transform configuration: its TOML schema (``TransformSettings``, ``TransformConfig``), loading, and the
+checks that can be made before any work (the structural rank bound of the model tensor, the cost of the grid
+identification).
+
+``load_config`` reads a transform TOML file (``[plant]``, ``[device]``, ``[transform]`` with its
+``[transform.excitation]``) and refuses, in one line naming the key, anything the transformation could only
+discover after minutes of work: a ``keep`` above the largest rank the tensor can have (``rank_bound``) and a grid
+whose identification would be enormous (``grid_cost``, limit ``MAX_PHYSICS_STEPS``).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from testbed.config.schema import (
+    apply_override,
+    build_dataclass,
+    kinded,
+    parse_override,
+    read_toml,
+    seed_value,
+    shipped_experiment,
+    to_table,
+)
+from testbed.errors import ConfigError
+from testbed.io.provenance import canonical_json, code_hash, content_hash, versions
+from testbed.physics import inputs as _inputs
+from testbed.physics.device import (
+    DeviceConfig,
+    Environment,
+    control_times,
+    plan_delays,
+    scene_path,
+)
+from testbed.physics.plant import ImpedanceParams, delay_margin
+from testbed.tp.hull import HULL_KINDS
+
+STATIC_GAINS = ("free", "measured")
+"""Named ways to set the identified models' static gain (``TransformSettings.static_gain``)."""
+
+MAX_ERROR_NORM = 64.0
+"""Largest p of the OE criterion sum |e|^p: beyond it |e|^(p/2) under- or overflows for errors far from 1."""
+
+MAX_PHYSICS_STEPS = 50_000_000
+"""Largest number of MuJoCo steps (summed over the delays of the grid and, with validation, of the midpoints) a
+transformation may ask for: about 80 times the paper's 604 000, an estimated 35 min on the 2-core reference
+machine (see ``SECONDS_PER_PHYSICS_STEP``). Beyond it ``load_config`` refuses, with the estimate."""
+
+MAX_TRACE_BYTES = 2 ** 30
+"""Largest size (bytes) of the positions the grid identification holds in memory at once (delays x samples x 8);
+the paper's is 2.2 MB."""
+
+SECONDS_PER_PHYSICS_STEP = 4.3e-5
+"""s per MuJoCo step of one delay's simulation, measured (``simulate_grid`` of the paper grid on one thread of the
+loaded 2-core reference machine: 294 000 steps in 12.6 s). Basis of ``grid_cost``'s time estimate."""
+
+SECONDS_PER_IDENTIFIED_SAMPLE = 9e-6
+"""s per sample of one delay's output-error fit (warm-started p = 4 fit of the paper grid on the same machine:
+137 x 2001 samples in 2.4 s). Basis of ``grid_cost``'s time estimate."""
+
+
+@dataclass(frozen=True)
+class TransformSettings:
+    """Settings of the transformation (units SI).
+
+    lo, hi, points: the delay grid, s (equidistant, points >= 2). duration: excitation per delay, s.
+    nb, nf, nk: OE orders (nf states; nk samples of input delay). error_norm: p of the OE criterion sum |e|^p
+    (2: least squares; see ``identify.oe``). static_gain: "free" (each model's own), "measured" (every model
+    constrained to the static gain of a static test on the device, ``grid.measure_static_gain``) or a number
+    (m/N) to constrain them to. keep: singular values kept (None: all, or
+    those above ``tol``). hull: "cno" | "mvs" | "snnn"; hull_seed: CNO's random starts. sn_tol: the constant
+    function counts as in the span of the kept weighting functions when its RMS residual is below this (then
+    R = keep vertices; else SN appends a column). validation: identify at the grid midpoints for gamma.
+    min_fit: an identification below this fit (percent) is a failure. allow_past_margin: identify delays at or
+    beyond the delay margin (unstable loop). nthread: threads of the batch simulation (0: all CPUs).
+    """
+
+    lo: float = 0.0
+    hi: float = 0.07
+    points: int = 137
+    duration: float = 2.0
+    nb: int = 2
+    nf: int = 2
+    nk: int = 1
+    error_norm: float = 2.0
+    static_gain: str | float = "free"
+    keep: int | None = None
+    tol: float | None = None
+    hull: str = "cno"
+    hull_seed: int = 0
+    sn_tol: float = 1e-4
+    validation: bool = True
+    min_fit: float = 90.0
+    allow_past_margin: bool = False
+    nthread: int = 0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.points, bool) or not isinstance(self.points, int) or self.points < 2:
+            raise ConfigError(f"points = {self.points!r}: a delay grid needs at least 2 points")
+        if self.lo < 0:
+            raise ConfigError(f"lo = {self.lo!r}: a delay must be >= 0 (s)")
+        if not self.hi > self.lo:
+            raise ConfigError(f"hi = {self.hi!r}: must be > lo = {self.lo!r} (s)")
+        if self.duration <= 0:
+            raise ConfigError(f"duration = {self.duration!r}: must be > 0 (s)")
+        for key, low in (("nb", 1), ("nf", 1), ("nk", 0)):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ConfigError(f"{key} = {value!r}: an OE order must be an integer >= {low}")
+        if not 2 <= self.error_norm <= MAX_ERROR_NORM:
+            raise ConfigError(f"error_norm = {self.error_norm!r}: must be in [2, {MAX_ERROR_NORM:g}] (p of the "
+                              "criterion sum |e|^p; 2 is least squares)")
+        gain = self.static_gain
+        if isinstance(gain, str):
+            if gain not in STATIC_GAINS:
+                raise ConfigError(f"static_gain = {gain!r}: must be a number (m/N) or one of "
+                                  f"{', '.join(STATIC_GAINS)}")
+        elif isinstance(gain, bool) or not isinstance(gain, (int, float)) or not (math.isfinite(gain) and gain > 0):
+            raise ConfigError(f"static_gain = {gain!r}: must be a finite number > 0 (m/N) or one of "
+                              f"{', '.join(STATIC_GAINS)}")
+        else:
+            object.__setattr__(self, "static_gain", float(gain))
+        if self.keep is not None and self.keep < 1:
+            raise ConfigError(f"keep = {self.keep!r}: must be >= 1")
+        if self.keep is not None and self.tol is not None:
+            raise ConfigError("keep, tol: give at most one of them")
+        if self.hull not in HULL_KINDS:
+            raise ConfigError(f"hull = {self.hull!r}: must be one of {', '.join(HULL_KINDS)}")
+        if not 0 < self.sn_tol < 1:
+            raise ConfigError(f"sn_tol = {self.sn_tol!r}: must be in (0, 1)")
+        if not 0 <= self.min_fit < 100:
+            raise ConfigError(f"min_fit = {self.min_fit!r}: must be in [0, 100) percent")
+        if self.nthread < 0:
+            raise ConfigError(f"nthread = {self.nthread!r}: must be >= 0")
+
+    def grid(self) -> np.ndarray:
+        """The delays of the grid, s."""
+        return np.linspace(self.lo, self.hi, self.points)
+
+    @property
+    def states(self) -> int:
+        """n: states of the realization, max(nf, nk + nb - 1) (``identify.continuous_model``)."""
+        return max(self.nf, self.nk + self.nb - 1)
+
+
+@dataclass(frozen=True)
+class TransformConfig:
+    """A transform file, validated: plant, device, settings, excitation, and the resolved configuration."""
+
+    name: str
+    plant: ImpedanceParams
+    device: DeviceConfig
+    settings: TransformSettings
+    excitation: _inputs.OperatorInput
+    config: Mapping[str, Any] = field(default_factory=dict, compare=False, hash=False, repr=False)
+    source: str | None = field(default=None, compare=False)
+
+    @functools.cached_property
+    def settings_hash(self) -> str:
+        """Hash of everything that determines the model: the resolved config, the simulator's version and the
+        package's source and scene (``provenance.code_hash``)."""
+        v = versions()
+        return content_hash(canonical_json({"config": {k: v for k, v in self.config.items() if k != "name"},
+                                            "mujoco": v["mujoco"], "testbed": v["testbed"],
+                                            "code": code_hash(scene_path())}))
+
+
+# ------------------------------------------------------------------------------------------- up-front checks
+
+
+def rank_bound(settings: TransformSettings) -> tuple[int, str]:
+    """The largest rank the model tensor S^D (points, n, n+1) can have, and why, in words.
+
+    Each slice is [A | B] of the observable canonical form (``identify.continuous_model``): A's first column is
+    -a (n entries that vary with the delay), its superdiagonal is n - 1 ones, every other entry of A is 0, and
+    B = beta (n entries). The mode-1 unfolding therefore has at most 2n varying columns plus one constant column
+    (the ones, for n >= 2): rank <= 2n + 1. With the static gain fixed (``static_gain`` "measured" or a number)
+    and no feedthrough (nk >= 1, D = 0), G(0) = beta_n / a_n = gain at every delay: the column beta_n is
+    gain * a_n, one more linear relation: rank <= 2n. (With nk = 0 the gain constraint involves D = b_1, which
+    varies, so it is not linear in the slices.) The rank is also at most the number of grid points.
+    For the paper (nb = nf = 2, nk = 1, measured gain): n = 2, rank <= 4.
+    """
+    n = settings.states
+    bound = 2 * n + (1 if n >= 2 else 0)
+    fixed = settings.static_gain != "free" and settings.nk >= 1
+    bound -= int(fixed)
+    why = (f"nb = {settings.nb}, nf = {settings.nf}, nk = {settings.nk} give n = {n} states; each slice [A | B] "
+           f"(observable canonical form) has {2 * n} entries that vary with the delay (a_1..a_n, beta_1..beta_n)"
+           + (", the rest of A is constant (0 or 1)" if n >= 2 else ""))
+    if fixed:
+        why += f", and the fixed static gain makes beta_{n} = gain * a_{n}"
+    if settings.points < bound:
+        bound, why = settings.points, why + f"; the grid has only {settings.points} points"
+    return bound, why
+
+
+@dataclass(frozen=True)
+class GridCost:
+    """What the grid identification will cost, estimated before it runs.
+
+    delays: simulated delays (grid, plus the midpoints with validation); samples: control samples per delay;
+    physics_steps: MuJoCo steps summed over every delay; trace_bytes: the largest position array held at once;
+    seconds: estimated time (``SECONDS_PER_PHYSICS_STEP`` and ``SECONDS_PER_IDENTIFIED_SAMPLE``, one thread).
+    """
+
+    delays: int
+    samples: int
+    physics_steps: int
+    trace_bytes: int
+    seconds: float
+
+
+def _steps(delays: np.ndarray, device: DeviceConfig) -> int:
+    environment = Environment()
+    return sum(plan_delays(float(t), float(t), environment, device).substeps for t in delays)
+
+
+def grid_cost(settings: TransformSettings, device: DeviceConfig) -> GridCost:
+    """Estimate the grid identification's cost (``GridCost``). Refuses (ConfigError naming transform.points or
+    transform.duration) when the positions of one batch would not fit in MAX_TRACE_BYTES, or the physics steps
+    exceed MAX_PHYSICS_STEPS; both are checked from the settings alone, before any simulation."""
+    samples = len(control_times(settings.duration, device.control_dt))
+    trace_bytes = settings.points * samples * 8
+    delays = settings.points + (settings.points - 1 if settings.validation else 0)
+
+    def refuse(what: str, estimate: str) -> ConfigError:
+        return ConfigError(
+            f"transform.points = {settings.points}, transform.duration = {settings.duration:g} s: {what} "
+            f"({estimate}); lower transform.points or transform.duration")
+
+    if trace_bytes > MAX_TRACE_BYTES:
+        raise refuse(f"the grid's positions need {trace_bytes / 2 ** 30:.3g} GiB, above the limit of "
+                     f"{MAX_TRACE_BYTES / 2 ** 30:g} GiB",
+                     f"{settings.points} delays x {samples} samples x 8 bytes")
+    grid = settings.grid()
+    per_sample = _steps(grid, device)
+    if settings.validation:
+        per_sample += _steps(0.5 * (grid[1:] + grid[:-1]), device)
+    steps = per_sample * (samples - 1)
+    seconds = steps * SECONDS_PER_PHYSICS_STEP + delays * samples * SECONDS_PER_IDENTIFIED_SAMPLE
+    if steps > MAX_PHYSICS_STEPS:
+        raise refuse(f"{delays} simulated delays need {steps:.3g} MuJoCo steps, above the limit of "
+                     f"{MAX_PHYSICS_STEPS:.3g}",
+                     f"estimated {seconds / 60:.0f} min at {SECONDS_PER_PHYSICS_STEP * 1e6:.0f} us per step and "
+                     f"{SECONDS_PER_IDENTIFIED_SAMPLE * 1e6:.0f} us per identified sample, measured on the 2-core "
+                     "reference machine")
+    return GridCost(delays, samples, steps, trace_bytes, seconds)
+
+
+def check_keep(settings: TransformSettings) -> None:
+    """Refuse a ``keep`` above ``rank_bound`` (ConfigError naming transform.keep, with the largest allowed)."""
+    if settings.keep is None:
+        return
+    bound, why = rank_bound(settings)
+    if settings.keep > bound:
+        raise ConfigError(f"transform.keep = {settings.keep}: the model tensor has rank at most {bound} ({why}), "
+                          f"so the largest keep allowed is {bound}")
+
+
+# ------------------------------------------------------------------------------------------------ loading
+
+
+_TOP = ("name", "description", "seed", "plant", "device", "transform")
+
+
+def config_from_mapping(raw: dict, source: str) -> TransformConfig:
+    """Validate a raw transform configuration (as read from TOML)."""
+    try:
+        return _config(raw, source)
+    except ConfigError as err:
+        message = str(err)
+        raise ConfigError(message if message.startswith(source) else f"{source}: {message}") from None
+
+
+def _config(raw: dict, source: str) -> TransformConfig:
+    for key in raw:
+        if key not in _TOP:
+            raise ConfigError(f"{key}: unknown key or table (allowed: {', '.join(_TOP)})")
+    name = raw.get("name") or Path(source).stem
+    seed = raw.get("seed")
+    if seed is not None:
+        seed_value("seed", seed)
+    plant = build_dataclass(ImpedanceParams, raw.get("plant", {}), "plant")
+    device = build_dataclass(DeviceConfig, raw.get("device", {}), "device")
+    if not isinstance(raw.get("transform", {}), dict):
+        raise ConfigError("transform: expected a table")
+    table = dict(raw.get("transform", {}))
+    excitation_table = table.pop("excitation", {"kind": "prbs", "amplitude": 1.0, "hold": 0.05, "seed": 1})
+    settings = build_dataclass(TransformSettings, table, "transform")
+    check_keep(settings)
+    seeds: dict[str, int] = {}
+    excitation = kinded("transform.excitation", excitation_table, _inputs.KINDS, seeds, seed)
+    if settings.duration < device.control_dt:
+        raise ConfigError(f"transform.duration = {settings.duration!r}: shorter than one control step "
+                          f"({device.control_dt:g} s)")
+    margin = delay_margin(plant)
+    if settings.hi >= margin.tau_star and not settings.allow_past_margin:
+        raise ConfigError(f"transform.hi = {settings.hi:g} s: at or past the delay margin tau* = "
+                          f"{margin.tau_star:.6g} s (the loop is unstable there); set transform.allow_past_margin "
+                          "= true to identify it anyway")
+    plan_delays(settings.lo, settings.hi, Environment(), device)  # the buffer must hold the longest delay
+    grid_cost(settings, device)  # before sampling the excitation: its length is part of the cost
+    u = excitation.sample(control_times(settings.duration, device.control_dt), device.control_dt)
+    if not np.std(u) > 0:
+        raise ConfigError("transform.excitation: the operator force has no energy (it is constant): nothing to "
+                          "identify from")
+    resolved = {"name": name, "description": str(raw.get("description", ""))}
+    if seed is not None:
+        resolved["seed"] = seed
+    excitation_resolved = to_table(excitation, _inputs.KINDS)
+    resolved.update({"plant": to_table(plant), "device": to_table(device),
+                     "transform": {**to_table(settings), "excitation": excitation_resolved}})
+    return TransformConfig(name, plant, device, settings, excitation, resolved, source)
+
+
+def load_config(path: str | Path | None = None, overrides=()) -> TransformConfig:
+    """Load a transform TOML file (default: the shipped ``experiments/paper_transform.toml``)."""
+    path = Path(path) if path is not None else shipped_experiment("paper_transform.toml")
+    raw = read_toml(path)
+    for item in overrides:
+        key, value = parse_override(item) if isinstance(item, str) else item
+        apply_override(raw, key, value)
+    return config_from_mapping(raw, str(path))
