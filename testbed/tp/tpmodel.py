@@ -22,10 +22,9 @@ import io
 import json
 import warnings
 import zipfile
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import control
 import numpy as np
