@@ -1,29 +1,47 @@
 """Time of the extended TP model transformation against a plain one-delay-at-a-time loop, side by side.
 
-    python benchmarks/bench_transform.py [--repeats 3]
+    python benchmarks/bench_transform.py [--repeats 3] [--baseline CHECKOUT]
 
 The transformation proper (the paper's settings: 137 identifications, HOSVD, CNO hull) is timed as
-``timings["transform_s"]`` of ``testbed.transform.transform`` (target <= 5 s on the 2-core machine); the
+``timings["transform_s"]`` of ``testbed.tp.transform.transform`` (target <= 5 s on the 2-core machine); the
 diagnostics around it (validation at the midpoints, exact roots) are printed apart. The plain loop does the same
 137 identifications the obvious way: one ``device.simulate`` per delay, then a cold-started ``identify.oe`` (same
-criterion and static gain).
+criterion and static gain). One output-error fit warm-started from a neighbour's model is timed against a cold
+(IV) start on the same record.
+
+``--baseline CHECKOUT`` also times the transformation of another checkout of the repository (e.g. the commit
+before a change: ``git worktree add /tmp/base <commit>``), each run of both in a fresh process, interleaved, and
+prints the ratio of the medians.
 Runs are interleaved and the medians printed.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
 
-from testbed.physics import device  # noqa: E402
+import numpy as np  # noqa: E402
+from scipy.signal import lfilter  # noqa: E402
+
 from testbed.ident import identify  # noqa: E402
-from testbed.physics import profiles  # noqa: E402
+from testbed.physics import device, profiles  # noqa: E402
 from testbed.tp import transform  # noqa: E402
+
+_CHILD = """
+import json, sys
+sys.path.insert(0, sys.argv[1])
+from testbed.tp import transform
+result = transform.transform(transform.load_config())
+print(json.dumps(result.model.metadata["timings"]))
+"""
 
 
 def plain_loop(config) -> float:
@@ -38,18 +56,45 @@ def plain_loop(config) -> float:
     return time.perf_counter() - start
 
 
+def warm_and_cold_fit(repeats: int = 9) -> tuple[float, float]:
+    """Best-of-``repeats`` seconds of one OE fit (2000 samples, 5 % output noise) warm-started from a neighbour's
+    coefficients and cold-started."""
+    u = np.sign(np.random.default_rng(9).standard_normal(2000))
+    b, f = np.array([1e-3, 5e-4]), np.real(np.poly([0.97 + 0.02j, 0.97 - 0.02j]))[1:]
+    y = lfilter(np.r_[0.0, b], np.r_[1.0, f], u) + 0.05 * np.random.default_rng(10).standard_normal(2000)
+    neighbour = (b * 1.1, f + np.array([0.002, -0.002]))
+    best = []
+    for init in (neighbour, None):
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            identify.oe(y, u, 2, 2, 1, 1e-3, init=init)
+            times.append(time.perf_counter() - t0)
+        best.append(min(times))
+    return best[0], best[1]
+
+
+def _child_timings(root: Path) -> dict[str, float]:
+    out = subprocess.run([sys.executable, "-c", _CHILD, str(root)], check=True, capture_output=True, text=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--baseline", type=Path, help="another checkout whose transformation is timed beside")
     args = parser.parse_args()
     config = transform.load_config()
-    fast, plain, parts = [], [], []
+    fast, plain, parts, base_parts, this_parts = [], [], [], [], []
     for _ in range(args.repeats):
         result = transform.transform(config)
         t = result.model.metadata["timings"]
         fast.append(t["transform_s"])
         parts.append(t)
         plain.append(plain_loop(config))
+        if args.baseline is not None:
+            base_parts.append(_child_timings(args.baseline))
+            this_parts.append(_child_timings(ROOT))
     med = {key: statistics.median(p[key] for p in parts) for key in parts[0]}
     print(f"paper transform: {config.settings.points} delays, {config.settings.duration:g} s of excitation each")
     print(f"transformation (identification + HOSVD + hull): {statistics.median(fast):6.2f} s   (target <= 5 s)")
@@ -59,6 +104,15 @@ def main() -> None:
           f"ratio {statistics.median(plain) / statistics.median(fast):.2f}x")
     print(f"diagnostics: validation at the midpoints {med['validation_s']:.2f} s, exact roots "
           f"{med['exact_roots_s']:.2f} s, total {med['total_s']:.2f} s")
+    warm, cold = warm_and_cold_fit()
+    print(f"one OE fit (2000 samples): warm start {warm * 1e3:.1f} ms, cold start {cold * 1e3:.1f} ms, "
+          f"ratio {cold / warm:.2f}x")
+    if args.baseline is not None:
+        print(f"against {args.baseline} (fresh processes, interleaved, medians of {args.repeats}):")
+        for key in ("transform_s", "total_s"):
+            this = statistics.median(p[key] for p in this_parts)
+            base = statistics.median(p[key] for p in base_parts)
+            print(f"  {key:<12} this {this:7.2f} s   baseline {base:7.2f} s   ratio this/baseline {this / base:.3f}")
 
 
 if __name__ == "__main__":
