@@ -67,7 +67,7 @@ def measure_static_gain(config: TransformConfig) -> float:
     _, u, X = simulate_grid(config.plant, config.device, np.array([tau]), _inputs.Step(amplitude=1.0, time=0.0),
                             STATIC_TEST_DURATION, nthread=1)
     x = X[0]
-    last_second = x[-int(round(1.0 / config.device.control_dt)) - 1:]
+    last_second = x[-round(1.0 / config.device.control_dt) - 1:]
     drift = float(np.max(np.abs(last_second - x[-1])))
     if not (math.isfinite(x[-1]) and x[-1] != 0 and drift <= STATIC_TEST_RTOL * abs(x[-1])):
         raise IdentificationError(

@@ -103,7 +103,7 @@ def hosvd(SD, *, keep: int | None = None, tol: float | None = None) -> HOSVD:
     a = check_tensor(SD)
     M = a.shape[0]
     X = a.reshape(M, -1)
-    Uall, s, Vt = np.linalg.svd(X, full_matrices=False)
+    Uall, s, _ = np.linalg.svd(X, full_matrices=False)
     numerical = rank(s, numerical_tol(s, X.shape))
     if numerical == 0:
         raise ConfigError("SD: every slice is zero (rank 0): there is no TP structure to extract")

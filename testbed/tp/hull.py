@@ -216,7 +216,7 @@ def _frame(W0: np.ndarray) -> _Frame:
 def _alpha(N: np.ndarray) -> np.ndarray | None:
     """alpha > 0 with sum_k alpha_k n_k = 0, alpha_R = 1 (signed minors of the normals N (R, d), R = d + 1);
     None if the half-spaces are not a bounded simplex."""
-    R, d = N.shape
+    d = N.shape[1]
     if d == 2:  # the hot path of CNO for three vertices, in scalars
         (a, b), (e, f), (g, h) = N.tolist()
         det = a * f - e * b
@@ -287,7 +287,7 @@ def _two_vertex(W0: np.ndarray) -> np.ndarray:
 
 def _vca_normals(Y: np.ndarray) -> np.ndarray | None:
     """Normals of the simplex of d + 1 greedily chosen extreme points (VCA-like; pushed out afterwards)."""
-    K, d = Y.shape
+    d = Y.shape[1]
     chosen = [int(np.argmax(np.linalg.norm(Y - Y.mean(axis=0), axis=1)))]
     for _ in range(d):
         D = Y[chosen] - Y[chosen[0]]

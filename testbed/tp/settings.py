@@ -226,7 +226,7 @@ def grid_cost(settings: TransformSettings, device: DeviceConfig) -> GridCost:
     """Estimate the grid identification's cost (``GridCost``). Refuses (ConfigError naming transform.points or
     transform.duration) when the positions of one batch would not fit in MAX_TRACE_BYTES, or the physics steps
     exceed MAX_PHYSICS_STEPS; both are checked from the settings alone, before any simulation."""
-    samples = len(control_times(settings.duration, device.control_dt))
+    samples = round(settings.duration / device.control_dt) + 1  # len(control_times(...)), not allocated
     trace_bytes = settings.points * samples * 8
     delays = settings.points + (settings.points - 1 if settings.validation else 0)
 
