@@ -6,8 +6,7 @@ The transformation proper (the paper's settings: 137 identifications, HOSVD, CNO
 ``timings["transform_s"]`` of ``testbed.tp.transform.transform`` (target <= 5 s on the 2-core machine); the
 diagnostics around it (validation at the midpoints, exact roots) are printed apart. The plain loop does the same
 137 identifications the obvious way: one ``device.simulate`` per delay, then a cold-started ``identify.oe`` (same
-criterion and static gain). One output-error fit warm-started from a neighbour's model is timed against a cold
-(IV) start on the same record.
+criterion and static gain). (One OE fit warm against cold: ``benchmarks/bench_identify.py``.)
 
 ``--baseline CHECKOUT`` also times the transformation of another checkout of the repository (e.g. the commit
 before a change: ``git worktree add /tmp/base <commit>``), each run of both in a fresh process, interleaved, and
@@ -27,9 +26,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-
-import numpy as np  # noqa: E402
-from scipy.signal import lfilter  # noqa: E402
 
 from testbed.ident import identify  # noqa: E402
 from testbed.physics import device, profiles  # noqa: E402
@@ -54,24 +50,6 @@ def plain_loop(config) -> float:
         identify.oe(run.trace["x_device"], run.trace["f_operator"], s.nb, s.nf, s.nk, config.device.control_dt,
                     static_gain=gain, norm=s.error_norm)
     return time.perf_counter() - start
-
-
-def warm_and_cold_fit(repeats: int = 9) -> tuple[float, float]:
-    """Best-of-``repeats`` seconds of one OE fit (2000 samples, 5 % output noise) warm-started from a neighbour's
-    coefficients and cold-started."""
-    u = np.sign(np.random.default_rng(9).standard_normal(2000))
-    b, f = np.array([1e-3, 5e-4]), np.real(np.poly([0.97 + 0.02j, 0.97 - 0.02j]))[1:]
-    y = lfilter(np.r_[0.0, b], np.r_[1.0, f], u) + 0.05 * np.random.default_rng(10).standard_normal(2000)
-    neighbour = (b * 1.1, f + np.array([0.002, -0.002]))
-    best = []
-    for init in (neighbour, None):
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            identify.oe(y, u, 2, 2, 1, 1e-3, init=init)
-            times.append(time.perf_counter() - t0)
-        best.append(min(times))
-    return best[0], best[1]
 
 
 def _child_timings(root: Path) -> dict[str, float]:
@@ -104,9 +82,6 @@ def main() -> None:
           f"ratio {statistics.median(plain) / statistics.median(fast):.2f}x")
     print(f"diagnostics: validation at the midpoints {med['validation_s']:.2f} s, exact roots "
           f"{med['exact_roots_s']:.2f} s, total {med['total_s']:.2f} s")
-    warm, cold = warm_and_cold_fit()
-    print(f"one OE fit (2000 samples): warm start {warm * 1e3:.1f} ms, cold start {cold * 1e3:.1f} ms, "
-          f"ratio {cold / warm:.2f}x")
     if args.baseline is not None:
         print(f"against {args.baseline} (fresh processes, interleaved, medians of {args.repeats}):")
         for key in ("transform_s", "total_s"):

@@ -19,11 +19,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from testbed import load_experiment  # noqa: E402
-from testbed.online import surrogate  # noqa: E402
-from testbed.tp import transform  # noqa: E402
 from testbed.config.schema import shipped_experiment  # noqa: E402
+from testbed.online import surrogate  # noqa: E402
 from testbed.physics.device import simulate_grid  # noqa: E402
 from testbed.report.paper import TABLE2  # noqa: E402
+from testbed.tp import transform  # noqa: E402
 
 
 def main() -> None:
@@ -40,7 +40,7 @@ def main() -> None:
         config = transform.load_config(overrides=[f"transform.excitation.seed={seed}", "transform.validation=false"])
         model = transform.transform(config).model
         errors = [np.max(np.abs(surrogate.simulate(model, u, np.full(u.shape, tau), config.device.control_dt).y - x))
-                  for tau, x in zip(delays, X)]
+                  for tau, x in zip(delays, X, strict=True)]
         ratios.append(np.array(errors) / paper)
         print(f"{seed:4d}  {model.n_vertices:8d}  {100 * model.metadata['max_dominant_pole_error']:8.2f} %   "
               + "  ".join(f"{r:9.3f}" for r in ratios[-1]))

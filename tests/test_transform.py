@@ -25,7 +25,7 @@ def test_identified_poles_follow_the_exact_roots_over_the_whole_grid(paper_trans
     result, _ = paper_transform
     params = ImpedanceParams()
     worst = 0.0
-    for tau, poles in zip(result.grid.delays, result.grid.poles()):
+    for tau, poles in zip(result.grid.delays, result.grid.poles(), strict=True):
         exact = impedance_roots(params, float(tau), count=2)  # Chebyshev collocation + Newton, from the core
         for root in exact:
             worst = max(worst, np.min(np.abs(poles - root)) / abs(root))
@@ -78,7 +78,7 @@ def test_static_gain_is_the_springs_at_every_delay(paper_transform):
     taus = np.linspace(0.0, 0.07, 701)
     for model in (result.model, result.exact):
         A, B = model.system(taus)
-        gains = np.array([-(model.C @ np.linalg.solve(a, b.reshape(-1, 1)))[0, 0] for a, b in zip(A, B)])
+        gains = np.array([-(model.C @ np.linalg.solve(a, b.reshape(-1, 1)))[0, 0] for a, b in zip(A, B, strict=True)])
         assert np.max(np.abs(gains * k - 1)) < 1e-9
     for system in result.model.vertex_systems():  # every vertex too: the constraint is linear in [A | B]
         assert -(system.C @ np.linalg.solve(system.A, system.B))[0, 0] == pytest.approx(1 / k, rel=1e-9)
