@@ -12,7 +12,7 @@ import scipy.linalg
 import scipy.optimize
 from scipy.signal import cont2discrete, lfilter
 
-from testbed.errors import IdentificationError
+from testbed.errors import ConfigError, IdentificationError
 from testbed.ident.identify import (
     OEModel,
     arx,
@@ -416,7 +416,7 @@ def test_d2c_errors():
         d2c([[-0.5]], [1.0], 0.1)
     with pytest.raises(IdentificationError, match=r"near zero"):
         d2c(np.diag([0.5, 1e-10]), [1.0, 1.0], 0.1)
-    with pytest.raises(IdentificationError, match=r"Ts = 0"):
+    with pytest.raises(ConfigError, match=r"Ts = 0(\.0)?: must be > 0 \(s\)"):
         d2c([[0.5]], [1.0], 0)
     with pytest.raises(IdentificationError, match=r"square"):
         d2c([[0.5, 0.1]], [1.0], 0.1)
@@ -488,16 +488,16 @@ def _data():
 @pytest.mark.parametrize(
     ("orders", "message"),
     [
-        ((0, 2, 1), r"nb = 0 must be >= 1"),
-        ((2, 0, 1), r"nf = 0 must be >= 1"),
-        ((2, 2, -1), r"nk = -1 must be >= 0"),
-        ((2.0, 2, 1), r"nb = 2.0 is not an integer"),
-        ((2, True, 1), r"nf = True is not an integer"),
+        ((0, 2, 1), r"nb = 0: must be an integer >= 1"),
+        ((2, 0, 1), r"nf = 0: must be an integer >= 1"),
+        ((2, 2, -1), r"nk = -1: must be an integer >= 0"),
+        ((2.0, 2, 1), r"nb = 2.0: expected an integer"),
+        ((2, True, 1), r"nf = True: expected an integer"),
     ],
 )
 def test_bad_orders(orders, message):
     y, u = _data()
-    with pytest.raises(IdentificationError, match=message):
+    with pytest.raises(ConfigError, match=message):
         oe(y, u, *orders, TS)
 
 
@@ -515,7 +515,7 @@ def test_bad_signals():
         oe(y.reshape(2, -1), u.reshape(2, -1), 2, 2, 1, TS)
     with pytest.raises(IdentificationError, match=r"30 samples are too few"):
         oe(y[:30], u[:30], 2, 2, 1, TS)
-    with pytest.raises(IdentificationError, match=r"Ts = -0.001"):
+    with pytest.raises(ConfigError, match=r"Ts = -0.001: must be > 0"):
         oe(y, u, 2, 2, 1, -TS)
     with pytest.raises(IdentificationError, match=r"output has no variance"):
         oe(np.full(N, 2.0), u, 2, 2, 1, TS)
@@ -524,15 +524,15 @@ def test_bad_signals():
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    (dict(norm=1.5), r"norm = 1.5 must be a finite number >= 2"),
-    (dict(norm=math.inf), r"norm = inf must be"),
-    (dict(norm=True), r"norm = True must be"),
-    (dict(static_gain=math.nan), r"static_gain = nan must be a finite number"),
-    (dict(static_gain="2"), r"static_gain = '2' must be a finite number"),
+    (dict(norm=1.5), r"norm = 1.5: must be >= 2"),
+    (dict(norm=math.inf), r"norm = inf: must be finite"),
+    (dict(norm=True), r"norm = True: expected a number"),
+    (dict(static_gain=math.nan), r"static_gain = nan: must be finite"),
+    (dict(static_gain="2"), r"static_gain = '2': expected a number"),
 ])
 def test_bad_criterion_settings(kwargs, message):
     y, u = _data()
-    with pytest.raises(IdentificationError, match=message):
+    with pytest.raises(ConfigError, match=message):
         oe(y, u, 2, 2, 1, TS, **kwargs)
 
 

@@ -396,7 +396,7 @@ def test_bad_input_raises_config_error():
         hosvd(SD, tol=0.0)  # would keep rounding-noise singular values
     bad = SD.copy()
     bad[17, 1, 2] = np.nan
-    with pytest.raises(ConfigError, match=r"SD.*grid point 17"):
+    with pytest.raises(ConfigError, match=r"SD: 1 non-finite entries \(first at index \(17, 1, 2\)\)"):
         hosvd(bad)
     with pytest.raises(ConfigError, match="SD"):
         vertices(bad, bernstein(P))

@@ -306,7 +306,8 @@ def test_an_enormous_grid_is_refused_with_its_cost(monkeypatch):
     _no_identification(monkeypatch)
     with pytest.raises(ConfigError, match=r"transform.points = 100000.*GiB, above the limit of 1 GiB"):
         transform.load_config(overrides=["transform.points=100000"])
-    with pytest.raises(ConfigError, match=r"transform.duration = 1e\+07 s: the grid.s positions need 1.02e\+04 GiB"):
+    with pytest.raises(ConfigError, match=r"transform.points = 137: with transform.duration = 1e\+07 s, the grid.s "
+                                          r"positions need 1.02e\+04 GiB"):
         transform.load_config(overrides=["transform.duration=1e7"])  # 137 x 1e10 samples x 8 B, none allocated
     with pytest.raises(ConfigError, match=r"transform.points = 20000.*MuJoCo steps, above the limit.*estimated "
                                           r"\d+ min"):

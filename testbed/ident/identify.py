@@ -29,7 +29,6 @@ paper's eq. (23) needs), ``discrete_model`` the discrete realization (same canon
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass
 
 import control
@@ -38,7 +37,8 @@ import scipy.linalg
 import scipy.optimize
 from scipy.signal import lfilter
 
-from testbed.errors import IdentificationError
+from testbed.config.schema import finite_array, integer, number
+from testbed.errors import ConfigError, IdentificationError
 
 __all__ = [
     "NEAR_ZERO_POLE",
@@ -130,29 +130,17 @@ class OEModel:
 
 
 def _integer(value: object, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise IdentificationError(f"{name} = {value!r} is not an integer")
-    if value < minimum:
-        raise IdentificationError(f"{name} = {value} must be >= {minimum}")
-    return int(value)
+    return integer(name, value, lo=minimum)
 
 
 def _sample_time(Ts: object) -> float:
-    if isinstance(Ts, bool) or not isinstance(Ts, numbers.Real) or not math.isfinite(Ts) or Ts <= 0:
-        raise IdentificationError(f"sample time Ts = {Ts!r} s must be a finite positive number")
-    return float(Ts)
+    return number("Ts", Ts, lo=0.0, lo_open=True, unit="s")
 
 
 def _coefficients(values: object, name: str) -> np.ndarray:
-    try:
-        array = np.array(values, dtype=float)
-    except (TypeError, ValueError):
-        raise IdentificationError(f"{name} = {values!r} is not an array of real numbers") from None
-    array = np.atleast_1d(array)
-    if array.ndim != 1 or array.size == 0:
-        raise IdentificationError(f"{name} has shape {array.shape}: expected a non-empty 1-D array")
-    if not np.all(np.isfinite(array)):
-        raise IdentificationError(f"{name} = {array.tolist()} contains a non-finite value")
+    array = np.atleast_1d(finite_array(name, values)).copy()
+    if array.ndim != 1:
+        raise ConfigError(f"shape {array.shape}: expected a non-empty 1-D array", key=name)
     array.setflags(write=False)
     return array
 
@@ -511,22 +499,18 @@ def _levenberg_marquardt(criterion: _OECriterion, theta: np.ndarray, tol: float,
 
 
 def _oe_arguments(nb, nf, nk, Ts, max_iter, tol, static_gain, norm) -> tuple:
-    """``oe``'s scalar arguments checked and normalised (IdentificationError naming the argument)."""
+    """``oe``'s scalar arguments checked and normalised (``schema.integer``/``number``: ConfigError naming the
+    argument)."""
     nb = _integer(nb, "nb", 1)
     nf = _integer(nf, "nf", 1)
     nk = _integer(nk, "nk", 0)
     Ts = _sample_time(Ts)
     max_iter = _integer(max_iter, "max_iter", 1)
-    if isinstance(tol, bool) or not isinstance(tol, numbers.Real) or not np.finfo(float).eps <= tol < 1:
-        raise IdentificationError(f"tol = {tol!r} must be a number in [machine epsilon, 1)")
+    tol = number("tol", tol, lo=float(np.finfo(float).eps), hi=1.0, hi_open=True)
     if static_gain is not None:
-        if isinstance(static_gain, bool) or not isinstance(static_gain, numbers.Real) or not math.isfinite(
-                static_gain):
-            raise IdentificationError(f"static_gain = {static_gain!r} must be a finite number ([y]/[u])")
-        static_gain = float(static_gain)
-    if isinstance(norm, bool) or not isinstance(norm, numbers.Real) or not 2 <= norm < math.inf:
-        raise IdentificationError(f"norm = {norm!r} must be a finite number >= 2 (p of the criterion sum |e|^p)")
-    return nb, nf, nk, Ts, max_iter, float(tol), static_gain, float(norm)
+        static_gain = number("static_gain", static_gain, unit="[y]/[u]")
+    norm = number("norm", norm, lo=2.0)  # p of the criterion sum |e|^p, finite
+    return nb, nf, nk, Ts, max_iter, tol, static_gain, norm
 
 
 def _estimated_model(criterion: _OECriterion, theta: np.ndarray, Ts: float, iterations: int,
@@ -579,9 +563,11 @@ def oe(
     estimated F is unstable (the OE predictor then diverges, so it is not a usable prediction-error minimum and
     has no stable continuous equivalent); check ``model.stable`` to tell the two apart.
 
-    Raises IdentificationError for invalid orders, non-finite or mismatched data, too few samples (fewer than
-    nk + max(nb, nf) + 10 (nb + nf)), an input with no energy or not persistently exciting of order nb + nf,
-    or a constant output.
+    Raises ConfigError (``schema.integer``/``number``/``finite_array``, naming the argument) for invalid orders,
+    sample time, tolerance, norm, static gain or start coefficients, and IdentificationError for data that cannot
+    be identified: non-finite or mismatched samples, too few of them (fewer than nk + max(nb, nf) + 10 (nb + nf)),
+    an input with no energy or not persistently exciting of order nb + nf, or a constant output. (Samples are
+    measurements, not settings: the grid identification reports such a delay with the others that failed.)
     """
     nb, nf, nk, Ts, max_iter, tol, static_gain, norm = _oe_arguments(nb, nf, nk, Ts, max_iter, tol,
                                                                       static_gain, norm)

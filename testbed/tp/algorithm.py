@@ -57,13 +57,13 @@ def decompose(SD: np.ndarray, settings: TransformSettings) -> Decomposition:
         return Decomposition(full, full)
     if settings.keep is not None and settings.keep > rank:
         values = ", ".join(f"{v:.3g}" for v in full.singular_values)
-        raise ConfigError(f"transform.keep = {settings.keep}: the identified model tensor has numerical rank "
-                          f"{rank} (singular values {values}), so the largest keep allowed is {rank}")
+        raise ConfigError(f"the identified model tensor has numerical rank {rank} (singular values {values}), so "
+                          f"the largest keep allowed is {rank}", key="transform.keep", value=settings.keep)
     try:
         kept = _hosvd.hosvd(SD, keep=settings.keep, tol=settings.tol)
     except ConfigError as err:
         key = "keep" if settings.keep is not None else "tol"
-        raise ConfigError(f"transform.{key}: {str(err).split(': ', 1)[-1]}") from None
+        raise ConfigError(err.reason, key=f"transform.{key}", value=getattr(settings, key)) from None
     return Decomposition(full, kept)
 
 

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from testbed.config.schema import finite_array, integer, number
 from testbed.errors import ConfigError
 
 __all__ = ["HOSVD", "check_tensor", "hosvd", "numerical_tol", "rank", "reconstruct"]
@@ -47,34 +48,10 @@ def _frozen(a: np.ndarray) -> np.ndarray:
 
 
 def check_tensor(SD, name: str = "SD") -> np.ndarray:
-    """Return ``SD`` as a float array of shape (M, n, m), or raise ConfigError naming ``name``.
-
-    Rejects non-numeric input, a wrong number of dimensions, empty modes and non-finite entries (NaN/inf:
-    typically a failed identification at one grid point).
-    """
-    try:
-        a = np.asarray(SD, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{name}: not a numeric array ({exc})") from None
-    if a.ndim != 3 or 0 in a.shape:
-        raise ConfigError(f"{name}: shape {a.shape}, expected (M, n, n+1) with every mode non-empty")
-    bad = ~np.isfinite(a)
-    if bad.any():
-        first = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise ConfigError(
-            f"{name}: {int(bad.sum())} non-finite entries (first at index {first}, grid point {first[0]}); "
-            "every slice must be a finite [A | B]"
-        )
-    return a
-
-
-def _check_tol(tol, name: str = "tol") -> float:
-    if isinstance(tol, bool) or not isinstance(tol, (int, float, np.integer, np.floating)):
-        raise ConfigError(f"{name}={tol!r}: must be a real number")
-    t = float(tol)
-    if not np.isfinite(t) or t < 0:
-        raise ConfigError(f"{name}={tol!r}: must be finite and >= 0")
-    return t
+    """Return ``SD`` as a float array of shape (M, n, m), or raise ConfigError naming ``name``
+    (``schema.finite_array``): non-numeric input, a wrong number of dimensions, empty modes and non-finite entries
+    (NaN/inf: typically a failed identification at one grid point, the first index of the message)."""
+    return finite_array(name, SD, ndim=3)
 
 
 def numerical_tol(singular_values, shape: tuple[int, int]) -> float:
@@ -86,10 +63,8 @@ def numerical_tol(singular_values, shape: tuple[int, int]) -> float:
 
 def rank(singular_values, tol) -> int:
     """Number of singular values strictly greater than ``tol`` (absolute, units of the singular values)."""
-    s = np.asarray(singular_values, dtype=float)
-    if s.ndim != 1 or not np.all(np.isfinite(s)):
-        raise ConfigError("singular_values: must be a finite 1-D array")
-    return int(np.count_nonzero(s > _check_tol(tol)))
+    s = finite_array("singular_values", singular_values, ndim=1)
+    return int(np.count_nonzero(s > number("tol", tol, lo=0.0)))
 
 
 def hosvd(SD, *, keep: int | None = None, tol: float | None = None) -> HOSVD:
@@ -106,24 +81,20 @@ def hosvd(SD, *, keep: int | None = None, tol: float | None = None) -> HOSVD:
     Uall, s, _ = np.linalg.svd(X, full_matrices=False)
     numerical = rank(s, numerical_tol(s, X.shape))
     if numerical == 0:
-        raise ConfigError("SD: every slice is zero (rank 0): there is no TP structure to extract")
+        raise ConfigError("every slice is zero (rank 0): there is no TP structure to extract", key="SD")
     if keep is not None and tol is not None:
-        raise ConfigError(f"keep={keep!r}, tol={tol!r}: give at most one of keep and tol")
+        raise ConfigError("give at most one of keep and tol", key="keep")
     if keep is not None:
-        if isinstance(keep, bool) or not isinstance(keep, (int, np.integer)):
-            raise ConfigError(f"keep={keep!r}: must be an integer number of singular values")
-        if not 1 <= keep <= numerical:
-            raise ConfigError(f"keep={keep}: must be between 1 and the numerical rank {numerical} of SD")
-        r = int(keep)
+        r = integer("keep", keep, lo=1)
+        if r > numerical:
+            raise ConfigError(f"must be between 1 and the numerical rank {numerical} of SD", key="keep", value=keep)
     elif tol is not None:
         r = rank(s, tol)
         if r == 0:
-            raise ConfigError(f"tol={tol!r}: keeps no singular value (the largest is {s[0]:.6g})")
+            raise ConfigError(f"keeps no singular value (the largest is {s[0]:.6g})", key="tol", value=tol)
         if r > numerical:
-            raise ConfigError(
-                f"tol={tol!r}: keeps {r} singular values but only {numerical} are above the rounding "
-                f"level {numerical_tol(s, X.shape):.3g}"
-            )
+            raise ConfigError(f"keeps {r} singular values but only {numerical} are above the rounding level "
+                              f"{numerical_tol(s, X.shape):.3g}", key="tol", value=tol)
     else:
         r = numerical
     U = Uall[:, :r].copy()
@@ -136,10 +107,7 @@ def hosvd(SD, *, keep: int | None = None, tol: float | None = None) -> HOSVD:
 def reconstruct(core, W) -> np.ndarray:
     """``core x_1 W``: (M', n, n+1) slices ``sum_r W[i, r] core[r]`` for weights W (M', r) on any grid."""
     c = check_tensor(core, "core")
-    try:
-        w = np.asarray(W, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"W: not a numeric array ({exc})") from None
-    if w.ndim != 2 or w.shape[1] != c.shape[0]:
-        raise ConfigError(f"W: shape {w.shape}, expected (M', {c.shape[0]}) to match core {c.shape}")
+    w = finite_array("W", W, ndim=2)
+    if w.shape[1] != c.shape[0]:
+        raise ConfigError(f"shape {w.shape}, expected (M', {c.shape[0]}) to match core {c.shape}", key="W")
     return (w @ c.reshape(c.shape[0], -1)).reshape((w.shape[0],) + c.shape[1:])

@@ -25,6 +25,7 @@ import numpy as np
 from scipy.optimize import minimize
 from scipy.spatial import ConvexHull, QhullError
 
+from testbed.config.schema import finite_array, integer, number
 from testbed.errors import ConfigError
 from testbed.tp.hosvd import check_tensor
 
@@ -50,15 +51,7 @@ _MVS_LEVELS = 7  # barrier levels of the MVS Newton method (mu from 1/(K R) down
 
 
 def _matrix(U, name: str = "U") -> np.ndarray:
-    try:
-        u = np.asarray(U, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{name}: not a numeric array ({exc})") from None
-    if u.ndim != 2 or 0 in u.shape:
-        raise ConfigError(f"{name}: shape {u.shape}, expected a non-empty (M, r) matrix")
-    if not np.all(np.isfinite(u)):
-        raise ConfigError(f"{name}: {int((~np.isfinite(u)).sum())} non-finite entries")
-    return u
+    return finite_array(name, U, ndim=2)
 
 
 def _weights_input(U) -> np.ndarray:
@@ -66,24 +59,17 @@ def _weights_input(U) -> np.ndarray:
     s = np.linalg.svd(u, compute_uv=False)
     k = int(np.count_nonzero(s > max(u.shape) * np.finfo(float).eps * s[0]))
     if k < u.shape[1]:
-        raise ConfigError(f"U: shape {u.shape} has linearly dependent columns (rank {k}); pass independent columns")
+        raise ConfigError(f"shape {u.shape} has linearly dependent columns (rank {k}); pass independent columns",
+                          key="U")
     return u
 
 
 def _nonneg(value, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ConfigError(f"{name}={value!r}: must be a real number")
-    if not np.isfinite(value) or value < 0:
-        raise ConfigError(f"{name}={value!r}: must be finite and >= 0")
-    return float(value)
+    return number(name, value, lo=0.0)
 
 
 def _count(value, name: str, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ConfigError(f"{name}={value!r}: must be an integer")
-    if value < low:
-        raise ConfigError(f"{name}={value}: must be >= {low}")
-    return int(value)
+    return integer(name, value, lo=low)
 
 
 # ------------------------------------------------------------------------------------------------------- SN
@@ -552,7 +538,7 @@ def vertices(SD, W) -> np.ndarray:
     a = check_tensor(SD)
     w = _matrix(W, "W")
     if w.shape[0] != a.shape[0]:
-        raise ConfigError(f"W: {w.shape[0]} rows but SD has {a.shape[0]} grid points")
+        raise ConfigError(f"{w.shape[0]} rows but SD has {a.shape[0]} grid points", key="W")
     S = np.linalg.lstsq(w, a.reshape(a.shape[0], -1), rcond=None)[0]
     return S.reshape((w.shape[1],) + a.shape[1:])
 
@@ -565,4 +551,4 @@ def hull(U, kind: str, *, seed: int = 0, sn_tol: float = 1e-10) -> np.ndarray:
         return cno(U, seed=seed, sn_tol=sn_tol)
     if kind == "mvs":
         return mvs(U, sn_tol=sn_tol)
-    raise ConfigError(f"kind={kind!r}: unknown hull, expected one of {', '.join(HULL_KINDS)}")
+    raise ConfigError(f"unknown hull, expected one of {', '.join(HULL_KINDS)}", key="kind", value=kind)

@@ -11,7 +11,6 @@ whose identification would be enormous (``grid_cost``, limit ``MAX_PHYSICS_STEPS
 from __future__ import annotations
 
 import functools
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,13 +18,13 @@ from typing import Any
 
 import numpy as np
 
-from testbed.config.schema import (
+from testbed.config import schema
+from testbed.config.load import (
     apply_override,
     build_dataclass,
     kinded,
     parse_override,
     read_toml,
-    seed_value,
     shipped_experiment,
     to_table,
 )
@@ -40,9 +39,8 @@ from testbed.physics.device import (
     scene_path,
 )
 from testbed.physics.plant import ImpedanceParams, delay_margin
-from testbed.tp.hull import HULL_KINDS
 
-STATIC_GAINS = ("free", "measured")
+STATIC_GAINS = schema.STATIC_GAINS
 """Named ways to set the identified models' static gain (``TransformSettings.static_gain``)."""
 
 MAX_ERROR_NORM = 64.0
@@ -102,43 +100,7 @@ class TransformSettings:
     nthread: int = 0
 
     def __post_init__(self) -> None:
-        if isinstance(self.points, bool) or not isinstance(self.points, int) or self.points < 2:
-            raise ConfigError(f"points = {self.points!r}: a delay grid needs at least 2 points")
-        if self.lo < 0:
-            raise ConfigError(f"lo = {self.lo!r}: a delay must be >= 0 (s)")
-        if not self.hi > self.lo:
-            raise ConfigError(f"hi = {self.hi!r}: must be > lo = {self.lo!r} (s)")
-        if self.duration <= 0:
-            raise ConfigError(f"duration = {self.duration!r}: must be > 0 (s)")
-        for key, low in (("nb", 1), ("nf", 1), ("nk", 0)):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ConfigError(f"{key} = {value!r}: an OE order must be an integer >= {low}")
-        if not 2 <= self.error_norm <= MAX_ERROR_NORM:
-            raise ConfigError(f"error_norm = {self.error_norm!r}: must be in [2, {MAX_ERROR_NORM:g}] (p of the "
-                              "criterion sum |e|^p; 2 is least squares)")
-        gain = self.static_gain
-        if isinstance(gain, str):
-            if gain not in STATIC_GAINS:
-                raise ConfigError(f"static_gain = {gain!r}: must be a number (m/N) or one of "
-                                  f"{', '.join(STATIC_GAINS)}")
-        elif isinstance(gain, bool) or not isinstance(gain, (int, float)) or not (math.isfinite(gain) and gain > 0):
-            raise ConfigError(f"static_gain = {gain!r}: must be a finite number > 0 (m/N) or one of "
-                              f"{', '.join(STATIC_GAINS)}")
-        else:
-            object.__setattr__(self, "static_gain", float(gain))
-        if self.keep is not None and self.keep < 1:
-            raise ConfigError(f"keep = {self.keep!r}: must be >= 1")
-        if self.keep is not None and self.tol is not None:
-            raise ConfigError("keep, tol: give at most one of them")
-        if self.hull not in HULL_KINDS:
-            raise ConfigError(f"hull = {self.hull!r}: must be one of {', '.join(HULL_KINDS)}")
-        if not 0 < self.sn_tol < 1:
-            raise ConfigError(f"sn_tol = {self.sn_tol!r}: must be in (0, 1)")
-        if not 0 <= self.min_fit < 100:
-            raise ConfigError(f"min_fit = {self.min_fit!r}: must be in [0, 100) percent")
-        if self.nthread < 0:
-            raise ConfigError(f"nthread = {self.nthread!r}: must be >= 0")
+        schema.check_fields(self, schema.TRANSFORM_SETTINGS)  # the keys' types, ranges and rules, one schema
 
     def grid(self) -> np.ndarray:
         """The delays of the grid, s."""
@@ -231,9 +193,8 @@ def grid_cost(settings: TransformSettings, device: DeviceConfig) -> GridCost:
     delays = settings.points + (settings.points - 1 if settings.validation else 0)
 
     def refuse(what: str, estimate: str) -> ConfigError:
-        return ConfigError(
-            f"transform.points = {settings.points}, transform.duration = {settings.duration:g} s: {what} "
-            f"({estimate}); lower transform.points or transform.duration")
+        return ConfigError(f"with transform.duration = {settings.duration:g} s, {what} ({estimate}); lower "
+                           "transform.points or transform.duration", key="transform.points", value=settings.points)
 
     if trace_bytes > MAX_TRACE_BYTES:
         raise refuse(f"the grid's positions need {trace_bytes / 2 ** 30:.3g} GiB, above the limit of "
@@ -260,8 +221,8 @@ def check_keep(settings: TransformSettings) -> None:
         return
     bound, why = rank_bound(settings)
     if settings.keep > bound:
-        raise ConfigError(f"transform.keep = {settings.keep}: the model tensor has rank at most {bound} ({why}), "
-                          f"so the largest keep allowed is {bound}")
+        raise ConfigError(f"the model tensor has rank at most {bound} ({why}), so the largest keep allowed is "
+                          f"{bound}", key="transform.keep", value=settings.keep)
 
 
 # ------------------------------------------------------------------------------------------------ loading
@@ -275,22 +236,21 @@ def config_from_mapping(raw: dict, source: str) -> TransformConfig:
     try:
         return _config(raw, source)
     except ConfigError as err:
-        message = str(err)
-        raise ConfigError(message if message.startswith(source) else f"{source}: {message}") from None
+        raise err.in_file(source) from None
 
 
 def _config(raw: dict, source: str) -> TransformConfig:
     for key in raw:
         if key not in _TOP:
-            raise ConfigError(f"{key}: unknown key or table (allowed: {', '.join(_TOP)})")
+            raise ConfigError(f"unknown key or table (allowed: {', '.join(_TOP)})", key=key)
     name = raw.get("name") or Path(source).stem
     seed = raw.get("seed")
     if seed is not None:
-        seed_value("seed", seed)
+        schema.seed_value("seed", seed)
     plant = build_dataclass(ImpedanceParams, raw.get("plant", {}), "plant")
     device = build_dataclass(DeviceConfig, raw.get("device", {}), "device")
     if not isinstance(raw.get("transform", {}), dict):
-        raise ConfigError("transform: expected a table")
+        raise ConfigError("expected a table", key="transform")
     table = dict(raw.get("transform", {}))
     excitation_table = table.pop("excitation", {"kind": "prbs", "amplitude": 1.0, "hold": 0.05, "seed": 1})
     settings = build_dataclass(TransformSettings, table, "transform")
@@ -298,19 +258,19 @@ def _config(raw: dict, source: str) -> TransformConfig:
     seeds: dict[str, int] = {}
     excitation = kinded("transform.excitation", excitation_table, _inputs.KINDS, seeds, seed)
     if settings.duration < device.control_dt:
-        raise ConfigError(f"transform.duration = {settings.duration!r}: shorter than one control step "
-                          f"({device.control_dt:g} s)")
+        raise ConfigError(f"shorter than one control step ({device.control_dt:g} s)", key="transform.duration",
+                          value=settings.duration)
     margin = delay_margin(plant)
     if settings.hi >= margin.tau_star and not settings.allow_past_margin:
-        raise ConfigError(f"transform.hi = {settings.hi:g} s: at or past the delay margin tau* = "
-                          f"{margin.tau_star:.6g} s (the loop is unstable there); set transform.allow_past_margin "
-                          "= true to identify it anyway")
+        raise ConfigError(f"at or past the delay margin tau* = {margin.tau_star:.6g} s (the loop is unstable "
+                          "there); set transform.allow_past_margin = true to identify it anyway", key="transform.hi",
+                          value=settings.hi)
     plan_delays(settings.lo, settings.hi, Environment(), device)  # the buffer must hold the longest delay
     grid_cost(settings, device)  # before sampling the excitation: its length is part of the cost
     u = excitation.sample(control_times(settings.duration, device.control_dt), device.control_dt)
     if not np.std(u) > 0:
-        raise ConfigError("transform.excitation: the operator force has no energy (it is constant): nothing to "
-                          "identify from")
+        raise ConfigError("the operator force has no energy (it is constant): nothing to identify from",
+                          key="transform.excitation")
     resolved = {"name": name, "description": str(raw.get("description", ""))}
     if seed is not None:
         resolved["seed"] = seed
