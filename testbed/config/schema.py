@@ -731,7 +731,11 @@ TRANSFORM = FileSchema(
     (PLANT, DEVICE, TRANSFORM_SETTINGS, EXCITATION), limits=_LIMITS,
     checks=("The excitation has energy (it is not constant over `transform.duration`).",
             "`transform.hi` is below the delay margin, unless `transform.allow_past_margin`.",
-            "`keep` is at most the rank of the model tensor (checked after identification)."))
+            "`keep` is at most the largest rank the model tensor can have (2n + 1 for n states, one less with a "
+            "fixed static gain, at most `points`; checked when the file is loaded) and at most its numerical rank "
+            "(checked after identification).",
+            "The grid identification's cost is within its limits (the positions held at once, the MuJoCo steps; "
+            "checked when the file is loaded)."))
 
 FILES = (EXPERIMENT, TRANSFORM)
 
