@@ -39,11 +39,11 @@ from testbed.physics import inputs as _inputs
 from testbed.physics.device import DeviceConfig, Environment, plan_delays, scene_path, simulate
 from testbed.physics.plant import ImpedanceParams
 from testbed.physics.profiles import Constant
+from testbed.tp.cache import cache_dir
 from testbed.tp.hosvd import numerical_tol, rank
 from testbed.tp.hull import hull
 from testbed.tp.lti import affine_scan, expm_batch
 from testbed.tp.tpmodel import RateTPModel, TPModel, load, save
-from testbed.tp.transform import cache_dir
 
 NODE_KINDS = ("chebyshev", "radau")
 
