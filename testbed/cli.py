@@ -172,6 +172,26 @@ def _transform(args) -> int:
     return 0
 
 
+def _design(args) -> int:
+    from testbed.control.design import design_file
+
+    controller, out = design_file(args.config, args.out, args.set)
+    md = controller.metadata
+    cert, ver, g = md["certificate"], md["verification"], md["physical_gains"]
+    print(f"certified decay alpha = {cert['alpha']:.4g} 1/s on the TP model ({cert['status']}, lmi residual "
+          f"{cert['lmi_residual']:.2e}); exact closed loop at {ver['delays_checked']} delays in "
+          f"[{ver['tau_range'][0]:g}, {ver['tau_range'][1]:g}] s: max spectral abscissa {ver['max_abscissa']:.4g} "
+          f"1/s at {ver['max_abscissa_at']:g} s (open loop {ver['open_loop_max_abscissa']:.4g}); K_x in "
+          f"[{g['kx'][0]:.4g}, {g['kx'][1]:.4g}] N/m, K_v in [{g['kv'][0]:.4g}, {g['kv'][1]:.4g}] N s/m",
+          file=sys.stderr)
+    print(out / "controller.npz")
+    if not ver["stable"] or not ver.get("meets_target", True):
+        print(f"design {args.config}: the exact closed loop misses its target (max abscissa "
+              f"{ver['max_abscissa']:.4g} 1/s, target {ver.get('target')})", file=sys.stderr)
+        return 1
+    return 0
+
+
 def _report(args) -> int:
     import time
 
@@ -244,6 +264,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a key, e.g. --set transform.keep=2")
     p.add_argument("--figures", action="store_true", help="also write PNG figures (Figs. 5, 6, 7, singular values)")
     p.set_defaults(handler=_transform)
+
+    p = sub.add_parser("design", help="LMI design of a delay-scheduled controller on the TP model, verified exactly")
+    p.add_argument("config", help="design TOML file (e.g. the shipped experiments/tp_design.toml)")
+    p.add_argument("--out", required=True, help="output directory for controller.npz and controller.json")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a key, e.g. --set design.alpha=2")
+    p.set_defaults(handler=_design)
 
     p = sub.add_parser("report", help="the main job: build the TP model, run every paper experiment, write the report",
                        description="Build (or reuse from the cache) the paper's TP model, run every paper experiment "

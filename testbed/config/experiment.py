@@ -136,6 +136,7 @@ class Experiment:
     output: OutputConfig
     surrogate: SurrogateSpec | None = None
     estimator: Estimator | None = None
+    controller: Any = None  # testbed.control.laws.ControllerSpec, or None without a [controller] table
     sweep: tuple[tuple[str, tuple[Any, ...]], ...] = ()
     config: Mapping[str, Any] = field(default_factory=dict, compare=False, hash=False, repr=False)
     source: str | None = field(default=None, compare=False)
@@ -153,7 +154,8 @@ class Experiment:
 
 # ------------------------------------------------------------------------------------------------ building
 
-_SECTIONS = ("plant", "environment", "device", "run", "input", "delay", "output", "surrogate", "estimator", "sweep")
+_SECTIONS = ("plant", "environment", "device", "run", "input", "delay", "output", "surrogate", "estimator",
+             "controller", "sweep")
 assert _SECTIONS == tuple(t.name for t in schema.EXPERIMENT.tables)
 
 #: the key of a delay profile that sets its largest delay (named when the buffer it needs is too long)
@@ -292,8 +294,13 @@ def _single(raw: dict, source: str, *, resolve: bool) -> Experiment:
         table = raw["surrogate"] if isinstance(raw["surrogate"], dict) else {"model": raw["surrogate"]}
         surrogate_config = build_dataclass(SurrogateConfig, table, "surrogate", skip=("model_hash",))
         surrogate = _surrogate(raw["surrogate"], source, delay)
+    controller = None
+    if "controller" in raw:
+        from testbed.control.laws import controller_spec
+
+        controller = controller_spec(schema.check_table(schema.CONTROLLER, raw["controller"]), source)
     estimator = None
-    if "estimator" in raw or surrogate is not None:
+    if "estimator" in raw or surrogate is not None or (controller is not None and controller.kind == "tp"):
         table = seeded_table(schema.ESTIMATOR, _section(raw, "estimator"), "estimator", seeds, top_seed)
         raw["estimator"] = table
         estimator = build_dataclass(Estimator, table, "estimator")
@@ -311,10 +318,13 @@ def _single(raw: dict, source: str, *, resolve: bool) -> Experiment:
         resolved["surrogate"] = {**to_table(surrogate_config), **surrogate.to_table()}
     if estimator is not None:
         resolved["estimator"] = to_table(estimator)
+    if controller is not None:
+        resolved["controller"] = controller.to_table()
     return Experiment(
         name=name, description=top["description"], seed=top_seed, plant=plant, environment=environment,
         device=device, run=run, input=operator, delay=delay, output=output, surrogate=surrogate,
-        estimator=estimator, config=resolved, source=source, surrogate_config=surrogate_config,
+        estimator=estimator, controller=controller, config=resolved, source=source,
+        surrogate_config=surrogate_config,
     )
 
 

@@ -616,6 +616,26 @@ ESTIMATOR = Table("estimator", "The delay estimate tau_hat the surrogate is sche
                       _seed(),
                   ), seeded=lambda v: v["noise"] > 0, seeded_doc="with noise > 0")
 
+CONTROLLER_KINDS = ("none", "damping", "tdpa", "tp")
+
+CONTROLLER = Table("controller", "A local controller on the device side: every control step it reads the measured "
+                   "position and velocity, the operator force, the delayed remote force and tau_hat, and commands "
+                   "the motor force u on the handle (see `testbed.control`). Keys of other kinds are allowed (and "
+                   "unused), so that a sweep can switch the kind.", (
+                       Key("kind", "str", "`none`; `damping` (u = -b_c v); `tdpa` (time-domain passivity observer "
+                           "and controller on the delayed force channel); `tp` (the LMI-designed delay-scheduled "
+                           "controller)", "none", choices=CONTROLLER_KINDS),
+                       Key("damping", "float", "b_c of kind = damping (required there)", None, "N s/m", lo=0.0,
+                           default_doc="none"),
+                       Key("max_damping", "float", "cap of the passivity controller's adaptive damping (tdpa)", None,
+                           "N s/m", lo=0.0, lo_open=True, default_doc="no cap"),
+                       Key("design", "str", "for tp: a design directory written by `testbed design` (relative to "
+                           "the experiment file), or `auto` (design `design_config` when the run starts, cached by "
+                           "content)", "auto"),
+                       Key("design_config", "str", "for tp with design = auto: the design TOML (relative to the "
+                           "experiment file, else a shipped one)", "tp_design.toml"),
+                   ))
+
 SWEEP_DOC = ("Dotted keys to lists of values (`\"delay.value\" = [0.0, 0.02]`): one run per point of the "
              "Cartesian product, in file order, each named `<name>__<key>=<value>...` (values printed precisely "
              "enough to tell them apart; identical points get an index suffix `__<i>`). Every point is checked "
@@ -639,7 +659,7 @@ _LIMITS = (
 
 EXPERIMENT = FileSchema(
     "experiment", "An experiment file: one scenario, optionally swept.", EXPERIMENT_TOP,
-    (PLANT, ENVIRONMENT, DEVICE, RUN, INPUT, DELAY, OUTPUT, SURROGATE, ESTIMATOR,
+    (PLANT, ENVIRONMENT, DEVICE, RUN, INPUT, DELAY, OUTPUT, SURROGATE, ESTIMATOR, CONTROLLER,
      Table("sweep", SWEEP_DOC, ())),
     limits=(*_LIMITS,
             Limit("delay buffer", MAX_BUFFER_SAMPLES, "samples", "capacity / physics step + 3 samples (about 16 "

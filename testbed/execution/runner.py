@@ -160,6 +160,16 @@ class _SurrogateStage:
         return out
 
 
+def _controller(exp: Experiment, plan: _device.PhysicsPlan, stage):
+    """The run's local controller (testbed.control.laws), or None without one (or with kind = "none")."""
+    if exp.controller is None or exp.controller.kind == "none":
+        return None
+    from testbed.control.laws import build
+
+    n = len(_device.control_times(exp.duration, exp.device.control_dt)) - 1
+    return build(exp.controller, n, exp.device.control_dt, plan.dt, stage.tau_hat if stage is not None else None)
+
+
 def run_one(exp: Experiment, out_dir: str | Path | None = None) -> RunResult:
     """Run a single experiment (no sweep) and write its files into ``out_dir`` if given.
 
@@ -173,7 +183,10 @@ def run_one(exp: Experiment, out_dir: str | Path | None = None) -> RunResult:
     model = surrogate_model(exp)
     plan = _device.plan_physics(exp.delay, exp.environment, exp.device)
     stage = _SurrogateStage(exp, model, plan) if exp.estimator is not None else None
+    control = _controller(exp, plan, stage)
     keys = set(_device.TRACE_KEYS)
+    if control is not None:
+        keys |= control.keys()
     if stage is not None:
         keys |= {"tau_hat"}
         if model is not None:
@@ -185,6 +198,8 @@ def run_one(exp: Experiment, out_dir: str | Path | None = None) -> RunResult:
                                          keys=keys, scene=_scene_geometry(exp, plan) if exp.output.scene else None)
 
     def on_block(block):
+        if control is not None:
+            block = control.block(block, exp.device.control_dt)
         if stage is not None:
             block = stage(block)
         if writer is not None:
@@ -192,13 +207,20 @@ def run_one(exp: Experiment, out_dir: str | Path | None = None) -> RunResult:
 
     try:
         dev = _device.simulate(exp.plant, exp.environment, exp.device, exp.delay, exp.input, exp.duration,
-                               on_block=on_block if (stage or writer) else None)
+                               on_block=on_block if (stage or writer) else None,
+                               controller=control.law if control is not None else None)
         trace = dict(dev.trace)
         if stage is not None:
             trace.update(stage.series())
+        if control is not None:
+            trace.update(control.series(len(trace["t"])))
         summary = summarize(exp, dev, trace)
         if stage is not None:
             summary.update(stage.summary(trace))
+        if control is not None:
+            from testbed.control.measures import run_measures
+
+            summary["control"] = {"kind": exp.controller.kind, **run_measures(exp, trace)}
         summary["timings"] = {
             "device_loop_s": dev.wall_time,
             "per_physics_step_us": dev.wall_time / max(dev.steps, 1) * 1e6,

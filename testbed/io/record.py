@@ -43,8 +43,15 @@ SERIES = {
     "tau_hat": "/delay/tau_hat",
     "x_surrogate": "/surrogate/x",
     "error_x": "/error/x",
+    "u": "/control/u",
+    "control_kx": "/control/kx",
+    "control_kv": "/control/kv",
+    "passivity_energy": "/passivity/energy",
+    "passivity_damping": "/passivity/damping",
 }
 WEIGHTS = "/surrogate/weights"
+#: the scheduling weights of a ``tp`` controller (trace keys ``control_weight_<i>``)
+CONTROL_WEIGHTS = "/control/weights"
 _META = "/meta"
 #: the 3D scene is updated every this many control steps
 SCENE_EVERY = 10
@@ -157,6 +164,8 @@ class RecordingWriter:
                 entity = SERIES[key]
             elif key.startswith("weight_"):
                 entity = f"{WEIGHTS}/{key[len('weight_'):]}"
+            elif key.startswith("control_weight_"):
+                entity = f"{CONTROL_WEIGHTS}/{key[len('control_weight_'):]}"
             else:
                 continue
             values = block[key]
@@ -303,6 +312,8 @@ def _trace_from(chunks, meta: dict[str, Any], path: Path) -> dict[str, np.ndarra
             key = by_entity[entity]
         elif entity.startswith(WEIGHTS + "/"):
             key = "weight_" + entity[len(WEIGHTS) + 1:]
+        elif entity.startswith(CONTROL_WEIGHTS + "/"):
+            key = "control_weight_" + entity[len(CONTROL_WEIGHTS) + 1:]
         else:
             continue
         batch = chunk.to_record_batch()

@@ -22,7 +22,7 @@ import time as _time
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Protocol
 
 import mujoco
 import numpy as np
@@ -138,10 +138,24 @@ def plan_delays(lo: float, hi: float, environment: Environment, device: DeviceCo
     return PhysicsPlan(substeps, dt, not undelayed_spring, nsample, capacity, bool(resolved), rule)
 
 
+#: the actuators a local controller adds to the scene (through mjSpec, only when a run has a controller):
+#: ``motor``, the controller's force u on the handle (N), and for controllers that need it ``energy``, a
+#: force-free actuator whose command is the remote side's energy sample, delayed like the wall force
+CONTROL_ACTUATORS = ("motor", "energy")
+
+
 @lru_cache(maxsize=64)
 def _compiled(params: ImpedanceParams, environment: Environment, plan: PhysicsPlan, interp: str,
-              record_steps: int) -> mujoco.MjModel:
+              record_steps: int, control: int = 0) -> mujoco.MjModel:
     spec = mujoco.MjSpec.from_file(str(scene_path()))
+    for name in CONTROL_ACTUATORS[:control]:  # after the scene's own: ctrl[0], ctrl[1] stay operator, wall
+        act = spec.add_actuator(name=name, target="slide", trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.gear[0] = 1.0
+        if name == "energy":  # no force; its command travels through the same delay buffer as the wall's
+            act.gainprm[0] = 0.0
+            if plan.delayed:
+                act.nsample, act.delay = max(plan.nsample, 1), plan.capacity
+                act.interp = INTERPOLATIONS.index(interp)
     for name in SENSORS:  # MuJoCo records the sensors of the last record_steps physics steps in mjData.history
         spec.sensor(name).nsample = max(int(record_steps), 0)
     spec.option.timestep = plan.dt
@@ -173,15 +187,45 @@ def _compiled(params: ImpedanceParams, environment: Environment, plan: PhysicsPl
 
 
 def build_model(params: ImpedanceParams, environment: Environment, plan: PhysicsPlan, *,
-                interp: str = "cubic", tau0: float = 0.0, record_steps: int = 0) -> mujoco.MjModel:
+                interp: str = "cubic", tau0: float = 0.0, record_steps: int = 0, control: int = 0) -> mujoco.MjModel:
     """Compile the device scene with the experiment's parameters (a fresh copy: callers may edit its fields).
 
     record_steps: how many physics steps of sensor samples MuJoCo keeps in its history buffers (0: none).
+    control: how many of ``CONTROL_ACTUATORS`` to add (0: none, the scene as it is; 1: the motor; 2: both).
     """
-    model = copy.copy(_compiled(params, environment, plan, interp, int(record_steps)))
+    model = copy.copy(_compiled(params, environment, plan, interp, int(record_steps), int(control)))
     if plan.delayed:
         model.actuator_delay[model.actuator("wall").id] = tau0
+        if control > 1:
+            model.actuator_delay[model.actuator("energy").id] = tau0
     return model
+
+
+@dataclass(frozen=True)
+class LinearControl:
+    """A linear local controller, u_k = -kx[k] x_k - kv[k] v_k + kf[k] F_h,k (N), gains per control instant
+    (N/m, N s/m, 1), e.g. scheduled by tau_hat; held over each control step like every command."""
+
+    kx: np.ndarray
+    kv: np.ndarray
+    kf: np.ndarray
+
+
+class StepControl(Protocol):
+    """A local controller evaluated in Python every control step.
+
+    ``energy``: the remote side sends a value along with every force sample (``remote(x, v, f_e)``, called each
+    physics step at the remote side, e.g. its energy), which reaches the device through the force's delay.
+    ``__call__(k, x, v, f_h, f_delayed, e_delayed) -> u`` at control instant k: measured position (m) and
+    velocity (m/s), operator force (N), the delayed remote force that is acting now (N) and the delayed remote
+    value; returns the motor force u (N), held over the step.
+    """
+
+    energy: bool
+
+    def remote(self, x: float, v: float, f_e: float) -> float: ...
+
+    def __call__(self, k: int, x: float, v: float, f_h: float, f_delayed: float, e_delayed: float) -> float: ...
 
 
 @dataclass(frozen=True)
@@ -211,11 +255,15 @@ def control_times(duration: float, control_dt: float) -> np.ndarray:
 
 def simulate(params: ImpedanceParams, environment: Environment, device: DeviceConfig, profile: DelayProfile,
              operator: OperatorInput, duration: float, *,
-             on_block: Callable[[dict[str, np.ndarray]], None] | None = None) -> DeviceRun:
+             on_block: Callable[[dict[str, np.ndarray]], None] | None = None,
+             controller: LinearControl | StepControl | None = None) -> DeviceRun:
     """Run the device loop for ``duration`` seconds and return its trace (see ``DeviceRun``).
 
     on_block(trace_slice) is called with each block of ``BLOCK`` control steps as it completes (the same keys as
     the trace), so that a recording can be written while the loop runs.
+    controller: a local controller on the device side (``LinearControl`` or a ``StepControl``): the scene gets
+    the ``motor`` actuator, the controller's force is computed at every control instant from what the device
+    measures and held over the step, and the trace gains ``u`` (N). None: the loop of old, untouched.
     """
     plan = plan_physics(profile, environment, device)
     t = control_times(duration, device.control_dt)
@@ -227,13 +275,20 @@ def simulate(params: ImpedanceParams, environment: Environment, device: DeviceCo
     # per control step has the same value at the midpoint as at the start.
     taus_phys = profile.sample((np.arange(n * sub + 1) + 0.5) * plan.dt, device.control_dt)
     tau_t = profile.sample(t, device.control_dt)  # the delay at the control instants, as recorded
+    control = 0 if controller is None else 2 if getattr(controller, "energy", False) else 1
     model = build_model(params, environment, plan, interp=device.interp, tau0=float(taus_phys[0]),
-                        record_steps=min(BLOCK, n) * sub)
+                        record_steps=min(BLOCK, n) * sub, control=control)
     data = mujoco.MjData(model)
     rows = np.empty((n + 1, len(SENSORS)))
     history = _SensorHistory(model, data, sub)
-    steps, finish = _stepper(model, data, params, environment, plan, fh.tolist(),
-                             None if profile.constant else taus_phys.tolist())
+    u = None
+    if controller is None:
+        steps, finish = _stepper(model, data, params, environment, plan, fh.tolist(),
+                                 None if profile.constant else taus_phys.tolist())
+    else:
+        u = np.zeros(n + 1)
+        steps, finish = _controlled_stepper(model, data, params, environment, plan, fh.tolist(),
+                                            None if profile.constant else taus_phys.tolist(), controller, u)
     bound = device.position_bound
     stopped, last, sent, simulated = None, n, 0, 0
     start = _time.perf_counter()
@@ -246,7 +301,7 @@ def simulate(params: ImpedanceParams, environment: Environment, device: DeviceCo
         if stopped is not None:
             break
         if on_block is not None:
-            on_block(_slice(t, rows, tau_t, k0, k1))
+            on_block(_slice(t, rows, tau_t, k0, k1, u))
             sent = k1
     else:
         finish(n)
@@ -254,8 +309,8 @@ def simulate(params: ImpedanceParams, environment: Environment, device: DeviceCo
         stopped, last = _check_bound(rows, n, n + 1, bound, device.control_dt)
     wall_time = _time.perf_counter() - start
     if on_block is not None and last + 1 > sent:
-        on_block(_slice(t, rows, tau_t, sent, last + 1))
-    trace = _slice(t, rows, tau_t, 0, last + 1)
+        on_block(_slice(t, rows, tau_t, sent, last + 1, u))
+    trace = _slice(t, rows, tau_t, 0, last + 1, u)
     return DeviceRun({k: v.copy() for k, v in trace.items()}, stopped, plan, wall_time, steps=simulated * sub)
 
 
@@ -263,9 +318,12 @@ def simulate(params: ImpedanceParams, environment: Environment, device: DeviceCo
 BLOCK = 1000
 
 
-def _slice(t, rows, tau_t, k0: int, k1: int) -> dict[str, np.ndarray]:
-    return {"t": t[k0:k1], "x_device": rows[k0:k1, 0], "v_device": rows[k0:k1, 1],
-            "f_operator": rows[k0:k1, 2], "f_wall": rows[k0:k1, 3], "tau": tau_t[k0:k1]}
+def _slice(t, rows, tau_t, k0: int, k1: int, u=None) -> dict[str, np.ndarray]:
+    out = {"t": t[k0:k1], "x_device": rows[k0:k1, 0], "v_device": rows[k0:k1, 1],
+           "f_operator": rows[k0:k1, 2], "f_wall": rows[k0:k1, 3], "tau": tau_t[k0:k1]}
+    if u is not None:
+        out["u"] = u[k0:k1]
+    return out
 
 
 def _check_bound(rows, k0: int, k1: int, bound: float, control_dt: float) -> tuple[str | None, int]:
@@ -363,6 +421,77 @@ def _stepper(model, data, params, environment, plan, fh: list, taus: list | None
         ctrl[0] = fh[n]
         if taus is not None:
             delay[wall_id] = taus[n * sub]
+        command()
+        mujoco.mj_forward(model, data)
+
+    return steps, finish
+
+
+def _controlled_stepper(model, data, params, environment, plan, fh: list, taus: list | None, controller,
+                        u: np.ndarray) -> tuple[Callable, Callable]:
+    """The loop with a local controller: at each control instant k the controller's force is computed from the
+    measured state (and, for a ``StepControl``, the delayed force and remote value read from MuJoCo's buffers
+    with ``mj_readCtrl``, exactly what the wall actuator reads), stored in u[k], written to the motor and held
+    over the control step's physics steps, which are those of ``_stepper``."""
+    qpos, qvel, ctrl = data.qpos, data.qvel, data.ctrl
+    delay = model.actuator_delay
+    wall_id, motor_id = model.actuator("wall").id, model.actuator("motor").id
+    energy_id = model.actuator("energy").id if model.nu > 3 else -1
+    step, read = mujoco.mj_step, mujoco.mj_readCtrl
+    k_spring, sub = params.k, plan.substeps
+    x_wall, c_wall = environment.x_wall, environment.damping
+    interp = int(model.actuator_history[wall_id][1]) if plan.delayed else 0
+    scratch = np.zeros(1)
+
+    def remote_force() -> float:
+        x = qpos[0]
+        if environment.kind == "wall":
+            f = k_spring * (x - x_wall) + c_wall * qvel[0] if x > x_wall else 0.0
+            return f if f > 0.0 else 0.0
+        return k_spring * x
+
+    def delayed(actuator: int) -> float:  # the command of ``actuator`` as it is read now (after its delay)
+        if not plan.delayed:
+            return float(ctrl[actuator]) if actuator != wall_id else remote_force()
+        return float(read(model, data, actuator, data.time, scratch, interp)[0])
+
+    if isinstance(controller, LinearControl):
+        kx, kv, kf = (np.asarray(a, dtype=float).tolist() for a in (controller.kx, controller.kv, controller.kf))
+
+        def law(k: int) -> float:
+            return -kx[k] * qpos[0] - kv[k] * qvel[0] + kf[k] * fh[k]
+        remote = None
+    else:
+        def law(k: int) -> float:
+            e = delayed(energy_id) if energy_id >= 0 else 0.0
+            return float(controller(k, float(qpos[0]), float(qvel[0]), fh[k], delayed(wall_id), e))
+        remote = controller.remote if energy_id >= 0 else None
+
+    def command() -> None:
+        if plan.delayed:
+            ctrl[wall_id] = remote_force()
+        if remote is not None:
+            ctrl[energy_id] = remote(float(qpos[0]), float(qvel[0]), remote_force())
+
+    def steps(k0: int, k1: int) -> None:
+        for k in range(k0, k1):
+            ctrl[0] = fh[k]
+            u[k] = ctrl[motor_id] = law(k)
+            for i in range(k * sub, (k + 1) * sub):
+                if taus is not None:
+                    delay[wall_id] = taus[i]
+                    if energy_id >= 0:
+                        delay[energy_id] = taus[i]
+                command()
+                step(model, data)
+
+    def finish(n: int) -> None:
+        ctrl[0] = fh[n]
+        if taus is not None:
+            delay[wall_id] = taus[n * sub]
+            if energy_id >= 0:
+                delay[energy_id] = taus[n * sub]
+        u[n] = ctrl[motor_id] = law(n)
         command()
         mujoco.mj_forward(model, data)
 

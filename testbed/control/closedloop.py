@@ -1,0 +1,231 @@
+"""The designed controller as an artifact: its gains scheduled by the delay, the map from the device's measured
+state into the TP model's coordinates, and the exact linear delayed closed loop it makes with the device.
+
+Mapping (documented choice). The TP model is in observable canonical form z' = A(tau) z + B(tau) u, y = z_1 = x,
+A = [[-a1, 1], [-a2, 0]], B = [beta1, beta2]: so z_1 = x and z_2 = y' + a1 y - beta1 u. The controller maps the
+measured state into it:
+
+- ``mapping = "state"`` (default): z = [x, v + a1(tau) x]. The model's direct term beta1 u (beta1 <= 5e-3 m/N/s
+  on the paper's model, an artefact of fitting a relative-degree-two loop by a relative-degree-one model) is
+  left out: u is then a static feedback of the measured position and velocity, u = -K_x(tau) x - K_v(tau) v with
+  K_x = k1 + k2 a1, K_v = k2, (k1, k2) = sum_r w_r(tau) K_r; no algebraic loop, no operator-force feedthrough.
+- ``mapping = "state+force"``: z = [x, v + a1 x - beta1 (F_h + u)], the model's exact coordinates; solving the
+  algebraic loop gives u = -K_x x - K_v v + K_f F_h with d = 1 - k2 beta1, K_x = (k1 + k2 a1) / d, K_v = k2 / d,
+  K_f = k2 beta1 / d (the motor then amplifies the operator's push by 1 + K_f).
+
+Either way the device with the controller at a constant delay tau is the linear retarded system
+w' = A0 w + A1 w(t - tau) + B F_h, x = C w in the device's state w = [v, x]:
+A0 = [[-(b + K_v)/m, -K_x/m], [1, 0]], A1 = [[0, -k/m], [0, 0]], B = [[(1 + K_f)/m], [0]], C = [[0, 1]]
+(the controller uses no surrogate state, so none is added). ``closed_loop(tau)`` returns exactly these.
+Delays outside the model's grid are clamped to it, as the controller on the device clamps tau_hat.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from testbed.errors import ModelFileError
+from testbed.io.provenance import canonical_json, content_hash, write_atomic, write_json
+from testbed.physics.plant import ImpedanceParams
+
+FORMAT = "testbed.controller"
+FORMAT_VERSION = 1
+MAPPINGS = ("state", "state+force")
+ARRAYS = ("grid", "weights", "vertices", "K", "X")
+UNHASHED = ("content_hash", "timings")
+
+
+@dataclass(frozen=True)
+class PhysicalGains:
+    """u = -kx x - kv v + kf F_h: stiffness kx (N/m), damping kv (N s/m), operator-force feedthrough kf (1)."""
+
+    kx: float
+    kv: float
+    kf: float
+
+
+@dataclass(frozen=True)
+class Controller:
+    """A delay-scheduled PDC controller on a TP model (see module docstring).
+
+    grid (M,) s and weights (M, R): the TP model's weighting functions; vertices (R, n, n+1): its [A_r | B_r];
+    K (R, 1, n): the vertex gains (u = -sum_r w_r K_r z); X (n, n): the Lyapunov matrix of the certificate
+    (V = z' X^-1 z); plant: the device's m, b, k; mapping: "state" or "state+force"; metadata: certificate,
+    verification, provenance (JSON-able).
+    """
+
+    grid: np.ndarray
+    weights_table: np.ndarray
+    vertices: np.ndarray
+    K: np.ndarray
+    X: np.ndarray
+    plant: ImpedanceParams
+    mapping: str = "state"
+    metadata: Mapping[str, Any] = field(default_factory=dict, compare=False)
+
+    def __post_init__(self) -> None:
+        for name in ("grid", "weights_table", "vertices", "K", "X"):
+            a = np.array(getattr(self, name), dtype=float, copy=True)
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+        M, R = self.weights_table.shape
+        n = self.vertices.shape[1]
+        if (self.grid.shape != (M,) or self.vertices.shape != (R, n, n + 1) or self.K.shape != (R, 1, n)
+                or self.X.shape != (n, n) or n != 2):
+            raise ModelFileError(f"inconsistent controller: grid {self.grid.shape}, weights "
+                                 f"{self.weights_table.shape}, vertices {self.vertices.shape}, K {self.K.shape}")
+        if self.mapping not in MAPPINGS:
+            raise ModelFileError(f"controller mapping {self.mapping!r}: must be one of {', '.join(MAPPINGS)}")
+
+    @property
+    def domain(self) -> tuple[float, float]:
+        """(lo, hi) of the delay grid, s."""
+        return float(self.grid[0]), float(self.grid[-1])
+
+    def weights(self, tau) -> np.ndarray:
+        """w(tau) (R,) or (K, R), linear between grid delays, clamped outside the grid."""
+        t = np.clip(np.atleast_1d(np.asarray(tau, dtype=float)), *self.domain)
+        w = np.stack([np.interp(t, self.grid, self.weights_table[:, r]) for r in range(self.weights_table.shape[1])],
+                     axis=-1)
+        return w[0] if np.ndim(tau) == 0 else w
+
+    def gains(self, tau) -> np.ndarray:
+        """K(tau) = sum_r w_r(tau) K_r in the TP model's coordinates: (1, n) for a scalar delay, (K, 1, n)."""
+        return np.tensordot(self.weights(tau), self.K, axes=([-1], [0]))
+
+    def model(self, tau) -> tuple[np.ndarray, np.ndarray]:
+        """The TP model's (A, B) at tau (clamped): (n, n), (n, 1)."""
+        S = np.tensordot(self.weights(float(tau)), self.vertices, axes=([-1], [0]))
+        return S[:, :-1], S[:, -1:]
+
+    def physical_gains(self, tau) -> PhysicalGains:
+        """The gains on the measured state at delay tau (s), see the module docstring."""
+        A, B = self.model(tau)
+        k1, k2 = self.gains(float(tau))[0]
+        a1, beta1 = -A[0, 0], B[0, 0]
+        if self.mapping == "state":
+            return PhysicalGains(float(k1 + k2 * a1), float(k2), 0.0)
+        d = 1.0 - k2 * beta1
+        if not abs(d) > 1e-9:
+            raise ValueError(f"controller at tau = {tau:g} s: the algebraic loop 1 - k2 beta1 vanishes")
+        return PhysicalGains(float((k1 + k2 * a1) / d), float(k2 / d), float(k2 * beta1 / d))
+
+    def physical_gains_table(self, tau: np.ndarray) -> np.ndarray:
+        """(K, 3) rows [kx, kv, kf] at each delay of ``tau`` (vectorised ``physical_gains``)."""
+        tau = np.asarray(tau, dtype=float)
+        W = self.weights(tau.reshape(-1))
+        S = W @ self.vertices.reshape(len(self.vertices), -1)
+        S = S.reshape(len(tau.reshape(-1)), *self.vertices.shape[1:])
+        k = W @ self.K[:, 0, :]
+        a1, beta1 = -S[:, 0, 0], S[:, 0, -1]
+        k1, k2 = k[:, 0], k[:, 1]
+        if self.mapping == "state":
+            return np.stack([k1 + k2 * a1, k2, np.zeros_like(k1)], axis=1)
+        d = 1.0 - k2 * beta1
+        return np.stack([(k1 + k2 * a1) / d, k2 / d, k2 * beta1 / d], axis=1)
+
+    def closed_loop(self, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A0, A1, B, C) of w' = A0 w + A1 w(t - tau) + B F_h, x = C w, w = [v, x], at constant delay tau (s)."""
+        g = self.physical_gains(tau)
+        return closed_loop_matrices(self.plant, g)
+
+    @property
+    def content_hash(self) -> str:
+        return _hash(_arrays(self), _header(self))
+
+
+def closed_loop_matrices(plant: ImpedanceParams, g: PhysicalGains):
+    """(A0, A1, B, C) of the device m v' = F_h + u - b v - k x(t - tau) with u = -kx x - kv v + kf F_h."""
+    m, b, k = plant.m, plant.b, plant.k
+    A0 = np.array([[-(b + g.kv) / m, -g.kx / m], [1.0, 0.0]])
+    A1 = np.array([[0.0, -k / m], [0.0, 0.0]])
+    B = np.array([[(1.0 + g.kf) / m], [0.0]])
+    C = np.array([[0.0, 1.0]])
+    return A0, A1, B, C
+
+
+# ------------------------------------------------------------------------------------------------ file format
+
+
+def _arrays(c: Controller) -> dict[str, np.ndarray]:
+    return {"grid": c.grid, "weights": c.weights_table, "vertices": c.vertices, "K": c.K, "X": c.X}
+
+
+def _header(c: Controller) -> dict[str, Any]:
+    return {**dict(c.metadata), "format": FORMAT, "format_version": FORMAT_VERSION, "kind": "tp",
+            "mapping": c.mapping, "plant": {"m": c.plant.m, "b": c.plant.b, "k": c.plant.k},
+            "domain": list(c.domain), "vertices": int(c.K.shape[0]),
+            "gains": c.K[:, 0, :].tolist()}
+
+
+def _hash(arrays: Mapping[str, np.ndarray], header: Mapping[str, Any]) -> str:
+    parts: list[bytes | str] = []
+    for name in ARRAYS:
+        a = np.ascontiguousarray(arrays[name], dtype="<f8")
+        parts += [name, str(a.shape), a.tobytes()]
+    parts.append(canonical_json({k: v for k, v in header.items() if k not in UNHASHED}))
+    return content_hash(*parts)
+
+
+def _paths(path: str | Path) -> tuple[Path, Path]:
+    path = Path(path)
+    if path.is_dir() or path.suffix == "":
+        stem = path / "controller"
+    else:
+        stem = path.with_suffix("")
+    return stem.with_suffix(".npz"), stem.with_suffix(".json")
+
+
+def save(c: Controller, path: str | Path) -> tuple[Path, Path]:
+    """Write ``controller.npz`` and ``controller.json`` into a directory (or next to a stem); atomically."""
+    path = Path(path)
+    if path.suffix == "":
+        path.mkdir(parents=True, exist_ok=True)
+    npz, js = _paths(path)
+    buffer = io.BytesIO()
+    np.savez(buffer, **_arrays(c))
+    header = _header(c)
+    header["content_hash"] = c.content_hash
+    write_atomic(npz, buffer.getvalue())
+    write_json(js, header)
+    return npz, js
+
+
+def load(path: str | Path) -> Controller:
+    """Read a controller written by ``save`` (a directory holding controller.npz/json, or either file)."""
+    npz, js = _paths(path)
+    for p in (js, npz):
+        if not p.is_file():
+            raise ModelFileError(f"{p}: no such controller file (expected {npz.name} and {js.name})")
+    try:
+        header = json.loads(js.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise ModelFileError(f"{js}: corrupt controller file (not JSON)") from None
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise ModelFileError(f"{js}: not a testbed controller file")
+    if header.get("format_version") != FORMAT_VERSION:
+        raise ModelFileError(f"{js}: controller format version {header.get('format_version')!r}, this testbed "
+                             f"reads version {FORMAT_VERSION}")
+    try:
+        with np.load(npz, allow_pickle=False) as data:
+            arrays = {name: np.array(data[name], dtype=float) for name in ARRAYS}
+    except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as err:
+        raise ModelFileError(f"{npz}: corrupt controller arrays ({type(err).__name__}: {err})") from None
+    if _hash(arrays, header) != header.get("content_hash"):
+        raise ModelFileError(f"{npz}: content hash mismatch: {npz.name} and {js.name} do not belong together "
+                             "or were modified")
+    try:
+        plant = ImpedanceParams(**header["plant"])
+        meta = {k: v for k, v in header.items() if k not in ("format", "format_version", "kind", "mapping", "plant",
+                                                             "domain", "vertices", "gains")}
+        return Controller(arrays["grid"], arrays["weights"], arrays["vertices"], arrays["K"], arrays["X"], plant,
+                          str(header["mapping"]), meta)
+    except (KeyError, TypeError) as err:
+        raise ModelFileError(f"{js}: incomplete controller header ({err})") from None

@@ -1,0 +1,210 @@
+"""``testbed design``: a delay-scheduled PDC controller designed by LMIs on a TP model's vertices, verified exactly
+on the delayed closed loop, written as ``DIR/controller.npz`` + ``DIR/controller.json``.
+
+Steps: (1) the PDC LMIs with a common Lyapunov matrix at decay rate alpha (given, or the largest feasible),
+smallest gain bound (``lmi.pdc_gains``); (2) ``objective = "stiffness"``: with the Lyapunov matrix fixed the LMIs
+are linear in the gains, which are polished to add as little stiffness to the device as the certificate allows
+(min max_tau |K_x(tau)| / k + damping_weight max_tau |K_v(tau)| / b over the grid and midpoints), alternated
+``rounds`` times with the best Lyapunov matrix for those gains; (3) the certificate re-checked by eigenvalues
+(``lmi_residual``); (4) the exact closed loop's rightmost roots at every grid delay and midpoint.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from testbed.config.schema import apply_override, build_dataclass, parse_override, read_toml, shipped_experiment
+from testbed.control import lmi
+from testbed.control.closedloop import MAPPINGS, Controller, save
+from testbed.control.verify import check_delays, verify
+from testbed.errors import ConfigError
+from testbed.io.provenance import versions
+from testbed.physics.plant import ImpedanceParams
+
+
+@dataclass(frozen=True)
+class DesignSettings:
+    """The ``[design]`` table.
+
+    alpha: decay rate certified on the TP model, 1/s (> 0), or "max" (the largest the LMIs allow).
+    mapping: how the measured state enters the model's coordinates ("state" or "state+force", see closedloop).
+    objective: "stiffness" (polish the gains for the least added stiffness) or "gain" (smallest gain bound only).
+    damping_weight: weight of the added damping against the added stiffness in the "stiffness" objective.
+    rounds: alternations of gain polish and Lyapunov matrix (>= 1).
+    conditions: "vertices" (the PDC conditions on the vertices and their pairs: a certificate for every convex
+    combination of the vertex systems) or "grid" (the frozen conditions at the model's own weights on the grid
+    delays and midpoints: the parameter curve the model actually takes; a gridded certificate).
+    target: required spectral abscissa of the exact closed loop on the grid and midpoints, 1/s (or none).
+    """
+
+    alpha: Any = 4.2
+    mapping: str = "state"
+    objective: str = "stiffness"
+    damping_weight: float = 0.05
+    rounds: int = 2
+    conditions: str = "vertices"
+    target: Any = None
+
+    def __post_init__(self) -> None:
+        a = self.alpha
+        if a != "max" and (isinstance(a, bool) or not isinstance(a, (int, float)) or not np.isfinite(a) or a <= 0):
+            raise ConfigError(f"design.alpha = {a!r}: must be a number > 0 (1/s) or 'max'")
+        if a != "max":
+            object.__setattr__(self, "alpha", float(a))
+        if self.mapping not in MAPPINGS:
+            raise ConfigError(f"design.mapping = {self.mapping!r}: must be one of {', '.join(MAPPINGS)}")
+        if self.objective not in ("stiffness", "gain"):
+            raise ConfigError(f"design.objective = {self.objective!r}: must be 'stiffness' or 'gain'")
+        if self.conditions not in ("vertices", "grid"):
+            raise ConfigError(f"design.conditions = {self.conditions!r}: must be 'vertices' or 'grid'")
+        if not self.damping_weight >= 0:
+            raise ConfigError(f"design.damping_weight = {self.damping_weight!r}: must be >= 0")
+        if not 1 <= self.rounds <= 20:
+            raise ConfigError(f"design.rounds = {self.rounds!r}: must be in [1, 20]")
+        t = self.target
+        if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float)) or not np.isfinite(t)):
+            raise ConfigError(f"design.target = {t!r}: must be a number (1/s)")
+
+
+@dataclass(frozen=True)
+class DesignConfig:
+    """A design file: name, settings, where the TP model comes from (transform config or model file), plant."""
+
+    name: str
+    settings: DesignSettings
+    transform: Any = None  # transform.TransformConfig for model = "auto"
+    model_path: Path | None = None
+    plant: ImpedanceParams = ImpedanceParams()
+    config: dict | None = None
+
+
+def load_config(path: str | Path, overrides=()) -> DesignConfig:
+    """Read a design TOML: [model] (model = "auto" + transform, or a TP model path), [design], [plant] (for a model
+    path only; with "auto" the plant is the transform's)."""
+    from testbed.tp import transform as _transform
+
+    path = Path(path)
+    raw = read_toml(path)
+    for item in overrides:
+        key, value = parse_override(item) if isinstance(item, str) else item
+        apply_override(raw, key, value)
+    where = str(path)
+    for key in raw:
+        if key not in ("name", "description", "model", "design", "plant"):
+            raise ConfigError(f"{where}: {key}: unknown key or table (allowed: name, description, model, design, "
+                              "plant)")
+    try:
+        settings = build_dataclass(DesignSettings, raw.get("design", {}), "design")
+        model = dict(raw.get("model", {}))
+        for key in model:
+            if key not in ("model", "transform"):
+                raise ConfigError(f"model.{key}: unknown key (allowed: model, transform)")
+        base = path.parent
+        if model.get("model", "auto") == "auto":
+            tpath = Path(model.get("transform", "paper_transform.toml"))
+            tpath = tpath if tpath.is_absolute() else base / tpath
+            if not tpath.is_file():
+                tpath = shipped_experiment(str(model.get("transform", "paper_transform.toml")))
+            tcfg = _transform.load_config(tpath)
+            if "plant" in raw:
+                raise ConfigError("plant: with model = 'auto' the plant is the transform's; remove [plant]")
+            return DesignConfig(str(raw.get("name", path.stem)), settings, transform=tcfg, plant=tcfg.plant,
+                                config=raw)
+        mpath = Path(model["model"])
+        mpath = mpath if mpath.is_absolute() else base / mpath
+        plant = build_dataclass(ImpedanceParams, raw.get("plant", {}), "plant")
+        return DesignConfig(str(raw.get("name", path.stem)), settings, model_path=mpath, plant=plant, config=raw)
+    except ConfigError as err:
+        msg = str(err)
+        raise ConfigError(msg if msg.startswith(where) else f"{where}: {msg}") from None
+
+
+def resolve_model(cfg: DesignConfig):
+    """The TP model of a design config (built or reused from the cache for "auto")."""
+    from testbed.tp import tpmodel
+    from testbed.tp.transform import build_or_load
+
+    if cfg.transform is not None:
+        return build_or_load(cfg.transform)
+    return tpmodel.load(cfg.model_path)
+
+
+def _stiffness_cost(model, plant: ImpedanceParams, taus: np.ndarray, mapping: str, damping_weight: float):
+    """cost(K) for lmi.polish_gains: max |K_x| / k + damping_weight max |K_v| / b over ``taus`` (K_x taken as
+    k1 + k2 a1, the numerator of the "state+force" gain: linear in the gains)."""
+    import cvxpy as cp
+
+    W = model.weights(taus)
+    a1 = -np.tensordot(W, model.vertices[:, 0, 0], axes=([-1], [0]))
+    k_ref = plant.k if plant.k > 0 else 1.0
+    b_ref = plant.b if plant.b > 0 else 1.0
+
+    def cost(K):
+        k1, k2 = W @ K[:, 0], W @ K[:, 1]
+        kx = k1 + cp.multiply(a1, k2)
+        return cp.max(cp.abs(kx)) / k_ref + damping_weight * cp.max(cp.abs(k2)) / b_ref
+
+    return cost
+
+
+def design(model, plant: ImpedanceParams, settings: DesignSettings, *, source: dict | None = None) -> Controller:
+    """Design, check and verify (module docstring); returns the controller with its certificate and verification
+    in ``metadata``. Raises ``lmi.DesignError`` when the LMIs are infeasible."""
+    started = time.perf_counter()
+    A = np.asarray(model.vertices[:, :, :-1])
+    B = np.asarray(model.vertices[:, :, -1:])
+    taus = check_delays(model.grid)
+    points = model.weights(taus) if settings.conditions == "grid" else None
+    if settings.alpha == "max":
+        alpha = lmi.max_decay(A, B, tol=1e-2, points=points).alpha
+    else:
+        alpha = settings.alpha
+    res = lmi.pdc_gains(A, B, alpha, points=points)
+    K, X, status = res.K, res.X, res.status
+    if settings.objective == "stiffness":
+        cost = _stiffness_cost(model, plant, taus, settings.mapping, settings.damping_weight)
+        for i in range(settings.rounds):
+            K, status = lmi.polish_gains(A, B, X, alpha, cost, points)
+            if i + 1 < settings.rounds:
+                X = lmi.lyapunov_for(A, B, K, alpha, points)
+    t_lmi = time.perf_counter() - started
+    residual = lmi.lmi_residual(A, B, K, X, alpha, points)
+    controller = Controller(model.grid, model.weights_table, model.vertices, K, X, plant, settings.mapping)
+    t0 = time.perf_counter()
+    check = verify(controller, taus)
+    t_verify = time.perf_counter() - t0
+    gains = controller.physical_gains_table(taus)
+    meta = {
+        "name": None if source is None else source.get("name"),
+        "model_hash": model.content_hash,
+        "delay_range": list(model.domain),
+        "certificate": {"alpha": float(alpha), "status": status, "solver": lmi.SOLVER,
+                        "lmi_residual": residual, "valid": bool(residual < 0)},
+        "settings": {"alpha": settings.alpha, "mapping": settings.mapping, "objective": settings.objective,
+                     "damping_weight": settings.damping_weight, "rounds": settings.rounds,
+                     "conditions": settings.conditions,
+                     "target": settings.target},
+        "physical_gains": {"kx": [float(gains[:, 0].min()), float(gains[:, 0].max())],
+                           "kv": [float(gains[:, 1].min()), float(gains[:, 1].max())],
+                           "kf": [float(gains[:, 2].min()), float(gains[:, 2].max())]},
+        "verification": check.to_dict(settings.target, alpha),
+        "verification_table": {"tau": check.tau.tolist(), "closed": check.closed.tolist(),
+                                "open": check.open.tolist()},
+        "versions": versions(),
+        "timings": {"lmi_s": t_lmi, "verify_s": t_verify},
+    }
+    return Controller(model.grid, model.weights_table, model.vertices, K, X, plant, settings.mapping, meta)
+
+
+def design_file(path: str | Path, out_dir: str | Path, overrides=()) -> tuple[Controller, Path]:
+    """``testbed design CONFIG --out DIR``: load, design, write DIR/controller.{npz,json}."""
+    cfg = load_config(path, overrides)
+    model = resolve_model(cfg)
+    controller = design(model, cfg.plant, cfg.settings, source={"name": cfg.name})
+    npz, _ = save(controller, out_dir)
+    return controller, npz.parent

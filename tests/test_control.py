@@ -1,0 +1,267 @@
+"""Control in the loop: closed-loop matrices, exact roots, the LMI certificate, the device's controlled loop and
+TDPA, each against an independent reference (hand-derived matrices, the analytic delay margin, a published root,
+eigenvalues, a method-of-steps solution of the closed-loop DDE)."""
+
+import bisect
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from testbed.control import closedloop, lmi, verify
+from testbed.control.closedloop import Controller, PhysicalGains, closed_loop_matrices
+from testbed.control.laws import TDPA
+from testbed.errors import ConfigError, ModelFileError
+from testbed.physics import device
+from testbed.physics.inputs import Step
+from testbed.physics.plant import ImpedanceParams, delay_margin
+from testbed.physics.profiles import Constant
+
+PAPER = ImpedanceParams(1.0, 100.0, 2000.0)
+
+
+def _two_vertex_controller(mapping="state"):
+    # vertex systems in canonical form [[-a1, 1], [-a2, 0]] | [beta1, beta2]
+    v1 = [[-100.0, 1.0, 0.0], [-2000.0, 0.0, 1.0]]
+    v2 = [[-2.0, 1.0, 0.004], [-400.0, 0.0, 0.2]]
+    K = [[[10.0, 20.0]], [[30.0, 60.0]]]
+    return Controller(grid=[0.0, 0.07], weights_table=[[1.0, 0.0], [0.0, 1.0]], vertices=[v1, v2], K=K,
+                      X=np.eye(2), plant=PAPER, mapping=mapping)
+
+
+def test_closed_loop_matrices_by_hand():
+    c = _two_vertex_controller()
+    # tau = 0.035: weights (0.5, 0.5); k = (20, 40); a1 = 51, beta1 = 0.002
+    # state mapping: kx = k1 + k2 a1 = 20 + 40 * 51 = 2060, kv = 40
+    A0, A1, B, C = c.closed_loop(0.035)
+    np.testing.assert_allclose(A0, [[-(100 + 40), -2060], [1, 0]], rtol=1e-14)
+    np.testing.assert_array_equal(A1, [[0, -2000], [0, 0]])
+    np.testing.assert_array_equal(B, [[1], [0]])
+    np.testing.assert_array_equal(C, [[0, 1]])
+    # with the force term: d = 1 - 40 * 0.002 = 0.92; kx = 2060 / 0.92, kv = 40 / 0.92, kf = 0.08 / 0.92
+    g = _two_vertex_controller("state+force").physical_gains(0.035)
+    assert g.kx == pytest.approx(2060 / 0.92, rel=1e-13)
+    assert g.kv == pytest.approx(40 / 0.92, rel=1e-13)
+    assert g.kf == pytest.approx(0.08 / 0.92, rel=1e-13)
+    A0, _, B, _ = _two_vertex_controller("state+force").closed_loop(0.035)
+    assert B[0, 0] == pytest.approx(1 + 0.08 / 0.92, rel=1e-13)
+    # outside the grid the gains are clamped to the end
+    assert c.physical_gains(0.2) == c.physical_gains(0.07)
+    np.testing.assert_allclose(c.physical_gains_table(np.array([0.035, 0.2]))[:, :2], [[2060, 40], [30 + 60 * 2, 60]])
+
+
+def test_roots_of_known_delay_equations():
+    # published: x' = -x(t - 1), rightmost roots W_0(-1) = -0.318131505204764 +- 1.337235701430689 i
+    sa, root = verify.spectral_abscissa(np.zeros((1, 1)), -np.ones((1, 1)), 1.0)
+    assert sa == pytest.approx(-0.318131505204764, abs=1e-12)
+    assert abs(root.imag) == pytest.approx(1.337235701430689, abs=1e-12)
+    # the open loop at 0.06 s: -1.40 +- 21.5j (domain notes); a closed loop's root solves its quasi-polynomial
+    A0, A1, _, _ = closed_loop_matrices(PAPER, PhysicalGains(0.0, 0.0, 0.0))
+    sa, root = verify.spectral_abscissa(A0, A1, 0.06)
+    assert sa == pytest.approx(-1.40, abs=0.01) and abs(root.imag) == pytest.approx(21.5, abs=0.05)
+    kx, kv, tau = 1500.0, 60.0, 0.05
+    A0, A1, _, _ = closed_loop_matrices(PAPER, PhysicalGains(kx, kv, 0.0))
+    _, s = verify.spectral_abscissa(A0, A1, tau)
+    residual = s * s + (100 + kv) * s + kx + 2000 * np.exp(-s * tau)
+    assert abs(residual) < 1e-9 * (abs(s) ** 2 + 2000)
+
+
+def test_largest_stable_delay_is_the_analytic_margin():
+    # damping injection only: the loop is m s^2 + (b + b_c) s + k e^{-s tau}, whose margin is analytic
+    for bc in (0.0, 50.0):
+        def loop(tau, bc=bc):
+            return closed_loop_matrices(PAPER, PhysicalGains(0.0, bc, 0.0))
+        found = verify.largest_stable_delay(loop, 0.0, 0.3, step=0.01, tol=1e-7)
+        exact = delay_margin(ImpedanceParams(1.0, 100.0 + bc, 2000.0)).tau_star
+        assert found == pytest.approx(exact, abs=1e-6)
+    assert verify.largest_stable_delay(verify.open_loop(PAPER), 0.0, 0.3, tol=1e-7) == pytest.approx(0.0701636,
+                                                                                                     abs=1e-6)
+
+
+def test_lmi_certificate_on_a_known_polytope():
+    # two vertices of x'' = a x' + u scheduled (double integrator with a varying damping), single input
+    A = np.array([[[0.0, 1.0], [0.0, -1.0]], [[0.0, 1.0], [0.0, 2.0]]])
+    B = np.array([[[0.0], [1.0]], [[0.0], [1.0]]])
+    res = lmi.pdc_gains(A, B, 3.0)
+    assert lmi.lmi_residual(A, B, res.K, res.X, 3.0) < 0
+    # implied by the common Lyapunov function: every frozen convex combination decays at >= alpha
+    for w in np.linspace(0, 1, 51):
+        Acl = w * (A[0] - B[0] @ res.K[0]) + (1 - w) * (A[1] - B[1] @ res.K[1])
+        assert np.max(np.linalg.eigvals(Acl).real) <= -3.0 + 1e-9
+    with pytest.raises(lmi.DesignError):  # no input at all: the unstable vertex cannot be helped
+        lmi.pdc_gains(A, np.zeros_like(B), 0.1)
+
+
+@pytest.fixture(scope="module")
+def paper_design(paper_transform):
+    from testbed.control.design import DesignSettings, design
+    from testbed.tp import tpmodel
+
+    model = tpmodel.load(paper_transform[1])
+    return model, design(model, PAPER, DesignSettings(alpha=4.2, target=-4.2))
+
+
+def test_design_on_the_paper_model_meets_minus_4_2_exactly(paper_design):
+    model, c = paper_design
+    cert = c.metadata["certificate"]
+    assert cert["alpha"] == 4.2 and cert["valid"]
+    # the certificate, re-checked here with numpy: X > 0, every PDC block negative definite
+    A, B = model.vertices[:, :, :2], model.vertices[:, :, 2:]
+    assert np.linalg.eigvalsh(c.X).min() > 0
+    for r in range(3):
+        for s in range(3):
+            def G(i, j):
+                BKX = B[i] @ c.K[j] @ c.X
+                return A[i] @ c.X + c.X @ A[i].T - BKX - BKX.T + 2 * 4.2 * c.X
+
+            H = G(r, r) if r == s else G(r, s) + G(s, r)
+            assert np.linalg.eigvalsh((H + H.T) / 2).max() < 0
+    # the frozen TP closed loop decays at >= alpha at every delay (what the certificate implies)
+    for tau in np.linspace(0, 0.07, 301):
+        Am, Bm = model.system(tau)
+        assert np.max(np.linalg.eigvals(Am - Bm @ c.gains(tau)).real) <= -4.2 + 1e-7
+    # the exact delayed closed loop on the grid and the midpoints: at most -4.2 (independent of the design's own
+    # verification: recomputed here from closed_loop and the roots)
+    taus = verify.check_delays(model.grid)
+    assert len(taus) == 273
+    worst = max(verify.spectral_abscissa(*c.closed_loop(t)[:2], t)[0] for t in taus[::4])
+    assert worst <= -4.2
+    assert c.metadata["verification"]["max_abscissa"] <= -4.2
+    assert c.metadata["verification"]["delays_checked"] == 273
+
+
+def test_design_file_roundtrip_and_refusals(paper_design, tmp_path):
+    _, c = paper_design
+    npz, js = closedloop.save(c, tmp_path / "d")
+    back = closedloop.load(tmp_path / "d")
+    np.testing.assert_array_equal(back.K, c.K)
+    for t in (0.0, 0.0312, 0.07):
+        for a, b in zip(back.closed_loop(t), c.closed_loop(t), strict=True):
+            np.testing.assert_array_equal(a, b)
+    text = js.read_text().replace('"mapping": "state"', '"mapping": "state+force"')
+    js.write_text(text)
+    with pytest.raises(ModelFileError, match="content hash"):
+        closedloop.load(tmp_path / "d")
+    with pytest.raises(ModelFileError, match="no such controller"):
+        closedloop.load(tmp_path / "missing")
+
+
+# ----------------------------------------------------------------------------------------- the device loop
+
+
+def _solve_closed_loop(A0, A1, Bf, tau, force, t_end, dt, sampled_gains=None):
+    """Method of steps for w' = A0 w + A1 w(t - tau) + Bf F_h(t), w = [v, x], zero history, each control step
+    integrated by DOP853 (rtol 1e-13). With sampled_gains = (kx, kv): the device's sampled controller instead,
+    u held over [j dt, (j + 1) dt) from the state at j dt and A0 the plant's own (the gains not in A0)."""
+    starts, pieces = [], []
+
+    def w(t):
+        if t <= 0 or not pieces:
+            return np.zeros(2)
+        i = max(bisect.bisect_right(starts, t) - 1, 0)
+        return pieces[i](t)
+
+    n = int(round(t_end / dt))
+    y, xs = np.zeros(2), [0.0]
+    for j in range(n):
+        a, c = j * dt, (j + 1) * dt
+        f = force(a)
+        u = 0.0 if sampled_gains is None else -sampled_gains[0] * y[1] - sampled_gains[1] * y[0]
+        def rhs(t, z, f=f, u=u):
+            return A0 @ z + A1 @ w(t - tau) + Bf[:, 0] * (f + u)
+
+        sol = solve_ivp(rhs, (a, c), y, method="DOP853", rtol=1e-13, atol=1e-17, dense_output=True)
+        starts.append(a)
+        pieces.append(sol.sol)
+        y = sol.y[:, -1]
+        xs.append(y[1])
+    return np.array(xs)
+
+
+def test_device_closed_loop_step_against_method_of_steps():
+    tau, dur, dt = 0.06, 0.4, 1e-3
+    kx, kv = 2199.0, 104.0  # about the designed controller's gains at 0.06 s
+    n = int(round(dur / dt))
+    law = device.LinearControl(np.full(n + 1, kx), np.full(n + 1, kv), np.zeros(n + 1))
+    run = device.simulate(PAPER, device.Environment(), device.DeviceConfig(), Constant(tau), Step(1.0, 0.1), dur,
+                          controller=law)
+    x, u = run.trace["x_device"], run.trace["u"]
+    np.testing.assert_array_equal(u, -kx * x - kv * run.trace["v_device"])  # what the motor was commanded
+    def force(t):
+        return 1.0 if t >= 0.1 - 1e-12 else 0.0
+
+    a0 = np.array([[-100.0, 0.0], [1.0, 0.0]])
+    A0, A1, B, _ = closed_loop_matrices(PAPER, PhysicalGains(kx, kv, 0.0))
+    sampled = _solve_closed_loop(a0, A1, B, tau, force, dur, dt, sampled_gains=(kx, kv))
+    assert np.max(np.abs(x - sampled)) < 1e-9  # the device is the sampled-data loop, exactly
+    continuous = _solve_closed_loop(A0, A1, B, tau, force, dur, dt)
+    # against the continuous linear closed loop: the 1 kHz sample-and-hold of u, within 1 % of the peak
+    assert np.max(np.abs(x - continuous)) < 0.01 * np.max(np.abs(continuous))
+
+
+def test_zero_controller_leaves_the_trace_bit_identical():
+    args = (PAPER, device.Environment(), device.DeviceConfig(), Constant(0.03), Step(1.0, 0.1), 0.5)
+    plain = device.simulate(*args)
+    zero = np.zeros(501)
+    controlled = device.simulate(*args, controller=device.LinearControl(zero, zero, zero))
+    for key in device.TRACE_KEYS:
+        np.testing.assert_array_equal(plain.trace[key], controlled.trace[key])
+
+
+@pytest.mark.parametrize("tau", [0.075, 0.14])
+def test_tdpa_keeps_the_loop_bounded_past_the_margin(tau):
+    dur = 20.0
+    n = int(round(dur / 1e-3))
+    args = (PAPER, device.Environment(), device.DeviceConfig(), Constant(tau), Step(1.0, 0.1), dur)
+    opened = device.simulate(*args)
+    assert opened.stopped is not None or np.abs(opened.trace["x_device"][-2000:]).max() > 0.01
+    plan = device.plan_physics(Constant(tau), device.Environment(), device.DeviceConfig())
+    law = TDPA(n + 1, 1e-3, plan.dt)
+    run = device.simulate(*args, controller=law)
+    x = run.trace["x_device"]
+    assert run.stopped is None
+    assert np.abs(x).max() < 5e-3  # m: 10 static deflections; the open loop leaves the 1 m bound
+    late, early = np.ptp(x[-2000:]), np.ptp(x[2000:4000])
+    assert late <= early * 1.05  # no growth over 20 s
+    # the passivity controller acted exactly when the observer saw a deficit, and dissipated it
+    active = law.damping[:n] > 0
+    assert active.any() and np.all(law.observed[:n][active] < 0)
+    v = run.trace["v_device"][:n]
+    np.testing.assert_allclose(run.trace["u"][:n][active], -law.damping[:n][active] * v[active], rtol=1e-12)
+
+
+def test_controller_table_errors():
+    from testbed.control.laws import controller_spec
+
+    with pytest.raises(ConfigError, match="controller.kind"):
+        controller_spec({"kind": "pid"}, "x.toml")
+    with pytest.raises(ConfigError, match="controller.damping"):
+        controller_spec({"kind": "damping"}, "x.toml")
+    with pytest.raises(ConfigError, match="controller.gain"):
+        controller_spec({"kind": "damping", "gain": 1.0}, "x.toml")
+    with pytest.raises(ModelFileError):
+        controller_spec({"kind": "tp", "design": "/nonexistent/dir"}, "x.toml")
+
+
+def test_runner_records_the_controller(tmp_path):
+    from testbed.config.experiment import from_config
+    from testbed.execution.runner import run_one
+    from testbed.io.record import load_trace
+
+    exp = from_config({"name": "damped", "run": {"duration": 0.3}, "input": {"kind": "step", "time": 0.05},
+                       "delay": {"kind": "constant", "value": 0.06},
+                       "controller": {"kind": "damping", "damping": 100.0}})
+    result = run_one(exp, tmp_path)
+    trace = load_trace(result.recording)
+    np.testing.assert_array_equal(trace["u"], result.trace["u"])
+    np.testing.assert_allclose(trace["u"], -100.0 * trace["v_device"], rtol=0, atol=0)
+    control = result.summary["control"]
+    assert control["kind"] == "damping" and control["max_abs_u"] == pytest.approx(np.abs(trace["u"]).max())
+    none = from_config({"name": "none", "run": {"duration": 0.3}, "input": {"kind": "step", "time": 0.05},
+                        "delay": {"kind": "constant", "value": 0.06}, "controller": {"kind": "none"}})
+    plain = from_config({"name": "plain", "run": {"duration": 0.3}, "input": {"kind": "step", "time": 0.05},
+                         "delay": {"kind": "constant", "value": 0.06}})
+    a, b = run_one(none), run_one(plain)
+    assert set(a.trace) == set(b.trace)
+    for key in a.trace:
+        np.testing.assert_array_equal(a.trace[key], b.trace[key])
