@@ -118,6 +118,26 @@ def main() -> None:
         size = Path(result.recording).stat().st_size
     print(f"  real-time factor of the full run: {args.seconds / wall:.1f}x; recording {size / 1e6:.2f} MB")
 
+    print("local controllers: device loop with the controller / the same loop without (tau = 0.06 s), medians")
+    ctl = scenario("fig4_step_delays", args.seconds, ["delay.value=0.06"])
+    n = int(round(ctl.duration / ctl.device.control_dt))
+    plan = device.plan_physics(ctl.delay, ctl.environment, ctl.device)
+    import numpy as np
+
+    from testbed.control.laws import TDPA
+
+    laws = {"linear (damping, tp: gains per step)": lambda: device.LinearControl(np.zeros(n + 1),
+                                                                              np.full(n + 1, 100.0), np.zeros(n + 1)),
+            "tdpa (Python law + remote energy channel)": lambda: TDPA(n + 1, ctl.device.control_dt, plan.dt)}
+    for label, make in laws.items():
+        ratios = []
+        for _ in range(r):
+            plain = device.simulate(ctl.plant, ctl.environment, ctl.device, ctl.delay, ctl.input, ctl.duration)
+            controlled = device.simulate(ctl.plant, ctl.environment, ctl.device, ctl.delay, ctl.input, ctl.duration,
+                                         controller=make())
+            ratios.append(controlled.wall_time / plain.wall_time)
+        print(f"  {label:<46} {statistics.median(ratios):6.3f}x")
+
     print("physics-step rule: cost per control step relative to one physics step per control step")
     base = None
     for tau in (0.02, 0.0015, 0.001, 0.07 / 136):

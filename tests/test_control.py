@@ -45,6 +45,14 @@ def test_closed_loop_matrices_by_hand():
     assert g.kf == pytest.approx(0.08 / 0.92, rel=1e-13)
     A0, _, B, _ = _two_vertex_controller("state+force").closed_loop(0.035)
     assert B[0, 0] == pytest.approx(1 + 0.08 / 0.92, rel=1e-13)
+    # static-gain feedforward: kf = kx / k, so that (1 + kf) / (k + kx) = 1 / k; A0 and A1 unchanged
+    c_ff = Controller(c.grid, c.weights_table, c.vertices, c.K, c.X, PAPER, "state", "static_gain")
+    A0f, A1f, Bf, _ = c_ff.closed_loop(0.035)
+    np.testing.assert_array_equal(A0f, c.closed_loop(0.035)[0])
+    np.testing.assert_array_equal(A1f, A1)
+    assert Bf[0, 0] == pytest.approx(1 + 2060 / 2000, rel=1e-13)
+    # static gain of the closed loop: x = C (-(A0 + A1))^-1 B F_h = 1/k
+    assert (np.array([[0, 1]]) @ np.linalg.solve(-(A0f + A1f), Bf))[0, 0] == pytest.approx(1 / 2000, rel=1e-12)
     # outside the grid the gains are clamped to the end
     assert c.physical_gains(0.2) == c.physical_gains(0.07)
     np.testing.assert_allclose(c.physical_gains_table(np.array([0.035, 0.2]))[:, :2], [[2060, 40], [30 + 60 * 2, 60]])
@@ -98,7 +106,7 @@ def paper_design(paper_transform):
     from testbed.tp import tpmodel
 
     model = tpmodel.load(paper_transform[1])
-    return model, design(model, PAPER, DesignSettings(alpha=4.2, target=-4.2))
+    return model, design(model, PAPER, DesignSettings(alpha=4.2, target=-4.2, feedforward="static_gain"))
 
 
 def test_design_on_the_paper_model_meets_minus_4_2_exactly(paper_design):
@@ -265,3 +273,48 @@ def test_runner_records_the_controller(tmp_path):
     assert set(a.trace) == set(b.trace)
     for key in a.trace:
         np.testing.assert_array_equal(a.trace[key], b.trace[key])
+
+
+def test_tp_controller_on_the_device(paper_design, tmp_path):
+    from testbed.config.experiment import from_config
+    from testbed.control.compare import experiment_config
+    from testbed.execution.runner import run_one
+
+    _, c = paper_design
+    closedloop.save(c, tmp_path / "design")
+    step = {"kind": "constant", "value": 0.06}
+    tp = run_one(from_config(experiment_config("tp", step, "exact", design=str(tmp_path / "design"))))
+    none = run_one(from_config(experiment_config("none", step, "exact")))
+    g = c.physical_gains(0.06)
+    tr = tp.trace
+    np.testing.assert_allclose(tr["control_kx"], g.kx, rtol=1e-15)
+    np.testing.assert_allclose(tr["u"], -g.kx * tr["x_device"] - g.kv * tr["v_device"] + g.kf * tr["f_operator"],
+                               rtol=1e-12, atol=1e-15)
+    ctl, opened = tp.summary["control"], none.summary["step"]
+    # the step at 0.06 s settles (2 %) in under half the open loop's time, to the open loop's static deflection
+    assert opened["settling_time"] > 2.5
+    assert ctl["settling_time"] < 0.5 * opened["settling_time"]
+    assert ctl["final_x"] == pytest.approx(1 / 2000, rel=1e-3)
+    # measured decay on the device vs the exact rightmost root of closed_loop(0.06)
+    exact = verify.spectral_abscissa(*c.closed_loop(0.06)[:2], 0.06)[0]
+    assert ctl["decay_rate"] == pytest.approx(exact, rel=0.05)
+
+
+def test_measures_against_closed_forms():
+    from testbed.config.experiment import from_config
+    from testbed.control.measures import delay_free_response, run_measures
+    from testbed.execution.runner import run_one
+
+    from reference import undelayed_step
+
+    t = np.arange(501) * 1e-3
+    f = np.where(t >= 0.1 - 1e-12, 1.0, 0.0)
+    np.testing.assert_allclose(delay_free_response(1.0, 100.0, 2000.0, f, 1e-3),
+                               undelayed_step(1.0, 100.0, 2000.0, 1.0, t, 0.1), atol=1e-15)
+    # no delay: the device is the delay-free loop, the channel generates nothing and the felt force is k x
+    exp = from_config({"name": "free", "run": {"duration": 0.5}, "input": {"kind": "step", "time": 0.1},
+                       "delay": {"kind": "constant", "value": 0.0}, "output": {"record": False}})
+    m = run_measures(exp, run_one(exp).trace)
+    assert m["energy_generated"] == 0.0 and m["max_abs_u"] == 0.0
+    assert m["transparency_force_rel_rms"] < 1e-12
+    assert m["position_error_max"] < 1e-9  # RK4 at 1 kHz against the exact ZOH discretization

@@ -13,6 +13,11 @@ measured state into it:
   algebraic loop gives u = -K_x x - K_v v + K_f F_h with d = 1 - k2 beta1, K_x = (k1 + k2 a1) / d, K_v = k2 / d,
   K_f = k2 beta1 / d (the motor then amplifies the operator's push by 1 + K_f).
 
+Static-gain feedforward (``feedforward = "static_gain"``): the stiffness K_x the feedback adds would change the
+loop's static gain from 1/k (which a pure delay never changes) to (1 + K_f)/(k + K_x); the controller then adds
+the operator-force feedforward that restores it, K_f = K_x / k ((1 + K_f)/(k + K_x) = 1/k at every delay). It
+changes only B, not the characteristic roots: stability and decay are the feedback's.
+
 Either way the device with the controller at a constant delay tau is the linear retarded system
 w' = A0 w + A1 w(t - tau) + B F_h, x = C w in the device's state w = [v, x]:
 A0 = [[-(b + K_v)/m, -K_x/m], [1, 0]], A1 = [[0, -k/m], [0, 0]], B = [[(1 + K_f)/m], [0]], C = [[0, 1]]
@@ -38,6 +43,7 @@ from testbed.physics.plant import ImpedanceParams
 FORMAT = "testbed.controller"
 FORMAT_VERSION = 1
 MAPPINGS = ("state", "state+force")
+FEEDFORWARDS = ("none", "static_gain")
 ARRAYS = ("grid", "weights", "vertices", "K", "X")
 UNHASHED = ("content_hash", "timings")
 
@@ -68,6 +74,7 @@ class Controller:
     X: np.ndarray
     plant: ImpedanceParams
     mapping: str = "state"
+    feedforward: str = "none"
     metadata: Mapping[str, Any] = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
@@ -83,6 +90,9 @@ class Controller:
                                  f"{self.weights_table.shape}, vertices {self.vertices.shape}, K {self.K.shape}")
         if self.mapping not in MAPPINGS:
             raise ModelFileError(f"controller mapping {self.mapping!r}: must be one of {', '.join(MAPPINGS)}")
+        if self.feedforward not in FEEDFORWARDS:
+            raise ModelFileError(f"controller feedforward {self.feedforward!r}: must be one of "
+                                 f"{', '.join(FEEDFORWARDS)}")
 
     @property
     def domain(self) -> tuple[float, float]:
@@ -111,11 +121,15 @@ class Controller:
         k1, k2 = self.gains(float(tau))[0]
         a1, beta1 = -A[0, 0], B[0, 0]
         if self.mapping == "state":
-            return PhysicalGains(float(k1 + k2 * a1), float(k2), 0.0)
-        d = 1.0 - k2 * beta1
-        if not abs(d) > 1e-9:
-            raise ValueError(f"controller at tau = {tau:g} s: the algebraic loop 1 - k2 beta1 vanishes")
-        return PhysicalGains(float((k1 + k2 * a1) / d), float(k2 / d), float(k2 * beta1 / d))
+            g = PhysicalGains(float(k1 + k2 * a1), float(k2), 0.0)
+        else:
+            d = 1.0 - k2 * beta1
+            if not abs(d) > 1e-9:
+                raise ValueError(f"controller at tau = {tau:g} s: the algebraic loop 1 - k2 beta1 vanishes")
+            g = PhysicalGains(float((k1 + k2 * a1) / d), float(k2 / d), float(k2 * beta1 / d))
+        if self.feedforward == "static_gain":
+            g = PhysicalGains(g.kx, g.kv, g.kx / self.plant.k)
+        return g
 
     def physical_gains_table(self, tau: np.ndarray) -> np.ndarray:
         """(K, 3) rows [kx, kv, kf] at each delay of ``tau`` (vectorised ``physical_gains``)."""
@@ -127,9 +141,13 @@ class Controller:
         a1, beta1 = -S[:, 0, 0], S[:, 0, -1]
         k1, k2 = k[:, 0], k[:, 1]
         if self.mapping == "state":
-            return np.stack([k1 + k2 * a1, k2, np.zeros_like(k1)], axis=1)
-        d = 1.0 - k2 * beta1
-        return np.stack([(k1 + k2 * a1) / d, k2 / d, k2 * beta1 / d], axis=1)
+            g = np.stack([k1 + k2 * a1, k2, np.zeros_like(k1)], axis=1)
+        else:
+            d = 1.0 - k2 * beta1
+            g = np.stack([(k1 + k2 * a1) / d, k2 / d, k2 * beta1 / d], axis=1)
+        if self.feedforward == "static_gain":
+            g[:, 2] = g[:, 0] / self.plant.k
+        return g
 
     def closed_loop(self, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(A0, A1, B, C) of w' = A0 w + A1 w(t - tau) + B F_h, x = C w, w = [v, x], at constant delay tau (s)."""
@@ -160,7 +178,7 @@ def _arrays(c: Controller) -> dict[str, np.ndarray]:
 
 def _header(c: Controller) -> dict[str, Any]:
     return {**dict(c.metadata), "format": FORMAT, "format_version": FORMAT_VERSION, "kind": "tp",
-            "mapping": c.mapping, "plant": {"m": c.plant.m, "b": c.plant.b, "k": c.plant.k},
+            "mapping": c.mapping, "feedforward": c.feedforward, "plant": {"m": c.plant.m, "b": c.plant.b, "k": c.plant.k},
             "domain": list(c.domain), "vertices": int(c.K.shape[0]),
             "gains": c.K[:, 0, :].tolist()}
 
@@ -224,8 +242,8 @@ def load(path: str | Path) -> Controller:
     try:
         plant = ImpedanceParams(**header["plant"])
         meta = {k: v for k, v in header.items() if k not in ("format", "format_version", "kind", "mapping", "plant",
-                                                             "domain", "vertices", "gains")}
+                                                             "domain", "vertices", "gains", "feedforward")}
         return Controller(arrays["grid"], arrays["weights"], arrays["vertices"], arrays["K"], arrays["X"], plant,
-                          str(header["mapping"]), meta)
+                          str(header["mapping"]), str(header["feedforward"]), meta)
     except (KeyError, TypeError) as err:
         raise ModelFileError(f"{js}: incomplete controller header ({err})") from None

@@ -20,7 +20,7 @@ import numpy as np
 
 from testbed.config.schema import apply_override, build_dataclass, parse_override, read_toml, shipped_experiment
 from testbed.control import lmi
-from testbed.control.closedloop import MAPPINGS, Controller, save
+from testbed.control.closedloop import FEEDFORWARDS, MAPPINGS, Controller, save
 from testbed.control.verify import check_delays, verify
 from testbed.errors import ConfigError
 from testbed.io.provenance import versions
@@ -36,6 +36,8 @@ class DesignSettings:
     objective: "stiffness" (polish the gains for the least added stiffness) or "gain" (smallest gain bound only).
     damping_weight: weight of the added damping against the added stiffness in the "stiffness" objective.
     rounds: alternations of gain polish and Lyapunov matrix (>= 1).
+    feedforward: "none" or "static_gain" (the operator-force feedforward K_f = K_x / k that keeps the loop's
+    static gain 1/k; it does not change the closed loop's roots, see closedloop).
     conditions: "vertices" (the PDC conditions on the vertices and their pairs: a certificate for every convex
     combination of the vertex systems) or "grid" (the frozen conditions at the model's own weights on the grid
     delays and midpoints: the parameter curve the model actually takes; a gridded certificate).
@@ -47,6 +49,7 @@ class DesignSettings:
     objective: str = "stiffness"
     damping_weight: float = 0.05
     rounds: int = 2
+    feedforward: str = "none"
     conditions: str = "vertices"
     target: Any = None
 
@@ -60,6 +63,8 @@ class DesignSettings:
             raise ConfigError(f"design.mapping = {self.mapping!r}: must be one of {', '.join(MAPPINGS)}")
         if self.objective not in ("stiffness", "gain"):
             raise ConfigError(f"design.objective = {self.objective!r}: must be 'stiffness' or 'gain'")
+        if self.feedforward not in FEEDFORWARDS:
+            raise ConfigError(f"design.feedforward = {self.feedforward!r}: must be one of {', '.join(FEEDFORWARDS)}")
         if self.conditions not in ("vertices", "grid"):
             raise ConfigError(f"design.conditions = {self.conditions!r}: must be 'vertices' or 'grid'")
         if not self.damping_weight >= 0:
@@ -174,7 +179,8 @@ def design(model, plant: ImpedanceParams, settings: DesignSettings, *, source: d
                 X = lmi.lyapunov_for(A, B, K, alpha, points)
     t_lmi = time.perf_counter() - started
     residual = lmi.lmi_residual(A, B, K, X, alpha, points)
-    controller = Controller(model.grid, model.weights_table, model.vertices, K, X, plant, settings.mapping)
+    controller = Controller(model.grid, model.weights_table, model.vertices, K, X, plant, settings.mapping,
+                            settings.feedforward)
     t0 = time.perf_counter()
     check = verify(controller, taus)
     t_verify = time.perf_counter() - t0
@@ -187,7 +193,7 @@ def design(model, plant: ImpedanceParams, settings: DesignSettings, *, source: d
                         "lmi_residual": residual, "valid": bool(residual < 0)},
         "settings": {"alpha": settings.alpha, "mapping": settings.mapping, "objective": settings.objective,
                      "damping_weight": settings.damping_weight, "rounds": settings.rounds,
-                     "conditions": settings.conditions,
+                     "conditions": settings.conditions, "feedforward": settings.feedforward,
                      "target": settings.target},
         "physical_gains": {"kx": [float(gains[:, 0].min()), float(gains[:, 0].max())],
                            "kv": [float(gains[:, 1].min()), float(gains[:, 1].max())],
@@ -198,7 +204,8 @@ def design(model, plant: ImpedanceParams, settings: DesignSettings, *, source: d
         "versions": versions(),
         "timings": {"lmi_s": t_lmi, "verify_s": t_verify},
     }
-    return Controller(model.grid, model.weights_table, model.vertices, K, X, plant, settings.mapping, meta)
+    return Controller(model.grid, model.weights_table, model.vertices, K, X, plant, settings.mapping,
+                      settings.feedforward, meta)
 
 
 def design_file(path: str | Path, out_dir: str | Path, overrides=()) -> tuple[Controller, Path]:

@@ -146,6 +146,7 @@ class TDPA:
     def __init__(self, n: int, control_dt: float, physics_dt: float, max_damping: float = math.inf) -> None:
         self.dt, self.h, self.cap = float(control_dt), float(physics_dt), float(max_damping)
         self.e_in_remote = 0.0  # remote side: energy the spring put into the channel, J
+        self.e_received = 0.0  # device side: the largest remote energy received so far, J
         self.e_out_local = 0.0  # device side: energy the channel gave the device, net of what the PC dissipated
         self.observed = np.zeros(n)
         self.damping = np.zeros(n)
@@ -158,6 +159,11 @@ class TDPA:
         return self.e_in_remote
 
     def __call__(self, k: int, x: float, v: float, f_h: float, f_delayed: float, e_delayed: float) -> float:
+        # the remote energy only grows; a delay that grows faster than time reads older samples, so the device
+        # keeps the largest energy received so far (Artigas et al.: the newest packet's counter)
+        if e_delayed > self.e_received:
+            self.e_received = e_delayed
+        e_delayed = self.e_received
         p_out = -f_delayed * v  # power the channel's force gives the device now
         if p_out > 0.0:
             self.e_out_local += p_out * self.dt
