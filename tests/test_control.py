@@ -301,11 +301,11 @@ def test_tp_controller_on_the_device(paper_design, tmp_path):
 
 
 def test_measures_against_closed_forms():
+    from reference import undelayed_step
+
     from testbed.config.experiment import from_config
     from testbed.control.measures import delay_free_response, run_measures
     from testbed.execution.runner import run_one
-
-    from reference import undelayed_step
 
     t = np.arange(501) * 1e-3
     f = np.where(t >= 0.1 - 1e-12, 1.0, 0.0)

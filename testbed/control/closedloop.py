@@ -178,7 +178,8 @@ def _arrays(c: Controller) -> dict[str, np.ndarray]:
 
 def _header(c: Controller) -> dict[str, Any]:
     return {**dict(c.metadata), "format": FORMAT, "format_version": FORMAT_VERSION, "kind": "tp",
-            "mapping": c.mapping, "feedforward": c.feedforward, "plant": {"m": c.plant.m, "b": c.plant.b, "k": c.plant.k},
+            "mapping": c.mapping, "feedforward": c.feedforward,
+            "plant": {"m": c.plant.m, "b": c.plant.b, "k": c.plant.k},
             "domain": list(c.domain), "vertices": int(c.K.shape[0]),
             "gains": c.K[:, 0, :].tolist()}
 

@@ -113,7 +113,7 @@ def design_cache(config_path: Path) -> Path:
     from testbed.control.closedloop import load
     from testbed.control.design import design_file, load_config, resolve_model
     from testbed.errors import ModelFileError
-    from testbed.io.provenance import canonical_json, content_hash
+    from testbed.io.provenance import canonical_json, code_hash, content_hash
     from testbed.tp.transform import cache_dir
 
     cfg = load_config(config_path)
@@ -121,7 +121,8 @@ def design_cache(config_path: Path) -> Path:
     raw = dict(read_toml(config_path))
     raw.pop("name", None)
     raw.pop("description", None)
-    key = content_hash(canonical_json({"design": raw, "model": model.content_hash}))[:16]
+    # the design's content, the model's and the code's: a cached design never outlives a change of the designer
+    key = content_hash(canonical_json({"design": raw, "model": model.content_hash, "code": code_hash()}))[:16]
     entry = cache_dir() / "controllers" / key
     try:
         load(entry)

@@ -14,6 +14,7 @@ Lyapunov matrix fixed (``polish_gains``) and the certificate check by eigenvalue
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -157,7 +158,9 @@ def polish_gains(A: np.ndarray, B: np.ndarray, X: np.ndarray, alpha: float, cost
     cons = [_sym(g) << -0.5 * MARGIN * np.eye(n) for g in _blocks(Ah, Bh, Xh, Ms, alpha, points)]
     prob = cp.Problem(cp.Minimize(cost(K)), cons)
     try:
-        prob.solve(solver=SOLVER)
+        with warnings.catch_warnings():  # "optimal_inaccurate" is kept in the status; lmi_residual re-checks
+            warnings.simplefilter("ignore", UserWarning)
+            prob.solve(solver=SOLVER)
     except cp.error.SolverError as exc:
         raise DesignError(f"gain polish at alpha = {alpha:g} 1/s: the solver failed ({exc})") from None
     if prob.status not in ("optimal", "optimal_inaccurate"):
