@@ -30,9 +30,9 @@ import mujoco
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from testbed import load_experiment  # noqa: E402
-from testbed.physics import device  # noqa: E402
 from testbed.config.schema import shipped_experiment  # noqa: E402
 from testbed.execution.runner import run_one  # noqa: E402
+from testbed.physics import device  # noqa: E402
 
 
 def clocks():
