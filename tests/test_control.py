@@ -249,6 +249,15 @@ def test_controller_table_errors():
         controller_spec({"kind": "damping", "gain": 1.0}, "x.toml")
     with pytest.raises(ModelFileError):
         controller_spec({"kind": "tp", "design": "/nonexistent/dir"}, "x.toml")
+    # a sweep may switch the kind: the resolved table keeps the keys of the other kinds
+    from testbed.config.experiment import from_config
+
+    exp = from_config({"name": "s", "run": {"duration": 0.1}, "input": {"kind": "step", "time": 0.05},
+                       "delay": {"kind": "constant", "value": 0.03},
+                       "controller": {"kind": "none", "damping": 40.0},
+                       "sweep": {"controller.kind": ["none", "damping"]}})
+    kinds = [(r.controller.kind, r.controller.damping) for r in exp.runs()]
+    assert kinds == [("none", 40.0), ("damping", 40.0)]
 
 
 def test_runner_records_the_controller(tmp_path):

@@ -16,6 +16,7 @@ over the control step, and E_out_L is credited with what it dissipates.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,20 +40,21 @@ class ControllerSpec:
     """
 
     kind: str = "none"
-    damping: float = 0.0
+    damping: float | None = None
     max_damping: float = math.inf
     design: str = "auto"
     design_config: str = "tp_design.toml"
     design_path: Path | None = None
 
     def to_table(self) -> dict[str, Any]:
-        table: dict[str, Any] = {"kind": self.kind}
-        if self.kind == "damping":
+        """The resolved table: every key (those of other kinds too, so that a sweep can switch the kind); for
+        ``tp`` the design as the resolved directory (a rerun uses the same file)."""
+        table: dict[str, Any] = {"kind": self.kind, "design_config": self.design_config}
+        if self.damping is not None:
             table["damping"] = self.damping
-        if self.kind == "tdpa" and math.isfinite(self.max_damping):
+        if math.isfinite(self.max_damping):
             table["max_damping"] = self.max_damping
-        if self.kind == "tp":
-            table["design"] = str(self.design_path)  # the resolved design: a rerun uses the same file
+        table["design"] = str(self.design_path) if self.kind == "tp" else self.design
         return table
 
 
@@ -70,33 +72,35 @@ def controller_spec(table: Any, source: str) -> ControllerSpec:
     for key in table:  # keys of other kinds are allowed (and unused), so that a sweep can switch the kind
         if key not in known:
             raise ConfigError(f"controller.{key}: unknown key (allowed: {', '.join(known)})")
-    if kind == "damping":
-        b = table.get("damping")
-        if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) or b < 0:
-            raise ConfigError(f"controller.damping = {b!r}: required for kind = 'damping', a number >= 0 (N s/m)")
-        return ControllerSpec(kind, damping=float(b))
-    if kind == "tdpa":
-        cap = table.get("max_damping", math.inf)
-        if isinstance(cap, bool) or not isinstance(cap, (int, float)) or not cap > 0:
-            raise ConfigError(f"controller.max_damping = {cap!r}: must be > 0 (N s/m)")
-        return ControllerSpec(kind, max_damping=float(cap))
-    if kind == "tp":
-        design = table.get("design", "auto")
-        if not isinstance(design, str):
-            raise ConfigError(f"controller.design = {design!r}: a design directory or 'auto'")
-        base = Path(source).parent if Path(source).is_file() else Path.cwd()
-        if design == "auto":
-            cfg = table.get("design_config", "tp_design.toml")
-            path = design_cache(_design_config_path(cfg, base))
-        else:
-            path = Path(design)
-            path = (path if path.is_absolute() else base / path)
-            from testbed.control.closedloop import load
+    b = table.get("damping")
+    if b is not None and (isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) or b < 0):
+        raise ConfigError(f"controller.damping = {b!r}: must be a number >= 0 (N s/m)")
+    if kind == "damping" and b is None:
+        raise ConfigError("controller.damping: required for kind = 'damping' (N s/m)")
+    cap = table.get("max_damping", math.inf)
+    if isinstance(cap, bool) or not isinstance(cap, (int, float)) or not cap > 0:
+        raise ConfigError(f"controller.max_damping = {cap!r}: must be > 0 (N s/m)")
+    design = table.get("design", "auto")
+    if not isinstance(design, str):
+        raise ConfigError(f"controller.design = {design!r}: a design directory or 'auto'")
+    design_config = table.get("design_config", "tp_design.toml")
+    if not isinstance(design_config, str):
+        raise ConfigError(f"controller.design_config = {design_config!r}: a design TOML path")
+    spec = ControllerSpec(kind, damping=None if b is None else float(b), max_damping=float(cap), design=design,
+                          design_config=design_config)
+    if kind != "tp":
+        return spec
+    base = Path(source).parent if Path(source).is_file() else Path.cwd()
+    if design == "auto":
+        path = design_cache(_design_config_path(design_config, base))
+    else:
+        path = Path(design)
+        path = path if path.is_absolute() else base / path
+        from testbed.control.closedloop import load
 
-            load(path)  # missing or corrupt: ModelFileError naming the file, before anything runs
-            path = path.resolve()
-        return ControllerSpec(kind, design=design, design_path=path)
-    return ControllerSpec(kind)
+        load(path)  # missing or corrupt: ModelFileError naming the file, before anything runs
+        path = path.resolve()
+    return dataclasses.replace(spec, design_path=path)
 
 
 def _design_config_path(name: str, base: Path) -> Path:
@@ -217,7 +221,7 @@ def build(spec: ControllerSpec, n: int, control_dt: float, physics_dt: float,
         return None
     if spec.kind == "damping":
         zero = np.zeros(n + 1)
-        return RunController(spec, LinearControl(zero, np.full(n + 1, spec.damping), zero), {})
+        return RunController(spec, LinearControl(zero, np.full(n + 1, float(spec.damping)), zero), {})
     if spec.kind == "tdpa":
         return RunController(spec, TDPA(n + 1, control_dt, physics_dt, spec.max_damping), {})
     from testbed.control.closedloop import load
