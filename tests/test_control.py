@@ -239,19 +239,23 @@ def test_tdpa_keeps_the_loop_bounded_past_the_margin(tau):
 
 
 def test_controller_table_errors():
-    from testbed.control.laws import controller_spec
-
-    with pytest.raises(ConfigError, match="controller.kind"):
-        controller_spec({"kind": "pid"}, "x.toml")
-    with pytest.raises(ConfigError, match="controller.damping"):
-        controller_spec({"kind": "damping"}, "x.toml")
-    with pytest.raises(ConfigError, match="controller.gain"):
-        controller_spec({"kind": "damping", "gain": 1.0}, "x.toml")
-    with pytest.raises(ModelFileError):
-        controller_spec({"kind": "tp", "design": "/nonexistent/dir"}, "x.toml")
-    # a sweep may switch the kind: the resolved table keeps the keys of the other kinds
     from testbed.config.experiment import from_config
 
+    def load(controller):
+        return from_config({"name": "s", "run": {"duration": 0.1}, "input": {"kind": "step", "time": 0.05},
+                            "delay": {"kind": "constant", "value": 0.03}, "controller": controller})
+
+    with pytest.raises(ConfigError, match="controller.kind"):
+        load({"kind": "pid"})
+    with pytest.raises(ConfigError, match="controller.damping"):
+        load({"kind": "damping"})
+    with pytest.raises(ConfigError, match="controller.damping"):
+        load({"kind": "damping", "damping": -1.0})
+    with pytest.raises(ConfigError, match="controller.gain"):
+        load({"kind": "damping", "gain": 1.0})
+    with pytest.raises(ModelFileError):
+        load({"kind": "tp", "design": "/nonexistent/dir"})
+    # a sweep may switch the kind: the resolved table keeps the keys of the other kinds
     exp = from_config({"name": "s", "run": {"duration": 0.1}, "input": {"kind": "step", "time": 0.05},
                        "delay": {"kind": "constant", "value": 0.03},
                        "controller": {"kind": "none", "damping": 40.0},

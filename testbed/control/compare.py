@@ -66,7 +66,7 @@ def control_section(*, damping: float = 100.0, design: str = "auto", duration: f
             if label == "constant 0.06 s":
                 traces[kind] = (result.trace["t"], result.trace["x_device"])
             if kind == "tp" and design == "auto":
-                design = exp.controller.to_table()["design"]
+                design = str(exp.controller.resolve_design())
     past = []
     for kind in KINDS:
         for tau in PAST:

@@ -32,11 +32,12 @@ KINDS = ("none", "damping", "tdpa", "tp")
 
 @dataclass(frozen=True)
 class ControllerSpec:
-    """The ``[controller]`` table, resolved.
+    """The ``[controller]`` table, checked (``testbed.config.schema.CONTROLLER``).
 
     kind: one of KINDS. damping: b_c of ``damping``, N s/m. max_damping: cap of TDPA's adaptive damping, N s/m
-    (inf: none). design: for ``tp``, the directory (or controller.npz) of a design, or "auto" (design
-    ``design_config`` once and cache it). design_path: the resolved design directory (``tp``).
+    (inf: none). design: for ``tp``, the directory of a design, or "auto" (design ``design_config`` when the run
+    starts, cached by content: loading an experiment writes nothing). design_path: the design directory given;
+    config_path: the design TOML for "auto" (both resolved against the experiment file at load).
     """
 
     kind: str = "none"
@@ -45,62 +46,51 @@ class ControllerSpec:
     design: str = "auto"
     design_config: str = "tp_design.toml"
     design_path: Path | None = None
+    config_path: Path | None = None
 
     def to_table(self) -> dict[str, Any]:
-        """The resolved table: every key (those of other kinds too, so that a sweep can switch the kind); for
-        ``tp`` the design as the resolved directory (a rerun uses the same file)."""
-        table: dict[str, Any] = {"kind": self.kind, "design_config": self.design_config}
-        if self.damping is not None:
-            table["damping"] = self.damping
-        if math.isfinite(self.max_damping):
-            table["max_damping"] = self.max_damping
-        table["design"] = str(self.design_path) if self.kind == "tp" else self.design
-        return table
+        """The resolved table: every key (those of other kinds too, so that a sweep can switch the kind)."""
+        return {"kind": self.kind, "damping": self.damping,
+                "max_damping": self.max_damping if math.isfinite(self.max_damping) else None,
+                "design": str(self.design_path) if self.design_path is not None else self.design,
+                "design_config": self.design_config}
+
+    def resolve_design(self) -> Path:
+        """The design directory of a ``tp`` controller: the one given, or the cached design of ``config_path``
+        (designed there the first time)."""
+        return self.design_path if self.design_path is not None else design_cache(self.config_path)
 
 
-_KEYS = {"none": (), "damping": ("damping",), "tdpa": ("max_damping",), "tp": ("design", "design_config")}
-
-
-def controller_spec(table: Any, source: str) -> ControllerSpec:
-    """Validate a ``[controller]`` table (``source``: the experiment file, for relative paths)."""
-    if not isinstance(table, dict):
-        raise ConfigError("controller: expected a table with a 'kind'")
+def controller_spec(table: dict[str, Any], source: str) -> ControllerSpec:
+    """The ``[controller]`` table (already checked against the schema: typed, defaults filled in) resolved:
+    a ``damping`` controller needs its ``damping``; a ``tp`` design directory must hold a readable design, a
+    design config must exist (read, not designed: that happens when the run starts)."""
     kind = table.get("kind", "none")
     if kind not in KINDS:
         raise ConfigError(f"controller.kind = {kind!r}: must be one of {', '.join(KINDS)}")
-    known = ("kind", *(key for keys in _KEYS.values() for key in keys))
-    for key in table:  # keys of other kinds are allowed (and unused), so that a sweep can switch the kind
-        if key not in known:
-            raise ConfigError(f"controller.{key}: unknown key (allowed: {', '.join(known)})")
-    b = table.get("damping")
-    if b is not None and (isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) or b < 0):
-        raise ConfigError(f"controller.damping = {b!r}: must be a number >= 0 (N s/m)")
-    if kind == "damping" and b is None:
+    damping = table.get("damping")
+    if kind == "damping" and damping is None:
         raise ConfigError("controller.damping: required for kind = 'damping' (N s/m)")
-    cap = table.get("max_damping", math.inf)
-    if isinstance(cap, bool) or not isinstance(cap, (int, float)) or not cap > 0:
-        raise ConfigError(f"controller.max_damping = {cap!r}: must be > 0 (N s/m)")
-    design = table.get("design", "auto")
-    if not isinstance(design, str):
-        raise ConfigError(f"controller.design = {design!r}: a design directory or 'auto'")
-    design_config = table.get("design_config", "tp_design.toml")
-    if not isinstance(design_config, str):
-        raise ConfigError(f"controller.design_config = {design_config!r}: a design TOML path")
-    spec = ControllerSpec(kind, damping=None if b is None else float(b), max_damping=float(cap), design=design,
-                          design_config=design_config)
+    cap = table.get("max_damping")
+    spec = ControllerSpec(kind, damping=None if damping is None else float(damping),
+                          max_damping=math.inf if cap is None else float(cap),
+                          design=str(table.get("design", "auto")),
+                          design_config=str(table.get("design_config", "tp_design.toml")))
     if kind != "tp":
         return spec
     base = Path(source).parent if Path(source).is_file() else Path.cwd()
-    if design == "auto":
-        path = design_cache(_design_config_path(design_config, base))
-    else:
-        path = Path(design)
-        path = path if path.is_absolute() else base / path
-        from testbed.control.closedloop import load
+    if spec.design == "auto":
+        config = _design_config_path(spec.design_config, base)
+        from testbed.control.design import load_config
 
-        load(path)  # missing or corrupt: ModelFileError naming the file, before anything runs
-        path = path.resolve()
-    return dataclasses.replace(spec, design_path=path)
+        load_config(config)  # a bad design file is refused at load, with its key
+        return dataclasses.replace(spec, config_path=config)
+    from testbed.control.closedloop import load
+
+    path = Path(spec.design)
+    path = path if path.is_absolute() else base / path
+    load(path)  # missing or corrupt: ModelFileError naming the file, before anything runs
+    return dataclasses.replace(spec, design_path=path.resolve())
 
 
 def _design_config_path(name: str, base: Path) -> Path:
@@ -192,6 +182,7 @@ class RunController:
     spec: ControllerSpec
     law: Any
     extra: dict[str, np.ndarray]
+    info: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def series(self, count: int) -> dict[str, np.ndarray]:
         out = {k: v[:count].copy() for k, v in self.extra.items()}
@@ -226,11 +217,14 @@ def build(spec: ControllerSpec, n: int, control_dt: float, physics_dt: float,
         return RunController(spec, TDPA(n + 1, control_dt, physics_dt, spec.max_damping), {})
     from testbed.control.closedloop import load
 
-    controller = load(spec.design_path)
+    path = spec.resolve_design()
+    controller = load(path)
     if tau_hat is None:
         raise ConfigError("controller.kind = 'tp' needs tau_hat: add an [estimator] table")
     g = controller.physical_gains_table(tau_hat)
     w = controller.weights(tau_hat)
     extra = {f"control_weight_{r + 1}": w[:, r] for r in range(w.shape[1])}
     extra.update(control_kx=g[:, 0], control_kv=g[:, 1])
-    return RunController(spec, LinearControl(g[:, 0], g[:, 1], g[:, 2]), extra)
+    info = {"design": str(path), "design_hash": controller.content_hash,
+            "certified_alpha": controller.metadata.get("certificate", {}).get("alpha")}
+    return RunController(spec, LinearControl(g[:, 0], g[:, 1], g[:, 2]), extra, info)

@@ -220,7 +220,7 @@ def run_one(exp: Experiment, out_dir: str | Path | None = None) -> RunResult:
         if control is not None:
             from testbed.control.measures import run_measures
 
-            summary["control"] = {"kind": exp.controller.kind, **run_measures(exp, trace)}
+            summary["control"] = {"kind": exp.controller.kind, **control.info, **run_measures(exp, trace)}
         summary["timings"] = {
             "device_loop_s": dev.wall_time,
             "per_physics_step_us": dev.wall_time / max(dev.steps, 1) * 1e6,
