@@ -331,3 +331,23 @@ def test_measures_against_closed_forms():
     assert m["energy_generated"] == 0.0 and m["max_abs_u"] == 0.0
     assert m["transparency_force_rel_rms"] < 1e-12
     assert m["position_error_max"] < 1e-9  # RK4 at 1 kHz against the exact ZOH discretization
+
+
+def test_design_cli_and_loading_writes_nothing(paper_transform, tmp_path, monkeypatch, capsys):
+    from testbed.cli import main
+    from testbed.config.experiment import load_experiment
+    from testbed.config.schema import shipped_experiment
+
+    config = shipped_experiment("tp_design.toml")
+    assert main(["design", str(config), "--out", str(tmp_path / "d")]) == 0
+    c = closedloop.load(tmp_path / "d")
+    assert c.feedforward == "static_gain" and c.metadata["verification"]["meets_target"]
+    assert main(["design", str(config), "--out", str(tmp_path / "e"), "--set", "design.rounds=0"]) == 2
+    assert "design.rounds" in capsys.readouterr().err
+    # loading the shipped controller experiment resolves its design config but designs nothing yet
+    empty = tmp_path / "cache"
+    empty.mkdir()
+    monkeypatch.setenv("TESTBED_CACHE", str(empty))
+    exp = load_experiment(shipped_experiment("control_step.toml"))
+    assert exp.controller.kind == "tp" and exp.controller.config_path is not None
+    assert list(empty.rglob("*")) == []

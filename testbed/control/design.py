@@ -11,6 +11,7 @@ are linear in the gains, which are polished to add as little stiffness to the de
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -67,10 +68,11 @@ class DesignSettings:
             raise ConfigError(f"design.feedforward = {self.feedforward!r}: must be one of {', '.join(FEEDFORWARDS)}")
         if self.conditions not in ("vertices", "grid"):
             raise ConfigError(f"design.conditions = {self.conditions!r}: must be 'vertices' or 'grid'")
-        if not self.damping_weight >= 0:
-            raise ConfigError(f"design.damping_weight = {self.damping_weight!r}: must be >= 0")
-        if not 1 <= self.rounds <= 20:
-            raise ConfigError(f"design.rounds = {self.rounds!r}: must be in [1, 20]")
+        w = self.damping_weight
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not np.isfinite(w) or w < 0:
+            raise ConfigError(f"design.damping_weight = {w!r}: must be a number >= 0")
+        if isinstance(self.rounds, bool) or not isinstance(self.rounds, int) or not 1 <= self.rounds <= 20:
+            raise ConfigError(f"design.rounds = {self.rounds!r}: must be an integer in [1, 20]")
         t = self.target
         if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float)) or not np.isfinite(t)):
             raise ConfigError(f"design.target = {t!r}: must be a number (1/s)")
@@ -104,7 +106,7 @@ def load_config(path: str | Path, overrides=()) -> DesignConfig:
             raise ConfigError(f"{where}: {key}: unknown key or table (allowed: name, description, model, design, "
                               "plant)")
     try:
-        settings = build_dataclass(DesignSettings, raw.get("design", {}), "design")
+        settings = _settings(raw.get("design", {}))
         model = dict(raw.get("model", {}))
         for key in model:
             if key not in ("model", "transform"):
@@ -127,6 +129,17 @@ def load_config(path: str | Path, overrides=()) -> DesignConfig:
     except ConfigError as err:
         msg = str(err)
         raise ConfigError(msg if msg.startswith(where) else f"{where}: {msg}") from None
+
+
+def _settings(table: Any) -> DesignSettings:
+    """The ``[design]`` table checked: known keys only, each validated by ``DesignSettings``."""
+    if not isinstance(table, dict):
+        raise ConfigError("design: expected a table")
+    known = [f.name for f in dataclasses.fields(DesignSettings)]
+    for key in table:
+        if key not in known:
+            raise ConfigError(f"design.{key}: unknown key (allowed: {', '.join(known)})")
+    return DesignSettings(**table)
 
 
 def resolve_model(cfg: DesignConfig):
