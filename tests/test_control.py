@@ -193,7 +193,7 @@ def test_device_closed_loop_step_against_method_of_steps():
     law = device.LinearControl(np.full(n + 1, kx), np.full(n + 1, kv), np.zeros(n + 1))
     run = device.simulate(PAPER, device.Environment(), device.DeviceConfig(), Constant(tau), Step(1.0, 0.1), dur,
                           controller=law)
-    x, u = run.trace["x_device"], run.trace["u"]
+    x, u = run.trace["x_device"], run.trace["u_control"]
     np.testing.assert_array_equal(u, -kx * x - kv * run.trace["v_device"])  # what the motor was commanded
     def force(t):
         return 1.0 if t >= 0.1 - 1e-12 else 0.0
@@ -212,7 +212,7 @@ def test_zero_controller_leaves_the_trace_bit_identical():
     plain = device.simulate(*args)
     zero = np.zeros(501)
     controlled = device.simulate(*args, controller=device.LinearControl(zero, zero, zero))
-    for key in device.TRACE_KEYS:
+    for key in plain.trace:
         np.testing.assert_array_equal(plain.trace[key], controlled.trace[key])
 
 
@@ -235,7 +235,7 @@ def test_tdpa_keeps_the_loop_bounded_past_the_margin(tau):
     active = law.damping[:n] > 0
     assert active.any() and np.all(law.observed[:n][active] < 0)
     v = run.trace["v_device"][:n]
-    np.testing.assert_allclose(run.trace["u"][:n][active], -law.damping[:n][active] * v[active], rtol=1e-12)
+    np.testing.assert_allclose(run.trace["u_control"][:n][active], -law.damping[:n][active] * v[active], rtol=1e-12)
 
 
 def test_controller_table_errors():
@@ -274,10 +274,10 @@ def test_runner_records_the_controller(tmp_path):
                        "controller": {"kind": "damping", "damping": 100.0}})
     result = run_one(exp, tmp_path)
     trace = load_trace(result.recording)
-    np.testing.assert_array_equal(trace["u"], result.trace["u"])
-    np.testing.assert_allclose(trace["u"], -100.0 * trace["v_device"], rtol=0, atol=0)
+    np.testing.assert_array_equal(trace["u_control"], result.trace["u_control"])
+    np.testing.assert_allclose(trace["u_control"], -100.0 * trace["v_device"], rtol=0, atol=0)
     control = result.summary["control"]
-    assert control["kind"] == "damping" and control["max_abs_u"] == pytest.approx(np.abs(trace["u"]).max())
+    assert control["kind"] == "damping" and control["max_abs_u"] == pytest.approx(np.abs(trace["u_control"]).max())
     none = from_config({"name": "none", "run": {"duration": 0.3}, "input": {"kind": "step", "time": 0.05},
                         "delay": {"kind": "constant", "value": 0.06}, "controller": {"kind": "none"}})
     plain = from_config({"name": "plain", "run": {"duration": 0.3}, "input": {"kind": "step", "time": 0.05},
@@ -301,7 +301,7 @@ def test_tp_controller_on_the_device(paper_design, tmp_path):
     g = c.physical_gains(0.06)
     tr = tp.trace
     np.testing.assert_allclose(tr["control_kx"], g.kx, rtol=1e-15)
-    np.testing.assert_allclose(tr["u"], -g.kx * tr["x_device"] - g.kv * tr["v_device"] + g.kf * tr["f_operator"],
+    np.testing.assert_allclose(tr["u_control"], -g.kx * tr["x_device"] - g.kv * tr["v_device"] + g.kf * tr["f_operator"],
                                rtol=1e-12, atol=1e-15)
     ctl, opened = tp.summary["control"], none.summary["step"]
     # the step at 0.06 s settles (2 %) in under half the open loop's time, to the open loop's static deflection

@@ -191,8 +191,8 @@ class RunController:
         return out
 
     def keys(self) -> set[str]:
-        """The trace keys this controller adds (``u`` and its own series)."""
-        return {"u", *self.series(1)}
+        """The trace keys this controller adds (``u_control`` and its own series)."""
+        return {"u_control", *self.series(1)}
 
     def block(self, block: dict[str, np.ndarray], control_dt: float) -> dict[str, np.ndarray]:
         """A block of the device loop with this controller's series over the same instants added."""
@@ -223,8 +223,7 @@ def build(spec: ControllerSpec, n: int, control_dt: float, physics_dt: float,
         raise ConfigError("controller.kind = 'tp' needs tau_hat: add an [estimator] table")
     g = controller.physical_gains_table(tau_hat)
     w = controller.weights(tau_hat)
-    extra = {f"control_weight_{r + 1}": w[:, r] for r in range(w.shape[1])}
-    extra.update(control_kx=g[:, 0], control_kv=g[:, 1])
+    extra = {"control_weights": w, "control_kx": g[:, 0], "control_kv": g[:, 1]}
     info = {"design": str(path), "design_hash": controller.content_hash,
             "certified_alpha": controller.metadata.get("certificate", {}).get("alpha")}
     return RunController(spec, LinearControl(g[:, 0], g[:, 1], g[:, 2]), extra, info)

@@ -73,7 +73,7 @@ def run_measures(exp, trace: dict[str, np.ndarray]) -> dict[str, Any]:
     """The measures of one run with a controller (module docstring), JSON-able."""
     t, x, v = trace["t"], trace["x_device"], trace["v_device"]
     fd, fh = trace["f_wall"], trace["f_operator"]
-    u = trace.get("u", np.zeros_like(x))
+    u = trace.get("u_control", np.zeros_like(x))
     dt = exp.device.control_dt
     p = exp.plant
     kx = p.k * x

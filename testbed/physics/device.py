@@ -41,8 +41,6 @@ MAX_SUBSTEPS = 64
 INTERPOLATIONS = schema.INTERPOLATIONS
 #: the scene's sensors, in the column order of the loop's sample rows
 SENSORS = ("x", "v", "f_operator", "f_wall")
-#: the keys of a device trace
-TRACE_KEYS = ("t", "x_device", "v_device", "f_operator", "f_wall", "tau")
 
 
 def scene_path(name: str = "haptic_slider.xml") -> Path:
@@ -263,7 +261,7 @@ def simulate(params: ImpedanceParams, environment: Environment, device: DeviceCo
     the trace), so that a recording can be written while the loop runs.
     controller: a local controller on the device side (``LinearControl`` or a ``StepControl``): the scene gets
     the ``motor`` actuator, the controller's force is computed at every control instant from what the device
-    measures and held over the step, and the trace gains ``u`` (N). None: the loop of old, untouched.
+    measures and held over the step, and the trace gains ``u_control`` (N). None: the loop of old, untouched.
     """
     plan = plan_physics(profile, environment, device)
     t = control_times(duration, device.control_dt)
@@ -322,7 +320,7 @@ def _slice(t, rows, tau_t, k0: int, k1: int, u=None) -> dict[str, np.ndarray]:
     out = {"t": t[k0:k1], "x_device": rows[k0:k1, 0], "v_device": rows[k0:k1, 1],
            "f_operator": rows[k0:k1, 2], "f_wall": rows[k0:k1, 3], "tau": tau_t[k0:k1]}
     if u is not None:
-        out["u"] = u[k0:k1]
+        out["u_control"] = u[k0:k1]
     return out
 
 
