@@ -301,8 +301,8 @@ def test_tp_controller_on_the_device(paper_design, tmp_path):
     g = c.physical_gains(0.06)
     tr = tp.trace
     np.testing.assert_allclose(tr["control_kx"], g.kx, rtol=1e-15)
-    np.testing.assert_allclose(tr["u_control"], -g.kx * tr["x_device"] - g.kv * tr["v_device"] + g.kf * tr["f_operator"],
-                               rtol=1e-12, atol=1e-15)
+    law = -g.kx * tr["x_device"] - g.kv * tr["v_device"] + g.kf * tr["f_operator"]
+    np.testing.assert_allclose(tr["u_control"], law, rtol=1e-12, atol=1e-15)
     ctl, opened = tp.summary["control"], none.summary["step"]
     # the step at 0.06 s settles (2 %) in under half the open loop's time, to the open loop's static deflection
     assert opened["settling_time"] > 2.5

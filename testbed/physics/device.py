@@ -22,7 +22,8 @@ import time as _time
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Callable, Protocol
+from collections.abc import Callable
+from typing import Protocol
 
 import mujoco
 import numpy as np
