@@ -19,10 +19,10 @@ from __future__ import annotations
 import copy
 import math
 import time as _time
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from collections.abc import Callable
 from typing import Protocol
 
 import mujoco
