@@ -151,13 +151,20 @@ def _transform_for(exp: Experiment):
     spec = exp.surrogate
     own = [("plant.m", exp.plant.m), ("plant.b", exp.plant.b), ("plant.k", exp.plant.k),
            ("device.control_dt", exp.device.control_dt), ("device.interp", exp.device.interp)]
+    from testbed.config.load import read_toml
+    from testbed.tp import structured  # a transform with [transform] kind = "structured" (rate-aware, issue 11)
+
     if spec.transform_path is not None:
+        if structured.is_structured(read_toml(spec.transform_path)):
+            return structured.load_config(spec.transform_path, own)
         return transform.load_config(spec.transform_path, own)
     from testbed.config.schema import apply_override
 
     raw = spec.transform_table
     for key, value in own:
         apply_override(raw, key, value)
+    if structured.is_structured(raw):
+        return structured.config_from_mapping(raw, f"{exp.source} [surrogate.transform]")
     return transform.config_from_mapping(raw, f"{exp.source} [surrogate.transform]")
 
 
@@ -404,7 +411,11 @@ def prepare(planned: Plan, progress=None) -> dict[Path, Any]:
         if m is None or m.path in models:
             continue
         if m.source == "auto":
-            models[m.path] = transform.build_or_load(m.transform, progress=progress)
+            from testbed.tp import structured
+
+            rate_aware = isinstance(m.transform, structured.StructuredConfig)
+            models[m.path] = (structured.build_or_load(m.transform) if rate_aware
+                              else transform.build_or_load(m.transform, progress=progress))
         else:
             models[m.path] = tpmodel.load(m.path)
     return models

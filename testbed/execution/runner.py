@@ -143,19 +143,25 @@ class _SurrogateStage:
         self.exp, self.model = exp, model
         dt = exp.device.control_dt
         t = _device.control_times(exp.duration, dt)
-        self.tau_hat = exp.estimator.estimate(t, exp.delay.sample(t, dt), physics.dt, dt)
+        tau = exp.delay.sample(t, dt)
+        self.tau_hat = exp.estimator.estimate(t, tau, physics.dt, dt)
+        # a model scheduled by the delay and its rate (tpmodel.RateTPModel) is fed the estimated rate too
+        self.rate_hat = (exp.estimator.estimate_rate(t, tau, physics.dt, dt) if hasattr(model, "rate_grid")
+                         else None)
         self.x = None
         self.clamped = 0
         self.stopped: str | None = None
         self.parts: list[dict[str, np.ndarray]] = []
 
-    def _advance(self, block: dict[str, np.ndarray], tau_hat: np.ndarray) -> dict[str, np.ndarray]:
+    def _advance(self, block: dict[str, np.ndarray], tau_hat: np.ndarray,
+                 rate_hat: np.ndarray | None = None) -> dict[str, np.ndarray]:
         n, R = len(block["t"]), self.model.n_vertices
         if self.stopped is not None:
             return {"x_surrogate": np.full(n, np.nan), "error_x": np.full(n, np.nan),
                     "weights": np.full((n, R), np.nan)}
         with np.errstate(over="ignore", invalid="ignore"):
-            sim = _surrogate.simulate(self.model, block["f_operator"], tau_hat, self.exp.device.control_dt, self.x)
+            sim = _surrogate.simulate(self.model, block["f_operator"], tau_hat, self.exp.device.control_dt, self.x,
+                                      rate_hat)
         y, weights = np.array(sim.y), np.array(sim.weights)
         bound = self.exp.device.position_bound
         bad = ~(np.abs(y) < bound)
@@ -173,8 +179,11 @@ class _SurrogateStage:
         k0 = round(block["t"][0] / self.exp.device.control_dt) if len(block["t"]) else 0
         tau_hat = self.tau_hat[k0:k0 + len(block["t"])]
         added: dict[str, np.ndarray] = {"tau_hat": tau_hat}
+        rate_hat = None
+        if self.rate_hat is not None:
+            rate_hat = added["rate_hat"] = self.rate_hat[k0:k0 + len(block["t"])]
         if self.model is not None:
-            added.update(self._advance(block, tau_hat))
+            added.update(self._advance(block, tau_hat, rate_hat))
         self.parts.append({k: np.array(v) for k, v in added.items()})
         return {**block, **added}
 
@@ -207,6 +216,8 @@ def _keys(run_plan: RunPlan, stage: _SurrogateStage | None, control=None) -> set
     keys = set(_trace.DEVICE)
     if stage is not None:
         keys.add("tau_hat")
+        if stage.rate_hat is not None:
+            keys.add("rate_hat")
         if stage.model is not None:
             keys |= {"x_surrogate", "error_x", "weights"}
     if control is not None:
