@@ -29,7 +29,7 @@ import sys
 sys.path.insert(0, sys.argv[1])
 import numpy as np
 from testbed import load_experiment
-from testbed.config.schema import shipped_experiment
+from testbed.config.load import shipped_experiment
 from testbed.online import surrogate
 from testbed.physics.device import simulate_grid
 from testbed.tp import hosvd, transform

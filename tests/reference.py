@@ -10,6 +10,7 @@ piecewise-constant delay.
 from __future__ import annotations
 
 import bisect
+import itertools
 import math
 
 import numpy as np
@@ -61,11 +62,11 @@ def solve_delayed(m: float, b: float, k: float, *, tau, force, t_end: float, int
     sol = Solution()
     cuts = sorted({0.0, t_end, *[float(p) for p in breakpoints if 0 < p < t_end]})
     grid = [0.0]
-    for a, c in zip(cuts, cuts[1:]):
+    for a, c in itertools.pairwise(cuts):
         n = max(1, math.ceil((c - a) / interval - 1e-9))
         grid.extend(np.linspace(a, c, n + 1)[1:].tolist())
     z0 = np.zeros(2)
-    for a, c in zip(grid, grid[1:]):
+    for a, c in itertools.pairwise(grid):
         if tau is None:
             rhs = lambda t, z: np.array([z[1], (force(0.5 * (a + c)) - b * z[1] - fe(z)) / m])
         else:

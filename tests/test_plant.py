@@ -66,7 +66,7 @@ def count_zeros(f, re0, re1, im0, im1):
     """Zeros of the analytic f inside the rectangle, by the argument principle (winding of f on the boundary)."""
     corners = [complex(re0, im0), complex(re1, im0), complex(re1, im1), complex(re0, im1)]
     total = 0.0
-    for a, b in zip(corners, corners[1:] + corners[:1]):
+    for a, b in zip(corners, corners[1:] + corners[:1], strict=True):
         n = 4000
         while True:
             z = a + (b - a) * np.linspace(0.0, 1.0, n + 1)

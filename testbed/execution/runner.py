@@ -212,7 +212,7 @@ class _SurrogateStage:
         return out
 
 
-def _keys(run_plan: RunPlan, stage: _SurrogateStage | None) -> set[str]:
+def _keys(run_plan: RunPlan, stage: _SurrogateStage | None, control=None) -> set[str]:
     keys = set(_trace.DEVICE)
     if stage is not None:
         keys.add("tau_hat")
@@ -220,10 +220,22 @@ def _keys(run_plan: RunPlan, stage: _SurrogateStage | None) -> set[str]:
             keys.add("rate_hat")
         if stage.model is not None:
             keys |= {"x_surrogate", "error_x", "weights"}
+    if control is not None:
+        keys |= control.keys()
     return keys
 
 
-def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: float):
+def _controller(exp: Experiment, physics: _device.PhysicsPlan, stage):
+    """The run's local controller (testbed.control.laws), or None without one (or with kind = "none")."""
+    if exp.controller is None or exp.controller.kind == "none":
+        return None
+    from testbed.control.laws import build
+
+    n = len(_device.control_times(exp.duration, exp.device.control_dt)) - 1
+    return build(exp.controller, n, exp.device.control_dt, physics.dt, stage.tau_hat if stage is not None else None)
+
+
+def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: float, control=None):
     """The device loop with the surrogate beside it, streamed into the recording: (summary, trace, recording
     path or None, versions). A failure or a stop request aborts the recording (nothing left on disk)."""
     exp, physics = run_plan.experiment, run_plan.physics
@@ -233,23 +245,32 @@ def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: 
         if out is not None and exp.output.record:
             out.mkdir(parents=True, exist_ok=True)
             writer = _record.RecordingWriter(out / f"{exp.name}.rrd", name=exp.name,
-                                             control_dt=exp.device.control_dt, keys=_keys(run_plan, stage),
+                                             control_dt=exp.device.control_dt, keys=_keys(run_plan, stage, control),
                                              scene=_scene_geometry(exp, physics) if exp.output.scene else None)
 
         def on_block(block):
             _check_stop()
+            if control is not None:
+                block = control.block(block, exp.device.control_dt)
             if stage is not None:
                 block = stage(block)
             if writer is not None:
                 writer.send(block)
 
         dev = _device.simulate(exp.plant, exp.environment, exp.device, exp.delay, exp.input, exp.duration,
-                               on_block=on_block)
+                               on_block=on_block, controller=control.law if control is not None else None)
         _check_stop()
-        trace = _trace.Trace.of({**dev.trace, **(stage.series() if stage is not None else {})})
+        series = {**dev.trace, **(stage.series() if stage is not None else {})}
+        if control is not None:
+            series.update(control.series(len(dev.trace["t"])))
+        trace = _trace.Trace.of(series)
         summary = summarize(exp, dev, trace)
         if stage is not None:
             summary.update(stage.summary(trace, run_plan.model))
+        if control is not None:
+            from testbed.execution.control_measures import run_measures
+
+            summary["control"] = {"kind": exp.controller.kind, **control.info, **run_measures(exp, trace)}
         summary["timings"] = {
             "device_loop_s": dev.wall_time,
             "per_physics_step_us": dev.wall_time / max(dev.steps, 1) * 1e6,
@@ -285,10 +306,11 @@ def run_one(run_plan: RunPlan | Experiment, out_dir: str | Path | None = None, *
     started = time.perf_counter()
     out = Path(out_dir) if out_dir is not None else None
     stage = _SurrogateStage(exp, model, run_plan.physics) if exp.estimator is not None else None
+    control = _controller(exp, run_plan.physics, stage)
     config = _clean(run_plan.config)
     _StopRequest.active = True  # a stop request now waits for the next block, where the recording is aborted
     try:
-        summary, trace, rrd, vers = _execute(run_plan, out, stage, config, started)
+        summary, trace, rrd, vers = _execute(run_plan, out, stage, config, started, control)
     finally:
         _StopRequest.active = False
     js = None

@@ -94,6 +94,13 @@ SERIES: tuple[Series, ...] = (
            "a running sum over the loop's signals: the loop's accumulated rounding"),
     Series("passivity_damping", "N s/m", "/passivity/damping", "passivity controller damping", "integration",
            "computed from the loop's signals: the loop's accumulated rounding"),
+    Series("control_kx", "N/m", "/control/kx", "stiffness gain of a tp controller at tau_hat", "elementwise",
+           "the design's gains interpolated at tau_hat, elementwise (4 ulp of its peak)"),
+    Series("control_kv", "N s/m", "/control/kv", "damping gain of a tp controller at tau_hat", "elementwise",
+           "the design's gains interpolated at tau_hat, elementwise (4 ulp of its peak)"),
+    Series("control_weights", "1", "/control/weights", "a tp controller's scheduling weights at tau_hat, one "
+           "column per vertex", "elementwise", "the design's weight table interpolated at tau_hat, elementwise",
+           columns=True),
     Series("rate_hat", "1", "/delay/rate_hat", "estimated delay rate d tau / dt", "elementwise",
            "a function of the delay schedule, elementwise (4 ulp of its peak)"),
 )

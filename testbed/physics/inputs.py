@@ -8,7 +8,6 @@ measured at the last tick. Random inputs (PRBS, random-phase multisines) are see
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Union
 
 import numpy as np
 import scipy.signal
@@ -167,7 +166,7 @@ class Table:
         return np.asarray(self.values)[np.clip(index, 0, len(self.values) - 1)]
 
 
-OperatorInput = Union[Step, Square, PRBS, Multisine, Chirp, Table]
+OperatorInput = Step | Square | PRBS | Multisine | Chirp | Table
 
 KINDS = {"step": Step, "square": Square, "prbs": PRBS, "multisine": Multisine, "chirp": Chirp, "table": Table}
 assert tuple(KINDS) == schema.INPUT.names()  # the kinds of ``[input]`` are declared in the schema

@@ -9,7 +9,6 @@ numbers on every call.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Union
 
 import numpy as np
 
@@ -166,7 +165,7 @@ class Trapezoid:
         return self.base + self.height * shape
 
 
-DelayProfile = Union[Constant, Sine, Uniform, Table, Trapezoid]
+DelayProfile = Constant | Sine | Uniform | Table | Trapezoid
 
 KINDS = {"constant": Constant, "sine": Sine, "uniform": Uniform, "table": Table, "trapezoid": Trapezoid}
 assert tuple(KINDS) == schema.DELAY.names()  # the kinds of ``[delay]`` are declared in the schema
