@@ -17,7 +17,7 @@ PACKAGE = Path(testbed.__file__).resolve().parent
 #: checks its input and hashes its output; experiments (config.experiment) sit above what they compose.
 STAGES = {
     "testbed.errors": 0, "testbed._compat": 0, "testbed": 0,
-    "testbed.io.provenance": 1, "testbed.config.schema": 1, "testbed.config": 1,
+    "testbed.io.provenance": 1, "testbed.io.artifact": 1, "testbed.config.schema": 1, "testbed.config": 1,
     "testbed.physics": 2,
     "testbed.ident": 3,
     "testbed.tp": 4,

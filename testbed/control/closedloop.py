@@ -27,9 +27,6 @@ Delays outside the model's grid are clamped to it, as the controller on the devi
 
 from __future__ import annotations
 
-import io
-import json
-import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from testbed.errors import ModelFileError
-from testbed.io.provenance import canonical_json, content_hash, write_atomic, write_json
+from testbed.io.artifact import pair_hash, pair_paths, read_arrays, read_header, write_pair
 from testbed.physics.plant import ImpedanceParams
 
 FORMAT = "testbed.controller"
@@ -186,21 +183,11 @@ def _header(c: Controller) -> dict[str, Any]:
 
 
 def _hash(arrays: Mapping[str, np.ndarray], header: Mapping[str, Any]) -> str:
-    parts: list[bytes | str] = []
-    for name in ARRAYS:
-        a = np.ascontiguousarray(arrays[name], dtype="<f8")
-        parts += [name, str(a.shape), a.tobytes()]
-    parts.append(canonical_json({k: v for k, v in header.items() if k not in UNHASHED}))
-    return content_hash(*parts)
+    return pair_hash(arrays, ARRAYS, header, UNHASHED)
 
 
 def _paths(path: str | Path) -> tuple[Path, Path]:
-    path = Path(path)
-    if path.is_dir() or path.suffix == "":
-        stem = path / "controller"
-    else:
-        stem = path.with_suffix("")
-    return stem.with_suffix(".npz"), stem.with_suffix(".json")
+    return pair_paths(path, "controller", bare_is_directory=True)
 
 
 def save(c: Controller, path: str | Path) -> tuple[Path, Path]:
@@ -209,38 +196,17 @@ def save(c: Controller, path: str | Path) -> tuple[Path, Path]:
     if path.suffix == "":
         path.mkdir(parents=True, exist_ok=True)
     npz, js = _paths(path)
-    buffer = io.BytesIO()
-    np.savez(buffer, **_arrays(c))
-    header = _header(c)
-    header["content_hash"] = c.content_hash
-    write_atomic(npz, buffer.getvalue())
-    write_json(js, header)
-    return npz, js
+    return write_pair(npz, js, _arrays(c), {**_header(c), "content_hash": c.content_hash})
 
 
 def load(path: str | Path) -> Controller:
     """Read a controller written by ``save`` (a directory holding controller.npz/json, or either file)."""
     npz, js = _paths(path)
-    for p in (js, npz):
-        if not p.is_file():
-            raise ModelFileError(f"{p}: no such controller file (expected {npz.name} and {js.name})")
-    try:
-        header = json.loads(js.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        raise ModelFileError(f"{js}: corrupt controller file (not JSON)") from None
-    if not isinstance(header, dict) or header.get("format") != FORMAT:
-        raise ModelFileError(f"{js}: not a testbed controller file")
+    header = read_header(npz, js, format=FORMAT, label="controller")
     if header.get("format_version") != FORMAT_VERSION:
         raise ModelFileError(f"{js}: controller format version {header.get('format_version')!r}, this testbed "
                              f"reads version {FORMAT_VERSION}")
-    try:
-        with np.load(npz, allow_pickle=False) as data:
-            arrays = {name: np.array(data[name], dtype=float) for name in ARRAYS}
-    except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as err:
-        raise ModelFileError(f"{npz}: corrupt controller arrays ({type(err).__name__}: {err})") from None
-    if _hash(arrays, header) != header.get("content_hash"):
-        raise ModelFileError(f"{npz}: content hash mismatch: {npz.name} and {js.name} do not belong together "
-                             "or were modified")
+    arrays = read_arrays(npz, js, ARRAYS, header, label="controller", unhashed=UNHASHED)
     try:
         plant = ImpedanceParams(**header["plant"])
         meta = {k: v for k, v in header.items() if k not in ("format", "format_version", "kind", "mapping", "plant",

@@ -18,10 +18,7 @@ clamped to the nearest end and flagged (``DomainWarning``, or counted by ``clamp
 from __future__ import annotations
 
 import functools
-import io
-import json
 import warnings
-import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +28,7 @@ import control
 import numpy as np
 
 from testbed.errors import ModelFileError
-from testbed.io.provenance import canonical_json, content_hash, write_atomic, write_json
+from testbed.io.artifact import pair_hash, pair_paths, read_arrays, read_header, write_pair
 
 FORMAT = "testbed.tpmodel"
 FORMAT_VERSION = 1
@@ -156,12 +153,7 @@ def _header(model: TPModel) -> dict[str, Any]:
 
 
 def _hash(arrays: Mapping[str, np.ndarray], header: Mapping[str, Any]) -> str:
-    parts: list[bytes | str] = []
-    for name in ARRAYS:
-        a = np.ascontiguousarray(arrays[name], dtype="<f8")
-        parts += [name, str(a.shape), a.tobytes()]
-    parts.append(canonical_json({k: v for k, v in header.items() if k not in UNHASHED}))
-    return content_hash(*parts)
+    return pair_hash(arrays, ARRAYS, header, UNHASHED)
 
 
 def model_hash(model: TPModel) -> str:
@@ -170,12 +162,7 @@ def model_hash(model: TPModel) -> str:
 
 
 def _paths(path: str | Path) -> tuple[Path, Path]:
-    path = Path(path)
-    if path.is_dir() or path.suffix == "":
-        stem = path / "tpmodel" if path.is_dir() or not path.name else path
-    else:
-        stem = path.with_suffix("")
-    return stem.with_suffix(".npz"), stem.with_suffix(".json")
+    return pair_paths(path, "tpmodel")
 
 
 def save(model: TPModel, path: str | Path) -> tuple[Path, Path]:
@@ -183,43 +170,21 @@ def save(model: TPModel, path: str | Path) -> tuple[Path, Path]:
     if isinstance(model, RateTPModel):
         return save_rate(model, path)
     npz, js = _paths(path)
-    buffer = io.BytesIO()
-    np.savez(buffer, **_arrays(model))
-    header = _header(model)
-    header["content_hash"] = model.content_hash
-    write_atomic(npz, buffer.getvalue())
-    write_json(js, header)
-    return npz, js
+    return write_pair(npz, js, _arrays(model), {**_header(model), "content_hash": model.content_hash})
 
 
 def load(path: str | Path) -> TPModel | RateTPModel:
     """Read a TP model written by ``save`` (format version 1: scheduled by tau, ``TPModel``; version 2: by tau
     and its rate, ``RateTPModel``); a missing, corrupt, foreign or mismatched pair is a ModelFileError."""
     npz, js = _paths(path)
-    for p in (js, npz):
-        if not p.is_file():
-            raise ModelFileError(f"{p}: no such TP model file (expected {npz.name} and {js.name})")
-    try:
-        header = json.loads(js.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        raise ModelFileError(f"{js}: corrupt TP model file (not JSON)") from None
-    if not isinstance(header, dict) or header.get("format") != FORMAT:
-        raise ModelFileError(f"{js}: not a testbed TP model file (format {header.get('format')!r})"
-                             if isinstance(header, dict) else f"{js}: not a testbed TP model file")
+    header = read_header(npz, js, format=FORMAT, label="TP model")
     if header.get("format_version") == FORMAT_VERSION_RATE:
         return _load_rate(npz, js, header)
     if header.get("format_version") != FORMAT_VERSION:
         raise ModelFileError(f"{js}: TP model format version {header.get('format_version')!r}, this testbed "
                              f"reads versions {FORMAT_VERSION} and {FORMAT_VERSION_RATE}")
-    try:
-        with np.load(npz, allow_pickle=False) as data:
-            arrays = {name: np.array(data[name], dtype=float) for name in ARRAYS}
-    except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as err:
-        raise ModelFileError(f"{npz}: corrupt TP model arrays ({type(err).__name__}: {err})") from None
-    expected = header.get("content_hash")
-    if _hash(arrays, header) != expected:
-        raise ModelFileError(f"{npz}: content hash mismatch: {npz.name} and {js.name} do not belong together "
-                             "or were modified")
+    arrays = read_arrays(npz, js, ARRAYS, header, label="TP model", unhashed=UNHASHED)
+    expected = header["content_hash"]
     try:
         meta = {k: v for k, v in header.items()
                 if k not in ("format", "format_version", "hull", "rank", "kept", "vertices", "states", "domain")}
@@ -363,36 +328,18 @@ def _rate_header(model: RateTPModel) -> dict[str, Any]:
 
 
 def _hash_rate(arrays: Mapping[str, np.ndarray], header: Mapping[str, Any]) -> str:
-    parts: list[bytes | str] = []
-    for name in RATE_ARRAYS:
-        a = np.ascontiguousarray(arrays[name], dtype="<f8")
-        parts += [name, str(a.shape), a.tobytes()]
-    parts.append(canonical_json({k: v for k, v in header.items() if k not in UNHASHED}))
-    return content_hash(*parts)
+    return pair_hash(arrays, RATE_ARRAYS, header, UNHASHED)
 
 
 def save_rate(model: RateTPModel, path: str | Path) -> tuple[Path, Path]:
     """Write a rate model as ``<stem>.npz`` / ``<stem>.json`` (format version 2), atomically, json last."""
     npz, js = _paths(path)
-    buffer = io.BytesIO()
-    np.savez(buffer, **_rate_arrays(model))
-    header = _rate_header(model)
-    header["content_hash"] = model.content_hash
-    write_atomic(npz, buffer.getvalue())
-    write_json(js, header)
-    return npz, js
+    return write_pair(npz, js, _rate_arrays(model), {**_rate_header(model), "content_hash": model.content_hash})
 
 
 def _load_rate(npz: Path, js: Path, header: dict) -> RateTPModel:
-    try:
-        with np.load(npz, allow_pickle=False) as data:
-            arrays = {name: np.array(data[name], dtype=float) for name in RATE_ARRAYS}
-    except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as err:
-        raise ModelFileError(f"{npz}: corrupt TP model arrays ({type(err).__name__}: {err})") from None
-    expected = header.get("content_hash")
-    if _hash_rate(arrays, header) != expected:
-        raise ModelFileError(f"{npz}: content hash mismatch: {npz.name} and {js.name} do not belong together "
-                             "or were modified")
+    arrays = read_arrays(npz, js, RATE_ARRAYS, header, label="TP model", unhashed=UNHASHED)
+    expected = header["content_hash"]
     fixed = ("format", "format_version", "parameters", "hull", "rank", "kept", "vertices", "states", "domain",
              "rate_domain")
     try:
