@@ -2,13 +2,16 @@
 the physics, and report.md rendered from report.json alone. Timing is a benchmark (``benchmarks/``), not a test."""
 
 import copy
+import itertools
 import json
 import math
 import re
+import tomllib
 
 import numpy as np
 import pytest
 
+from testbed.config.load import shipped_experiment
 from testbed.report import paper
 from testbed.report.markdown import render
 from testbed.report.report import build, exact_response, system_facts
@@ -16,6 +19,12 @@ from testbed.report.report import build, exact_response, system_facts
 FIGURES = ("fig4_step_delays.png", "fig5_poles.png", "singular_values.png", "fig6_weights_exact.png",
            "fig7_weights_truncated.png", "vertex_frequency_responses.png", "fig9_constant_delay.png",
            "fig10_sine_delay.png", "fig11_random_delay.png")
+#: the new models' and the conformity study's figures, after the paper's
+NEW_FIGURES = ("fig9_constant_delay_hifi.png", "fig10_sine_delay_rate.png", "rate_model_weights_tau.png",
+               "rate_model_weights_rate.png", "rate_model_singular_values_modes.png", "conformity.png")
+#: the paper's Table 2, typed from the paper: delay (s) -> (L2 error, max error) (m)
+PRINTED = {0.01375: (2.6279e-5, 9.8521e-7), 0.02941: (4.0380e-5, 5.9765e-6),
+           0.04752: (4.3281e-5, 1.0500e-5), 0.06393: (1.0851e-4, 1.3048e-5)}
 #: the delay margin of m = 1, b = 100, k = 2000: omega_c^2 = (sqrt(b^4 + 4 m^2 k^2) - b^2) / (2 m^2) and
 #: tau* = acos((m omega_c^2) / k) / omega_c, evaluated by hand
 _WC = math.sqrt((math.sqrt(100.0**4 + 4 * 2000.0**2) - 100.0**2) / 2)
@@ -49,7 +58,7 @@ def test_files_and_progress(report, paper_transform):
 def test_figures_in_the_papers_order_with_captions(report):
     out, numbers, _, _ = report
     text = (out / "report.md").read_text()
-    positions = [text.index(f"]({name})") for name in FIGURES]
+    positions = [text.index(f"]({name})") for name in (*FIGURES, *NEW_FIGURES)]
     assert positions == sorted(positions)
     for fig in numbers["figures"]:
         assert len(fig["caption"]) > 80, fig["file"]
@@ -178,3 +187,146 @@ def test_a_ratio_above_the_paper_is_flagged_and_explained(report):
     for row in changed["table2"]:
         row["max_ratio"] = 0.5
     assert "Above the paper" not in render(changed)
+
+
+# ------------------------------------------------------------------------------- the new models (issue 11)
+
+
+def _toml(name):
+    with open(shipped_experiment(name), "rb") as f:
+        return tomllib.load(f)
+
+
+def test_new_figures_and_captions(report):
+    out, numbers, _, _ = report
+    captions = {f["file"]: f["caption"] for f in numbers["figures"]}
+    for name in NEW_FIGURES:
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert len(captions[name]) > 80, name
+    assert "device - surrogate" in captions["fig10_sine_delay_rate.png"]
+    for exp in ("table2_constant_hifi", "fig10_sine_delay_rate", "fig10_sine_delay_rate_exact"):
+        assert list((out / "runs" / exp).glob("*.rrd")), exp
+
+
+def test_new_models_facts(report):
+    _, numbers, _, _ = report
+    models = {m["transform_file"]: m for m in numbers["new_models"]["models"]}
+    paper_model = models["experiments/paper_transform.toml"]
+    assert (paper_model["states"], paper_model["vertices"]) == (2, 3)  # the paper's model stays as it was
+    hifi, rate = models["experiments/hifi_transform.toml"], models["experiments/rate_transform.toml"]
+    # 6 collocation nodes after s = 0 in the transform files + velocity and position
+    nodes = _toml("hifi_transform.toml")["transform"]["nodes"]
+    assert hifi["states"] == rate["states"] == len(nodes) - 1 + 2 == 8
+    assert (hifi["vertices"], rate["vertices"]) == (2, 4) and rate["rank"] == [2, 2]
+    assert hifi["scheduled_by"] == "tau" and rate["scheduled_by"] == "tau, tau'"
+    for m in models.values():  # the build time is the one the model JSON recorded
+        assert m["build_s"] > 0 and m["timings"]
+    assert rate["build_s"] == pytest.approx(rate["timings"]["identification_s"] + rate["timings"]["transform_s"])
+
+
+def test_hifi_table2_by_the_experiments_own_delays(report):
+    _, numbers, _, _ = report
+    rows = numbers["new_models"]["table2_hifi"]
+    assert [r["tau"] for r in rows] == _toml("table2_constant_hifi.toml")["sweep"]["delay.value"]
+    for r in rows:
+        printed = PRINTED[r["tau"]][1]
+        assert r["paper_max_error"] == printed and r["target_max_error"] == pytest.approx(printed / 10)
+        assert r["max_abs_error"] <= printed / 10  # issue 11's target: one tenth of the paper's, 8 states
+        assert r["ratio_to_target"] == pytest.approx(r["max_abs_error"] / (printed / 10))
+        ours = next(p for p in numbers["table2"] if p["tau"] == r["tau"])
+        assert r["paper_model_max_error"] == ours["max_abs_error"] > r["max_abs_error"]
+
+
+def test_fig10_with_the_rate_model_meets_the_targets(report):
+    _, numbers, _, _ = report
+    f10 = numbers["new_models"]["fig10_rate"]
+    assert f10["fig10_sine_delay_rate_exact"]["max_abs_error"] <= 2.4e-5  # issue 11, exact estimator
+    assert f10["fig10_sine_delay_rate"]["max_abs_error"] <= 3e-5  # issue 11, timestamp estimator
+    assert f10["fig10_sine_delay"] == numbers["varying_delay"]["fig10_sine_delay"]  # the paper model beside
+    d = f10["fig10_sine_delay_rate_exact"]["tau_hat_minus_tau"]
+    assert d["min"] == d["max"] == 0.0  # the exact run is scheduled by the true delay
+    # the delay of the runs: 0.03 +- 0.025 s
+    assert f10["fig10_sine_delay_rate"]["delay"]["min"] == pytest.approx(0.005, abs=1e-6)
+    assert f10["fig10_sine_delay_rate"]["delay"]["max"] == pytest.approx(0.055, abs=1e-6)
+
+
+def test_table1_extended_agrees_with_the_runs(report):
+    _, numbers, _, _ = report
+    nm = numbers["new_models"]
+    rows = {(r["model"], r["scheduled_by"]): r for r in nm["table1_extended"]}
+    shipped = [r for r in nm["table1_extended"] if "shipped" in r["model"]]
+    assert {r["vertices"] for r in shipped} == {2, 4} and {r["states"] for r in shipped} == {8}
+    tau_only = next(r for r in shipped if r["scheduled_by"] == "tau")
+    rate = next(r for r in shipped if r["scheduled_by"] == "tau, tau'")
+    # computed by the surrogate alone on the paper runs' device traces; the runs below by the runner
+    assert tau_only["table2_ratio"] == pytest.approx(max(r["max_ratio"] for r in nm["table2_hifi"]), rel=1e-6)
+    exact = nm["fig10_rate"]["fig10_sine_delay_rate_exact"]["max_abs_error"]
+    assert rate["fig10_max_error"] == pytest.approx(exact, rel=1e-3)
+    paper_row = rows[("paper (OE, CNO)", "tau")]
+    assert paper_row["table2_ratio"] == pytest.approx(max(r["max_ratio"] for r in numbers["table2"]), rel=1e-9)
+    # with tau alone no order gets below the frozen-delay floor on Fig. 10; with the rate every order >= 5 does
+    floor = min(r["fig10_max_error"] for r in nm["table1_extended"] if r["scheduled_by"] == "tau")
+    assert all(r["fig10_max_error"] < floor for r in nm["table1_extended"]
+               if r["scheduled_by"] == "tau, tau'" and r["states"] >= 5)
+
+
+def test_a_rate_model_does_not_depend_on_the_rate_grids_density():
+    """Table 1 extended builds its (tau, tau') models on 3 rates: A is affine in tau', so the vertices are
+    those of the shipped 11-rate grid (to rounding)."""
+    from testbed.report.new_models import TABLE1_RATE_POINTS
+    from testbed.tp import structured
+
+    plant = structured.PlantEstimate(1.0, 100.0, 2000.0)
+    fit = structured.PlantFit(plant, plant, 0.0, 0.0, 0, ())
+    built = [structured.build(structured.config_from_mapping(
+        {"transform": {"kind": "structured", "points": 101, "rate_points": points}}, "t.toml"), plant_fit=fit)
+        for points in (TABLE1_RATE_POINTS, _toml("rate_transform.toml")["transform"]["rate_points"])]
+    scale = np.max(np.abs(built[1].vertices))
+    np.testing.assert_allclose(built[0].vertices, built[1].vertices, rtol=0, atol=1e-12 * scale)
+    for tau, rate in ((0.003, -0.4), (0.031, 0.07), (0.069, 0.45)):
+        np.testing.assert_allclose(built[0].system(tau, rate)[0], built[1].system(tau, rate)[0], rtol=0,
+                                   atol=1e-12 * scale)
+
+
+# ------------------------------------------------------------------------------------ the conformity study
+
+KEYS = {"model", "profile", "offset", "amplitude", "omega", "max_rate", "max_abs_error", "rms_error"}  # issue 11
+
+
+def test_conformity_rows_against_the_delay_curves(report):
+    _, numbers, _, _ = report
+    rows = numbers["conformity"]
+    models = list(dict.fromkeys(r["model"] for r in rows))
+    assert len(models) == 3 and all(KEYS <= set(r) for r in rows)
+    sine, trap = _toml("conformity_sine.toml")["sweep"], _toml("conformity_trapezoid.toml")["sweep"]
+    # sine: max |tau'| = amplitude omega; raised-cosine trapezoid: height pi / (2 rise), reached mid-rise
+    expected_sine = sorted(a * w for a, w, _ in itertools.product(sine["delay.amplitude"], sine["delay.omega"],
+                                                                  sine["delay.offset"]))
+    expected_trap = sorted(h * math.pi / (2 * r) for h, r in itertools.product(trap["delay.height"],
+                                                                              trap["delay.rise"]))
+    for model in models:
+        got_sine = sorted(r["max_rate"] for r in rows if r["model"] == model and r["profile"] == "sine")
+        got_trap = sorted(r["max_rate"] for r in rows if r["model"] == model and r["profile"] == "trapezoid")
+        np.testing.assert_allclose(got_sine, expected_sine, rtol=2e-4)  # sampled at 1 kHz
+        np.testing.assert_allclose(got_trap, expected_trap, rtol=2e-4)
+        for r in rows:
+            if r["model"] == model and r["profile"] == "sine":
+                assert r["max_rate"] == pytest.approx(r["amplitude"] * r["omega"], rel=2e-4)
+    for r in rows:
+        assert 0 < r["rms_error"] < r["max_abs_error"]
+
+
+def test_conformity_rate_model_below_the_paper_model_on_every_curve(report):
+    out, numbers, _, _ = report
+    rows = numbers["conformity"]
+    by_run: dict = {}
+    for r in rows:
+        by_run.setdefault(r["run"], {})[r["model"]] = r["max_abs_error"]
+    paper_label, rate_label = "paper (2 states, tau)", "rate (8 states, tau and tau')"
+    assert all(errors[rate_label] < errors[paper_label] for errors in by_run.values())  # issue 11's target
+    summary = numbers["conformity_study"]["summary"]
+    assert summary["comparison"]["below"] == summary["comparison"]["curves"] == len(by_run) == 36
+    text = (out / "report.md").read_text()
+    assert "## 5. Conformity under a varying delay" in text and "**The answer.** Over 36 delay curves" in text
+    families = {(f["model"], f["profile"]): f for f in numbers["conformity_study"]["families"]}
+    assert families[(rate_label, "sine")]["curves"] == 27 and families[(paper_label, "trapezoid")]["curves"] == 9

@@ -123,42 +123,65 @@ def _residual_correlation(rows: list[dict], model: str) -> float:
     return float(np.corrcoef(res, lb)[0, 1])
 
 
-def conformity_answer(rows: list[dict]) -> str:
-    """One paragraph stating, from the rows, how each model's error depends on max |tau'| and bandwidth."""
+def conformity_summary(rows: list[dict]) -> dict:
+    """The numbers the answer is drawn from (``conformity_answer``): per model its error range (m), the exponent p
+    of max error ~ max|tau'|^p and the correlation of the remaining error with the bandwidth; the last model
+    against the first (error ratios, curve by curve); the range of the exponents and the largest |correlation|."""
     models = list(dict.fromkeys(r["model"] for r in rows))
-    parts = []
+    rates = [r["max_rate"] for r in rows]
+    per_model = []
     for model in models:
         sel = [r for r in rows if r["model"] == model]
-        p, _ = power_law(rows, model)
-        rho = _residual_correlation(rows, model)
-        lo, hi = min(r["max_abs_error"] for r in sel), max(r["max_abs_error"] for r in sel)
-        parts.append(f"{model}: max error {lo:.2g} to {hi:.2g} m, growing as max|tau'|^{p:.2f} "
-                     f"(bandwidth at a given max|tau'|: correlation {rho:+.2f} with the remaining error)")
-    rates = [r["max_rate"] for r in rows]
-    text = (f"Over {len(rows) // max(len(models), 1)} delay curves (max |tau'| {min(rates):.2g} to "
-            f"{max(rates):.2g}), " + "; ".join(parts) + ". ")
+        p, c = power_law(rows, model)
+        per_model.append({"model": model, "curves": len(sel), "min_error": min(r["max_abs_error"] for r in sel),
+                          "max_error": max(r["max_abs_error"] for r in sel), "exponent": p, "coefficient": c,
+                          "bandwidth_correlation": _residual_correlation(rows, model)})
+    comparison = None
     if len(models) >= 2:
         base, best = models[0], models[-1]
         ratios = [a["max_abs_error"] / b["max_abs_error"]
                   for a, b in zip([r for r in rows if r["model"] == best], [r for r in rows if r["model"] == base],
                                   strict=True)]
-        text += (f"The {best} model is below the {base} model on {sum(q < 1 for q in ratios)} of {len(ratios)} "
-                 f"curves (error ratio {min(ratios):.2g} to {max(ratios):.2g}). ")
-    exponents = [power_law(rows, m)[0] for m in models]
-    rhos = [abs(_residual_correlation(rows, m)) for m in models]
-    linear = all(0.7 <= p <= 1.3 for p in exponents)
+        comparison = {"base": base, "best": best, "below": sum(q < 1 for q in ratios), "curves": len(ratios),
+                      "ratio_min": min(ratios), "ratio_max": max(ratios), "closer_min": 1 / max(ratios),
+                      "closer_max": 1 / min(ratios)}
+    exponents = [m["exponent"] for m in per_model]
+    return {"curves": len(rows) // max(len(models), 1), "max_rate_min": min(rates), "max_rate_max": max(rates),
+            "models": per_model, "comparison": comparison, "exponent_min": min(exponents),
+            "exponent_max": max(exponents), "linear": all(0.7 <= p <= 1.3 for p in exponents),
+            "max_abs_correlation": max(abs(m["bandwidth_correlation"]) for m in per_model)}
+
+
+def answer_text(summary: dict) -> str:
+    """The one-paragraph answer, every number formatted from ``summary`` (``conformity_summary``)."""
+    s = summary
+    parts = [f"{m['model']}: max error {m['min_error']:.2g} to {m['max_error']:.2g} m, growing as "
+             f"max|tau'|^{m['exponent']:.2f} (bandwidth at a given max|tau'|: correlation "
+             f"{m['bandwidth_correlation']:+.2f} with the remaining error)" for m in s["models"]]
+    text = (f"Over {s['curves']} delay curves (max |tau'| {s['max_rate_min']:.2g} to {s['max_rate_max']:.2g}), "
+            + "; ".join(parts) + ". ")
+    c = s["comparison"]
+    if c is not None:
+        text += (f"The {c['best']} model is below the {c['base']} model on {c['below']} of {c['curves']} "
+                 f"curves (error ratio {c['ratio_min']:.2g} to {c['ratio_max']:.2g}). ")
+    rho = s["max_abs_correlation"]
     text += ("So the answer to the open question: the error grows "
-             + ("about linearly with the largest rate of the delay, max |tau'|, " if linear else
-                f"as max |tau'|^({min(exponents):.2f}..{max(exponents):.2f}), ")
+             + ("about linearly with the largest rate of the delay, max |tau'|, " if s["linear"] else
+                f"as max |tau'|^({s['exponent_min']:.2f}..{s['exponent_max']:.2f}), ")
              + ("and the bandwidth adds little once max |tau'| is fixed (|correlation| <= "
-                f"{max(rhos):.2f})" if max(rhos) < 0.5 else
-                f"and also with the bandwidth at a fixed max |tau'| (|correlation| up to {max(rhos):.2f})")
+                f"{rho:.2f})" if rho < 0.5 else
+                f"and also with the bandwidth at a fixed max |tau'| (|correlation| up to {rho:.2f})")
              + ": a bounded gradient is what gives conformity, and a model scheduled by tau alone cannot do "
                "better than a floor set by it.")
-    if len(models) >= 2:
-        text += (f" Scheduling by the rate as well follows the same curves {1 / max(ratios):.0f} to "
-                 f"{1 / min(ratios):.0f} times more closely.")
+    if c is not None:
+        text += (f" Scheduling by the rate as well follows the same curves {c['closer_min']:.0f} to "
+                 f"{c['closer_max']:.0f} times more closely.")
     return text
+
+
+def conformity_answer(rows: list[dict]) -> str:
+    """One paragraph stating, from the rows, how each model's error depends on max |tau'| and bandwidth."""
+    return answer_text(conformity_summary(rows))
 
 
 def conformity_figure(rows: list[dict]) -> bytes:
@@ -168,7 +191,7 @@ def conformity_figure(rows: list[dict]) -> bytes:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.8), layout="constrained")
     markers = {"sine": "o", "trapezoid": "s", "constant": "^"}
     models = list(dict.fromkeys(r["model"] for r in rows))
     for ax, key, label in ((axes[0], "max_rate", "max |tau'| (s/s)"), (axes[1], "bandwidth", "bandwidth (rad/s)")):
@@ -181,7 +204,8 @@ def conformity_figure(rows: list[dict]) -> bytes:
         ax.set_xlabel(label)
         ax.set_ylabel("max |x_device - x_surrogate| (m)")
         ax.grid(True, which="both", alpha=0.3)
-    axes[0].legend(fontsize=7)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=3, fontsize=7)  # off the data
     fig.suptitle("Conformity under varying delay")
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=110, metadata={"Software": None})

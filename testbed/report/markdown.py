@@ -154,6 +154,49 @@ def caption(file: str, n: N) -> str:
                     "(shaded) where tau (solid steps) and the estimate tau_hat (dashed) can be told apart; and the "
                     f"histogram of tau_hat - tau (ms): the estimate lags by less than one "
                     f"physics step ({_g(1e3 * v['physics_step'], 3)} ms).")
+    return new_caption(file, n)
+
+
+def new_caption(file: str, n: N) -> str:
+    """Captions of the figures of the new models and of the conformity study (issue 11)."""
+    nm = n.get("new_models", {})
+    exps = {e["name"]: e for e in nm.get("experiments", [])}
+    models = {m["transform_file"]: m for m in nm.get("models", [])}
+    if file == "fig9_constant_delay_hifi.png":
+        e, m = exps["table2_constant_hifi"], models["experiments/hifi_transform.toml"]
+        return (f"As Fig. 9, with the higher-order model ({m['states']} states, {m['vertices']} vertices, scheduled "
+                f"by tau): top, device (thick) and surrogate (dashed) (mm) for a {input_text(e['input'])}; bottom, "
+                f"error = device - surrogate (um); {estimator_text(e['estimator'])}; `{e['file']}`.")
+    if file == "fig10_sine_delay_rate.png":
+        e, m = exps["fig10_sine_delay_rate"], models["experiments/rate_transform.toml"]
+        return (f"As Fig. 10 (delay {delay_text(e['delay'])}, {input_text(e['input'])}, {_g(e['duration'])} s), "
+                f"with the rate-aware model ({m['states']} states, {m['vertices']} vertices, scheduled by "
+                f"{m['scheduled_by']}) on {estimator_text(e['estimator'])}; `{e['file']}`. Top: device (thick) "
+                "and surrogate (dashed) (mm). Middle: error = device - surrogate (um; % of the peak |x_device| on "
+                "the right). Bottom: tau over the run, the zoom window, the histogram of tau_hat - tau (ms).")
+    if file in ("rate_model_weights_tau.png", "rate_model_weights_rate.png"):
+        m = models["experiments/rate_transform.toml"]
+        tau_mode = file.endswith("tau.png")
+        lo, hi = m["domain"] if tau_mode else m["rate_domain"]
+        what = "the delay tau (s)" if tau_mode else "the delay's rate tau' (s/s)"
+        return (f"{m['hull'].upper()} weighting functions of the rate-aware model over {what}, on its grid "
+                f"{_g(lo)} .. {_g(hi)}; at every point they are >= 0 and sum to 1 (each reaches 1: the vertices "
+                "of a mode are reached exactly). The model's weights are the products of the two modes' weights, "
+                f"{m['vertices']} vertex systems in all (`{m['transform_file']}`).")
+    if file == "rate_model_singular_values_modes.png":
+        m = models["experiments/rate_transform.toml"]
+        return (f"Singular values of the delay-mode and the rate-mode unfoldings of the rate-aware model's tensor "
+                f"(ranks {', '.join(_g(r) for r in m['rank'])}; the first values "
+                + ", ".join(_g(v, 3) for v in m["singular_values"]) + " and "
+                + ", ".join(_g(v, 3) for v in m["rate_singular_values"])
+                + "): beyond the rank they are at rounding level.")
+    if file == "conformity.png":
+        c = n["conformity_study"]
+        files = ", ".join(f"`{e['file']}`" for e in c["experiments"])
+        return (f"Conformity study: the max error = max |device - surrogate| (m) of every model on each of the "
+                f"{c['summary']['curves']} delay curves ({files}; exact estimator), against the curve's largest "
+                "rate max |tau'| (s/s, left) and its bandwidth, the RMS frequency sqrt(mean(tau'^2) / var(tau)) "
+                "(rad/s, right). Colours: models; circles: sines, squares: trapezoids and ramps. Log axes.")
     return file
 
 
@@ -224,17 +267,23 @@ def _summary(n: N) -> list[str]:
 
 
 def _experiments(n: N) -> list[str]:
-    rows = []
-    for e in n["experiments"]:
-        p = e["plant"]
-        env = e["environment"]["kind"] + (f" k = {_g(p['k'])} N/m" if e["environment"]["kind"] == "spring" else "")
-        swept = e["swept"].get("delay.value") if e["delay"]["kind"] == "constant" else None
-        rows.append([f"`{e['file']}`", f"{_g(p['m'])}, {_g(p['b'])}", env, input_text(e["input"]),
-                     delay_text(e["delay"], swept), _g(e["duration"]), _g(1e3 * e["control_dt"]),
-                     (estimator_text(e["estimator"]) if e["surrogate"] else "no surrogate"), _g(e["runs"])])
+    rows = _experiment_rows(n["experiments"])
     return ["## The experiments", "",
             *_table(["experiment", "m (kg), b (N s/m)", "environment", "operator input F_h", "delay tau",
                      "duration (s)", "control step (ms)", "surrogate scheduled by", "runs"], rows), ""]
+
+
+def _experiment_rows(experiments: Sequence[Mapping[str, Any]]) -> list[list[str]]:
+    rows = []
+    for e in experiments:
+        p = e["plant"]
+        env = e["environment"]["kind"] + (f" k = {_g(p['k'])} N/m" if e["environment"]["kind"] == "spring" else "")
+        swept = e["swept"].get("delay.value") if e["delay"]["kind"] == "constant" else None
+        file = f"`{e['file']}`" + (" with " + ", ".join(f"`{o}`" for o in e["overrides"]) if e.get("overrides") else "")
+        rows.append([file, f"{_g(p['m'])}, {_g(p['b'])}", env, input_text(e["input"]),
+                     delay_text(e["delay"], swept), _g(e["duration"]), _g(1e3 * e["control_dt"]),
+                     (estimator_text(e["estimator"]) if e["surrogate"] else "no surrogate"), _g(e["runs"])])
+    return rows
 
 
 def _fig4(n: N) -> list[str]:
@@ -418,6 +467,148 @@ def _varying(n: N) -> list[str]:
     return lines
 
 
+def _new_summary(n: N) -> list[str]:
+    """Summary bullets of the new models and the conformity study (issue 11)."""
+    nm, c = n.get("new_models"), n.get("conformity_study")
+    if not nm or not c:
+        return []
+    t2 = nm["table2_hifi"]
+    f10 = nm["fig10_rate"]
+    comp = c["summary"]["comparison"]
+    lines = ["## Summary: the new models (sections 4 and 5)", "",
+             f"- **Higher-order model, Table 2:** max error {_g(min(r['ratio_to_target'] for r in t2), 2)} to "
+             f"{_g(max(r['ratio_to_target'] for r in t2), 2)} times one tenth of the paper's at its four delays.",
+             f"- **Rate-aware model, Fig. 10:** max error {_g(f10['fig10_sine_delay_rate']['max_abs_error'], 3)} m "
+             f"with the timestamp estimator, {_g(f10['fig10_sine_delay_rate_exact']['max_abs_error'], 3)} m with the "
+             f"exact one (the paper-faithful model: {_g(f10['fig10_sine_delay']['max_abs_error'], 3)} m)."]
+    if comp is not None:
+        lines.append(f"- **Conformity:** the {comp['best']} model is below the {comp['base']} model on "
+                     f"{comp['below']} of {comp['curves']} delay curves; the error grows with max |tau'| (section 5).")
+    return [*lines, ""]
+
+
+def _model_rows(n: N) -> list[list[str]]:
+    return [[m["label"], f"`{m['transform_file']}`", _g(m["states"]), _g(m["vertices"]), m["scheduled_by"],
+             ", ".join(f"{k.removesuffix('_s')} {_g(v, 3)}" for k, v in m["timings"].items()), _g(m["build_s"], 3),
+             m["cache_status"]] for m in n["new_models"]["models"]]
+
+
+def _new_models(n: N) -> list[str]:
+    """Section 4: the higher-order and the rate-aware models beside the paper's (issue 11)."""
+    nm = n.get("new_models")
+    if not nm:
+        return []
+    tg = nm["targets"]
+    t2 = nm["table2_hifi"]
+    hifi = next(m for m in nm["models"] if m["transform_file"].endswith("hifi_transform.toml"))
+    rate = next(m for m in nm["models"] if m["transform_file"].endswith("rate_transform.toml"))
+    rows2 = [[_g(r["tau"]), _g(r["max_abs_error"], 3), _g(r["paper_model_max_error"], 3),
+              _g(r["ratio_to_paper_model"], 3), _g(r["paper_max_error"]), _g(r["max_ratio"], 3),
+              _g(r["target_max_error"], 3), _ratio(r["ratio_to_target"]), _pct(r["max_relative"]),
+              _g(r["rms_error"], 3)] for r in t2]
+    f10 = nm["fig10_rate"]
+    labels = {"fig10_sine_delay": ("paper", "timestamp"), "fig10_sine_delay_rate": ("rate-aware", "timestamp"),
+              "fig10_sine_delay_rate_exact": ("rate-aware", "exact")}
+    target = {"timestamp": tg["fig10_timestamp"], "exact": tg["fig10_exact"]}
+    rows10 = [[name, labels[name][0], labels[name][1], _g(v["max_abs_error"], 3), _pct(v["max_relative"]),
+               _g(v["rms_error"], 3), _pct(v["rms_relative"]),
+               _g(target[labels[name][1]]) if labels[name][0] != "paper" else "-",
+               f"{1e3 * v['tau_hat_minus_tau']['min']:.3f} .. {1e3 * v['tau_hat_minus_tau']['max']:.3f}"]
+              for name, v in f10.items()]
+    rows1 = [[r["model"], _g(r["states"]), _g(r["vertices"]), r["scheduled_by"], _g(r["table2_ratio"], 3),
+              _g(r["fig10_max_error"], 3)] for r in nm["table1_extended"]]
+    exp_rows = _experiment_rows(nm["experiments"])
+    lines = [
+        "## 4. The new models beside the paper's", "",
+        "The paper's model above stays the surrogate of the paper's experiments. Two more TP models sit beside it, "
+        "both from `testbed.tp.structured` (docs/structured-model.md says how they are obtained): the plant "
+        "(handle mass, damping, environment stiffness) is identified from runs of the MuJoCo device, the delay is "
+        "written as a known transport collocated at a few nodes, and the resulting qLPV model is TP-transformed "
+        f"(HOSVD and a convex hull per parameter mode). The **higher-order model** ({hifi['states']} states, "
+        f"{hifi['vertices']} vertices) is scheduled by tau alone; the **rate-aware model** ({rate['states']} "
+        f"states, {rate['vertices']} vertices) by tau and its rate tau'. Build times as recorded in each model's "
+        "JSON (`timings`, s; this machine, this run or the one that filled the cache):", "",
+        *_table(["model", "transform file", "states", "vertices", "scheduled by", "recorded timings (s)",
+                 "build (s)", "cache"], _model_rows(n)), "",
+        "The experiments of the new models:", "",
+        *_table(["experiment", "m (kg), b (N s/m)", "environment", "operator input F_h", "delay tau",
+                 "duration (s)", "control step (ms)", "surrogate scheduled by", "runs"], exp_rows), "",
+        f"**Table 2 with the higher-order model** (`{nm['experiments'][0]['file']}`, exact estimator), the paper's "
+        "row looked up by each run's own delay; the target is one tenth of the paper's max error with at most "
+        f"{_g(tg['max_states'])} states:", "",
+        *_table(["tau (s)", "max error (m)", "paper-faithful model (m)", "ratio to it", "paper max (m)",
+                 "ratio to the paper", "target = paper / 10 (m)", "ratio to the target", "max / peak",
+                 "RMS error (m)"], rows2), "",
+        *_figure(n, "fig9_constant_delay_hifi.png"),
+        f"**Fig. 10 with the rate-aware model** (`{nm['experiments'][1]['file']}`; the exact-estimator run is the "
+        "same file with `estimator.kind = 'exact'`, `estimator.bias = 0`), beside the paper-faithful model:", "",
+        *_table(["run", "model", "estimator", "max error (m)", "max / peak", "RMS error (m)", "RMS / RMS response",
+                 "target max error (m)", "tau_hat - tau (ms)"], rows10), "",
+        *_figure(n, "fig10_sine_delay_rate.png"),
+        *_figure(n, "rate_model_weights_tau.png"),
+        *_figure(n, "rate_model_weights_rate.png"),
+        *_figure(n, "rate_model_singular_values_modes.png"),
+        "**Table 1 extended** (states x vertices against max error): the structured model at N collocation nodes "
+        "(N + 2 states; Chebyshev nodes, and the shipped optimised ones), built from the plant the higher-order "
+        "transformation identified, scheduled by tau alone and by (tau, tau'), beside the paper-faithful model. "
+        "*Table 2 / paper*: the worst max error over this report's four Table 2 runs divided by the paper's "
+        "printed one; *Fig. 10*: the max error on this report's Fig. 10 run, both with the exact estimator "
+        f"(computed here in {_g(nm['table1_extended_s'], 2)} s; `benchmarks/hifi_table.py` adds other delays and "
+        f"inputs). The (tau, tau') models are built here on {nm['table1_extended_rate_points']} rates instead of "
+        "the shipped grid's: A(tau, tau') is affine in tau', so the rate mode has rank 2 and two exact vertices "
+        "whatever the grid, and the models are the same to rounding.", "",
+        *_table(["model", "states", "vertices", "scheduled by", "Table 2 / paper", "Fig. 10 max error (m)"],
+                rows1), "",
+    ]
+    return lines
+
+
+def _conformity(n: N) -> list[str]:
+    """Section 5: the conformity study, the paper's open question answered from the numbers (issue 11)."""
+    if "conformity_study" not in n:
+        return []
+    from testbed.report.conformity import answer_text
+
+    c = n["conformity_study"]
+    fam = [[f["model"], f["profile"], _g(f["curves"]), f"{_g(f['max_rate'][0], 3)} .. {_g(f['max_rate'][1], 3)}",
+            f"{_g(f['bandwidth'][0], 3)} .. {_g(f['bandwidth'][1], 3)}",
+            f"{_g(f['max_abs_error'][0], 3)} .. {_g(f['max_abs_error'][1], 3)}",
+            f"{_g(f['rms_error'][0], 3)} .. {_g(f['rms_error'][1], 3)}",
+            f"{_pct(f['relative_error'][0])} .. {_pct(f['relative_error'][1])}", _g(f["exponent"], 3)]
+           for f in c["families"]]
+    models = list(dict.fromkeys(r["model"] for r in n["conformity"]))
+    curves: dict[str, list[dict[str, Any]]] = {}
+    for r in n["conformity"]:
+        curves.setdefault(r["run"], []).append(r)
+    per_curve = []
+    for run in sorted(curves, key=lambda k: (curves[k][0]["profile"], curves[k][0]["max_rate"])):
+        rs = {r["model"]: r for r in curves[run]}
+        first = curves[run][0]
+        per_curve.append([first["profile"], _g(first["offset"]), _g(first["amplitude"]), _g(first["omega"], 3),
+                          _g(first["max_rate"], 3), _g(first["bandwidth"], 3),
+                          *(f"{_g(rs[m]['max_abs_error'], 3)} ({_pct(rs[m]['relative_error'], 2)})" for m in models)])
+    return [
+        "## 5. Conformity under a varying delay: the paper's open question", "",
+        "The paper ends: \"the model conformity under varying delay highly depends on the characteristics of the "
+        "delay curve: smooth tau(t) with bounded gradients results better conformity\", and leaves the relationship "
+        "to further research. Here every model runs beside the device on each delay curve of "
+        + " and ".join(f"`{e['file']}` ({e['runs']} curves: {e['description']})" for e in c["experiments"])
+        + ", exact estimator, in the report itself. Max error = max |device - surrogate|, RMS over the run, "
+        "relative = max error / peak |x_device|; max |tau'| from the sampled delay; bandwidth = the RMS frequency "
+        "sqrt(mean(tau'^2) / var(tau)) (omega for a sine; for a trapezoid, omega in the tables is pi / rise, offset "
+        "the base, amplitude the height).", "",
+        "**The answer.** " + answer_text(c["summary"]), "",
+        *_figure(n, "conformity.png"),
+        "Per model and profile family (ranges over the curves; *p*: exponent of max error ~ max|tau'|^p fitted "
+        "over the family):", "",
+        *_table(["model", "profile", "curves", "max abs(tau') (s/s)", "bandwidth (rad/s)", "max error (m)",
+                 "RMS error (m)", "max / peak", "p"], fam), "",
+        "Every curve (max error in m, and in % of the peak response):", "",
+        *_table(["profile", "offset (s)", "amplitude (s)", "omega (rad/s)", "max abs(tau') (s/s)",
+                 "bandwidth (rad/s)", *(f"{m}: max error (m)" for m in models)], per_curve), "",
+    ]
+
+
 def _differences(n: N) -> list[str]:
     m = n["model"]
     return [
@@ -453,6 +644,7 @@ def _reproduce(n: N) -> list[str]:
 
 def render(n: N) -> str:
     """The whole ``report.md`` from the numbers of ``report.json``."""
-    lines = [*_intro(n), *_summary(n), *_experiments(n), *_fig4(n), *_transformation(n), *_vertices(n),
-             *_table2(n), *_varying(n), *_differences(n), *_reproduce(n)]
+    lines = [*_intro(n), *_summary(n), *_new_summary(n), *_experiments(n), *_fig4(n), *_transformation(n),
+             *_vertices(n), *_table2(n), *_varying(n), *_new_models(n), *_conformity(n), *_differences(n),
+             *_reproduce(n)]
     return "\n".join(lines)

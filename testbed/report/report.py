@@ -23,10 +23,10 @@ from testbed.config.load import shipped_experiment
 from testbed.execution.runner import RunResult, run
 from testbed.io.provenance import versions, write_atomic, write_json
 from testbed.physics.plant import ImpedanceParams, delay_margin, impedance_roots
-from testbed.report import figures, paper
+from testbed.report import conformity, figures, new_models, paper
 from testbed.report.markdown import render
 from testbed.tp.tpmodel import TPModel
-from testbed.tp.transform import cache_entry, cached_models, load_config
+from testbed.tp.transform import cache_entry, cached_models, load_config, lookup
 
 EXPERIMENTS = ("fig4_step_delays", "table2_constant", "fig10_sine_delay", "fig11_random_delay")
 #: frequencies (rad/s) at which the vertex systems' |G(j omega)| is tabulated, and the range of the figure
@@ -55,43 +55,55 @@ def build(out_dir: str | Path, *, say: Say = _stderr, progress: Progress | None 
 
     config = load_config()
     entry = cache_entry(config)
-    say(f"[1/3] TP model {config.name}: looking for settings hash {config.settings_hash[:16]} in {entry}")
+    say(f"[1/6] TP model {config.name}: looking for settings hash {config.settings_hash[:16]} in {entry}")
     t0 = time.perf_counter()
-    calls = []
-
-    def transform_progress(stage: str, done: int, total: int) -> None:
-        calls.append(stage)  # called only while the model is being built
-        if progress is not None:
-            progress(stage, done, total)
-
-    source, model, exact = cached_models(config, progress=transform_progress)
-    built = bool(calls)
+    found = lookup(config)
+    built = found.status != "reused"
+    if built:
+        source, model, exact = cached_models(config, progress=progress)
+    else:
+        source, model, exact = found.directory, found.model, found.exact
     timings["tp_model_s"] = time.perf_counter() - t0
     say(f"      {'built and cached' if built else 'reused from the cache'} in {timings['tp_model_s']:.1f} s: "
-        f"{source}")
+        f"{source}" + (f" (the entry was {found.status}{': ' + found.reason if found.reason else ''})"
+                       if built else ""))
     (out / "tpmodel").mkdir(parents=True, exist_ok=True)
     for name in ("tpmodel.npz", "tpmodel.json", "tpmodel_exact.npz", "tpmodel_exact.json"):
         shutil.copyfile(source / name, out / "tpmodel" / name)
+
+    t0 = time.perf_counter()
+    new = _new_models(say)
+    timings["new_models_s"] = time.perf_counter() - t0
 
     results: dict[str, list[RunResult]] = {}
     experiments: dict[str, Experiment] = {}
     for i, name in enumerate(EXPERIMENTS):
         t0 = time.perf_counter()
         exp = experiments[name] = load_experiment(shipped_experiment(f"{name}.toml"))
-        say(f"[2/3] experiment {i + 1}/{len(EXPERIMENTS)}: {name} ({len(exp.runs())} run(s))")
-
-        def run_progress(done: int, total: int, _result: RunResult, name: str = name) -> None:
-            if progress is not None:
-                progress(name, done, total)
-
-        results[name] = run(exp, out / "runs" / name, progress=run_progress, overwrite=True)  # its own folder
+        say(f"[3/6] experiment {i + 1}/{len(EXPERIMENTS)}: {name} ({len(exp.runs())} run(s))")
+        results[name] = _run(exp, out / "runs" / name, progress)
+        timings[f"{name}_s"] = time.perf_counter() - t0
+    for i, (name, file, overrides) in enumerate(new_models.RUNS):
+        t0 = time.perf_counter()
+        exp = experiments[name] = load_experiment(shipped_experiment(file), overrides)
+        say(f"[4/6] new models, experiment {i + 1}/{len(new_models.RUNS)}: {name} ({len(exp.runs())} run(s))")
+        results[name] = _run(exp, out / "runs" / name, progress)
         timings[f"{name}_s"] = time.perf_counter() - t0
 
-    say("[3/3] figures, report.md, report.json")
+    t0 = time.perf_counter()
+    studied = [load_experiment(shipped_experiment(file)) for file in conformity.SHIPPED_EXPERIMENTS]
+    say(f"[5/6] conformity study: {sum(len(e.runs()) for e in studied)} delay curves x {len(new['models'])} models "
+        f"({', '.join(conformity.SHIPPED_EXPERIMENTS)})")
+    rows = conformity.conformity_rows(studied, new["models"])
+    timings["conformity_s"] = time.perf_counter() - t0
+
+    say("[6/6] figures, report.md, report.json")
     t0 = time.perf_counter()
     numbers = numbers_of(model, results, experiments)
     numbers["model"]["cache"] = {"entry": str(source), "built": built}
+    numbers.update(new_numbers(model, new, results, experiments, numbers, rows, studied))
     pngs = _figures(model, exact, results, numbers)
+    pngs.update(_new_figures(new, results, rows))
     numbers["figures"] = _captions(numbers, pngs)
     timings["figures_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
@@ -102,6 +114,33 @@ def build(out_dir: str | Path, *, say: Say = _stderr, progress: Progress | None 
     write_json(out / "report.json", numbers)
     write_atomic(out / "report.md", render(numbers))
     return numbers
+
+
+def _run(exp: Experiment, folder: Path, progress: Progress | None) -> list[RunResult]:
+    """Every run of ``exp`` into its own folder, ``progress(name, done, total)`` after each."""
+    def run_progress(done: int, total: int, _result: RunResult, name: str = exp.name) -> None:
+        if progress is not None:
+            progress(name, done, total)
+
+    return run(exp, folder, progress=run_progress, overwrite=True)
+
+
+def _new_models(say: Say) -> dict[str, Any]:
+    """The models of the conformity study (``conformity.SHIPPED_MODELS``: the paper's and the structured ones),
+    each looked up in its cache entry (``lookup``: reused, missing, stale or corrupt), then built or reused."""
+    from testbed.config.load import read_toml
+    from testbed.tp import structured
+
+    status = {}
+    for label, file in conformity.SHIPPED_MODELS.items():
+        path = shipped_experiment(file)
+        rate_aware = structured.is_structured(read_toml(path))
+        found = lookup(structured.load_config(path) if rate_aware else load_config(path), exact=not rate_aware)
+        status[label] = (file, found.directory, found.status)
+        say(f"[2/6] model {label} ({file}): "
+            + ("reused from the cache" if found.status == "reused" else f"to build (entry {found.status})")
+            + f": {found.directory}")
+    return {"models": conformity.conformity_models(), "status": status}
 
 
 # ------------------------------------------------------------------------------------------------ numbers
@@ -289,6 +328,58 @@ def numbers_of(model: TPModel, results: Mapping[str, list[RunResult]],
     }
 
 
+def _label(file: str) -> str:
+    """The conformity study's label of the model of a shipped transform file."""
+    return next(label for label, f in conformity.SHIPPED_MODELS.items() if f == file)
+
+
+def new_numbers(model: TPModel, new: Mapping[str, Any], results: Mapping[str, list[RunResult]],
+                experiments: Mapping[str, Experiment], n: Mapping[str, Any], rows: list[dict[str, Any]],
+                studied: list[Experiment]) -> dict[str, Any]:
+    """The numbers of the new models beside the paper's and of the conformity study (issue 11):
+    ``new_models`` (each model's size and build time, Table 2 with the higher-order model beside the paper's,
+    Fig. 10 with the rate-aware one, Table 1 extended), ``conformity`` (one row per model and delay curve) and
+    ``conformity_study`` (its experiments, the answer's numbers, the table per model and profile family)."""
+    from testbed.online.estimator import Estimator
+
+    models = new["models"]
+    facts = [new_models.model_facts(label, file, models[label], entry, status)
+             for label, (file, entry, status) in new["status"].items()]
+    runs = []
+    for name, file, overrides in new_models.RUNS:
+        e = _experiment(name, experiments[name])
+        e["file"] = f"experiments/{file}"
+        e["overrides"] = list(overrides)
+        runs.append(e)
+    t0 = time.perf_counter()
+    constant = [{"tau": _tau(r), "u": r.trace["f_operator"], "x": r.trace["x_device"],
+                 "dt": r.experiment.device.control_dt} for r in results["table2_constant"]]
+    r10 = results["fig10_sine_delay"][0]
+    t, tau, h, dt = r10.trace["t"], r10.trace["tau"], r10.summary["physics"]["dt"], r10.experiment.device.control_dt
+    exact = Estimator(kind="exact")
+    sine = {"u": r10.trace["f_operator"], "x": r10.trace["x_device"], "tau_hat": exact.estimate(t, tau, h, dt),
+            "rate_hat": exact.estimate_rate(t, tau, h, dt), "dt": dt}
+    table1 = new_models.table1_extended(model, models[_label("hifi_transform.toml")], constant, sine)
+    table1_s = time.perf_counter() - t0
+    study = []
+    for e in studied:
+        row = _experiment(e.name, e)
+        row["file"] = f"experiments/{Path(e.source).name}" if e.source else row["file"]
+        study.append(row)
+    return {
+        "new_models": {
+            "models": facts, "experiments": runs, "targets": dict(new_models.TARGETS),
+            "table2_hifi": new_models.table2_beside(_table2(results["table2_constant_hifi"]), n["table2"]),
+            "fig10_rate": {name: _varying(results[name][0]) for name in
+                           ("fig10_sine_delay", "fig10_sine_delay_rate", "fig10_sine_delay_rate_exact")},
+            "table1_extended": table1, "table1_extended_s": table1_s,
+            "table1_extended_rate_points": new_models.TABLE1_RATE_POINTS},
+        "conformity": rows,
+        "conformity_study": {"experiments": study, "summary": conformity.conformity_summary(rows),
+                             "families": new_models.conformity_families(rows)},
+    }
+
+
 # ------------------------------------------------------------------------------------------------ figures
 
 
@@ -326,7 +417,33 @@ ORDER = (("fig4_step_delays.png", "Fig. 4"), ("fig5_poles.png", "Fig. 5"), ("sin
          ("fig10_sine_delay.png", "Fig. 10"), ("fig11_random_delay.png", "Fig. 11"))
 
 
+#: the figures of the new models and of the conformity study, after the paper's: file, what it shows
+NEW_ORDER = (("fig9_constant_delay_hifi.png", "Table 2 with the higher-order model"),
+             ("fig10_sine_delay_rate.png", "Fig. 10 with the rate-aware model"),
+             ("rate_model_weights_tau.png", "Rate-aware model, delay mode (like Fig. 6)"),
+             ("rate_model_weights_rate.png", "Rate-aware model, rate mode (like Fig. 6)"),
+             ("rate_model_singular_values_modes.png", "Rate-aware model, singular values per mode"),
+             ("conformity.png", "Conformity study"))
+
+
+def _new_figures(new: Mapping[str, Any], results: Mapping[str, list[RunResult]],
+                 rows: list[dict[str, Any]]) -> dict[str, bytes]:
+    from testbed.report.rate_figures import rate_model_figures
+
+    out = {"fig9_constant_delay_hifi.png": figures.constant_delays(
+        [{"tau": _tau(r), "t": r.trace["t"], "x_device": r.trace["x_device"], "x_surrogate": r.trace["x_surrogate"],
+          "error": r.trace["error_x"]} for r in results["table2_constant_hifi"]],
+        title="Device and the higher-order TP surrogate at the four Table 2 delays, 1 N step")}
+    r = results["fig10_sine_delay_rate"][0]
+    out["fig10_sine_delay_rate.png"] = figures.varying_delay(r.trace, title=r.experiment.description, zoom_at=ZOOM_AT)
+    rate = new["models"][_label("rate_transform.toml")]
+    out.update({f"rate_model_{name}": png for name, png in rate_model_figures(rate).items()})
+    out["conformity.png"] = conformity.conformity_figure(rows)
+    return out
+
+
 def _captions(n: Mapping[str, Any], pngs: Mapping[str, bytes]) -> list[dict[str, str]]:
     from testbed.report.markdown import caption
 
-    return [{"file": file, "paper": ref, "caption": caption(file, n)} for file, ref in ORDER if file in pngs]
+    return [{"file": file, "paper": ref, "caption": caption(file, n)} for file, ref in (*ORDER, *NEW_ORDER)
+            if file in pngs]

@@ -59,19 +59,21 @@ def _what(directory: str | Path | None) -> str:
     return f"{CACHE_VARIABLE}={root}" if os.environ.get(CACHE_VARIABLE) else f"the TP model cache {root}"
 
 
-def lookup(config: TransformConfig, *, directory: str | Path | None = None) -> CacheLookup:
+def lookup(config: TransformConfig, *, directory: str | Path | None = None, exact: bool = True) -> CacheLookup:
     """Read the models of ``config`` from ``directory`` (default: its cache entry) without building anything.
     A path that cannot be a cache folder at all (a file in the way, a directory where a model file goes) is a
-    ConfigError; a damaged entry is reported as "corrupt", not raised."""
+    ConfigError; a damaged entry is reported as "corrupt", not raised. ``exact``: the entry holds the exact
+    model pair too (the paper's transformation; a structured model, ``tp.structured``, has only ``tpmodel.*``)."""
     where = Path(directory) if directory is not None else cache_entry(config)
-    check_folder(where, _what(directory), MODEL_FILES, write=False)
-    if not any((where / name).exists() for name in MODEL_FILES):
+    files = MODEL_FILES if exact else MODEL_FILES[:2]
+    check_folder(where, _what(directory), files, write=False)
+    if not any((where / name).exists() for name in files):
         return CacheLookup(where, "missing")
     try:
         model = load(where)
         if model.metadata.get("settings_hash") != config.settings_hash:
             return CacheLookup(where, "stale", "built with other settings")
-        return CacheLookup(where, "reused", model=model, exact=load(where / "tpmodel_exact"))
+        return CacheLookup(where, "reused", model=model, exact=load(where / "tpmodel_exact") if exact else None)
     except ModelFileError as err:
         return CacheLookup(where, "corrupt", str(err))
 
