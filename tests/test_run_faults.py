@@ -335,12 +335,12 @@ def test_a_cache_that_cannot_take_the_model_is_refused_before_the_build(tmp_path
     elif case == "a read-only cache":
         folder = request.getfixturevalue("read_only_folder")
         monkeypatch.setenv("TESTBED_CACHE", str(folder))
-        expected = "not writable"
+        expected = "cannot write into"  # the cache's own check (tp.outputs.check_folder)
     else:
         monkeypatch.setenv("TESTBED_CACHE", str(tmp_path / "cache"))
         (entry,) = {r.model.cache_entry for r in plan(exp).runs}
         (entry / "tpmodel.npz").mkdir(parents=True)
-        expected = "is a folder, not a model file"
+        expected = "tpmodel.npz is a directory where a file is to be written"
     start = time.perf_counter()
     with pytest.raises(TestbedError) as err:  # exit 2 from the CLI, one line
         plan(exp)

@@ -22,7 +22,7 @@ from typing import Any
 
 from testbed.config import schema
 from testbed.config.experiment import Experiment
-from testbed.errors import ConfigError, ModelFileError
+from testbed.errors import ConfigError
 from testbed.physics.device import PhysicsPlan, plan_physics
 
 #: the longest file name most file systems take (bytes); a run's temporary name adds ``.<pid>.tmp``
@@ -204,25 +204,20 @@ def _model_plan(exp: Experiment) -> ModelPlan:
     spec = exp.surrogate
     where = f"{exp.source}: " if exp.source else ""
     if spec.auto:
-        from testbed.tp import transform
+        from testbed.tp import structured, transform
 
         tcfg = _transform_for(exp)
-        entry = transform.cache_entry(tcfg)
+        # the cache's own check (a file in the way, a folder where a model file goes: ConfigError); a stale or
+        # corrupt entry is rebuilt. A structured model's entry holds tpmodel.* only (no exact pair).
+        exact = not isinstance(tcfg, structured.StructuredConfig)
+        found = transform.lookup(tcfg, exact=exact)
+        entry = found.directory
         path = entry / "tpmodel.npz"
-        cached, digest = False, None
-        if path.is_file():
-            try:
-                model = tpmodel.load(entry)
-                if model.metadata.get("settings_hash") == tcfg.settings_hash:
-                    cached, digest = True, model.content_hash
-            except ModelFileError:
-                pass  # a damaged entry is rebuilt
+        cached = found.status == "reused"
+        digest = found.model.content_hash if cached else None
         if not cached:  # it will be built there: the cache must take it (checked now, not after the build)
-            for part in (path, path.with_suffix(".json")):
-                if part.is_dir():
-                    raise ConfigError(f"{where}TP model cache entry {entry}: {part.name} is a folder, not a model "
-                                      "file: remove it")
-            check_destination(entry, "TP model cache (TESTBED_CACHE)")
+            files = transform.MODEL_FILES if exact else transform.MODEL_FILES[:2]
+            transform.check_folder(entry, f"{where}TP model cache entry (TESTBED_CACHE)", files)
         linearized, env_mismatch = _linearized_for(exp, exp.plant.k)
         if env_mismatch and not spec.allow_mismatch:
             raise ConfigError(f"{where}surrogate: {env_mismatch[0]}; set surrogate.allow_mismatch = true to run "
