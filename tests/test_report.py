@@ -206,6 +206,10 @@ def test_new_figures_and_captions(report):
     assert "device - surrogate" in captions["fig10_sine_delay_rate.png"]
     for exp in ("table2_constant_hifi", "fig10_sine_delay_rate", "fig10_sine_delay_rate_exact"):
         assert list((out / "runs" / exp).glob("*.rrd")), exp
+    from testbed.tp import tpmodel
+
+    rate = tpmodel.load(out / "tpmodel_rate")  # the structured models' files beside the paper's
+    assert hasattr(rate, "rate_grid") and rate.n_vertices == 4 and tpmodel.load(out / "tpmodel_hifi").states == 8
 
 
 def test_new_models_facts(report):

@@ -490,7 +490,8 @@ def _new_summary(n: N) -> list[str]:
 def _model_rows(n: N) -> list[list[str]]:
     return [[m["label"], f"`{m['transform_file']}`", _g(m["states"]), _g(m["vertices"]), m["scheduled_by"],
              ", ".join(f"{k.removesuffix('_s')} {_g(v, 3)}" for k, v in m["timings"].items()), _g(m["build_s"], 3),
-             m["cache_status"]] for m in n["new_models"]["models"]]
+             "reused" if m["cache_status"] == "reused" else f"built (the entry was {m['cache_status']})",
+             f"`{m['copy']}`" if m.get("copy") else "-"] for m in n["new_models"]["models"]]
 
 
 def _new_models(n: N) -> list[str]:
@@ -529,7 +530,7 @@ def _new_models(n: N) -> list[str]:
         f"states, {rate['vertices']} vertices) by tau and its rate tau'. Build times as recorded in each model's "
         "JSON (`timings`, s; this machine, this run or the one that filled the cache):", "",
         *_table(["model", "transform file", "states", "vertices", "scheduled by", "recorded timings (s)",
-                 "build (s)", "cache"], _model_rows(n)), "",
+                 "build (s)", "cache", "copy in this folder"], _model_rows(n)), "",
         "The experiments of the new models:", "",
         *_table(["experiment", "m (kg), b (N s/m)", "environment", "operator input F_h", "delay tau",
                  "duration (s)", "control step (ms)", "surrogate scheduled by", "runs"], exp_rows), "",

@@ -74,6 +74,13 @@ def build(out_dir: str | Path, *, say: Say = _stderr, progress: Progress | None 
     t0 = time.perf_counter()
     new = _new_models(say)
     timings["new_models_s"] = time.perf_counter() - t0
+    for file, directory, _status in new["status"].values():  # the structured models' files beside tpmodel/
+        stem = Path(file).stem.removesuffix("_transform")
+        if stem != "paper":
+            copy = out / f"tpmodel_{stem}"
+            copy.mkdir(parents=True, exist_ok=True)
+            for name in ("tpmodel.npz", "tpmodel.json"):
+                shutil.copyfile(directory / name, copy / name)
 
     results: dict[str, list[RunResult]] = {}
     experiments: dict[str, Experiment] = {}
@@ -345,6 +352,9 @@ def new_numbers(model: TPModel, new: Mapping[str, Any], results: Mapping[str, li
     models = new["models"]
     facts = [new_models.model_facts(label, file, models[label], entry, status)
              for label, (file, entry, status) in new["status"].items()]
+    for f in facts:
+        stem = Path(f["transform_file"]).stem.removesuffix("_transform")
+        f["copy"] = "tpmodel/" if stem == "paper" else f"tpmodel_{stem}/"
     runs = []
     for name, file, overrides in new_models.RUNS:
         e = _experiment(name, experiments[name])
