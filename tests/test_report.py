@@ -334,3 +334,73 @@ def test_conformity_rate_model_below_the_paper_model_on_every_curve(report):
     assert "## 5. Conformity under a varying delay" in text and "**The answer.** Over 36 delay curves" in text
     families = {(f["model"], f["profile"]): f for f in numbers["conformity_study"]["families"]}
     assert families[(rate_label, "sine")]["curves"] == 27 and families[(paper_label, "trapezoid")]["curves"] == 9
+
+# ------------------------------------------------------------------------------------------------ control section
+
+
+def _margin(m: float, b: float, k: float) -> float:
+    """The delay margin of m s^2 + b s + k e^(-s tau) by hand: k^2 = m^2 w^4 + b^2 w^2, cos(w tau) = m w^2 / k."""
+    w = math.sqrt((math.sqrt(b**4 + 4 * m * m * k * k) - b * b) / (2 * m * m))
+    return math.acos(m * w * w / k) / w
+
+
+def test_control_rows_for_every_controller_and_condition(report):
+    out, numbers, _, stages = report
+    c = numbers["control"]
+    labels = [x["label"] for x in c["conditions"]]
+    assert [x["delay"].get("value") for x in c["conditions"][:3]] == [0.03, 0.06, 0.075]
+    assert [x["delay"]["kind"] for x in c["conditions"][3:]] == ["sine", "uniform"]
+    assert [(r["controller"], r["condition"]) for r in c["rows"]] == [
+        (kind, label) for kind in ("none", "damping", "tdpa", "tp") for label in labels]
+    text = (out / "report.md").read_text()
+    section = text[text.index("## Control in the loop"):]
+    table = [line for line in section.splitlines() if line.startswith("| ") and any(lb in line for lb in labels)]
+    assert len(table) == 20
+    for head in ("decay rate (1/s)", "settling 2 % (s)", "max abs(u) (N)", "RMS u (N)", "(mJ)", "(%)", "(um)"):
+        assert head in section, head
+    for name in ("control_steps.png", "control_abscissa.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert f"]({name})" in section
+    assert ("control comparison", 28, 28) in stages
+    # no controller means no motor force; damping injection u = -b_c v brakes: its force is not zero
+    for r in c["rows"]:
+        assert (r["max_abs_u"] == 0) == (r["controller"] == "none"), r
+
+
+def test_control_roots_against_published_and_hand_references(report):
+    _, numbers, _, _ = report
+    c = numbers["control"]
+    roots = c["rightmost_roots"]
+    # the open loop at 0.06 s: -1.40 +- 21.5j (published; settling about 3 s)
+    re, im = roots["0.06"]["open_loop"]
+    assert re == pytest.approx(-1.40, abs=0.01) and im == pytest.approx(21.5, abs=0.05)
+    # each reported root solves its quasi-polynomial: s^2 + (b + b_c) s + k e^(-s tau) = 0 (m = 1)
+    for key, bc in (("open_loop", 0.0), ("damping", c["damping"])):
+        for tau_key, at in roots.items():
+            s = complex(*at[key])
+            residual = s * s + (100.0 + bc) * s + 2000.0 * np.exp(-s * at["tau"])
+            assert abs(residual) < 1e-7 * (abs(s) ** 2 + 2000), (key, tau_key)
+    # the largest stable constant delay: the analytic margins of b = 100 and of b + b_c
+    reach = c["largest_stable_delay"]
+    assert reach["open_loop"] == pytest.approx(0.0701636, abs=2e-6)
+    assert reach["open_loop"] == pytest.approx(TAU_STAR, abs=2e-6)
+    assert reach["damping"] == pytest.approx(_margin(1.0, 100.0 + c["damping"], 2000.0), abs=2e-6)
+
+
+def test_control_targets_and_past_the_margin(report):
+    _, numbers, _, _ = report
+    c = numbers["control"]
+    v, t = c["verification"], c["targets"]
+    assert v["max_abscissa"] <= t["abscissa"] and v["delays_checked"] == 273
+    assert v["tau_range"] == [0.0, 0.07]
+    at = {(r["controller"], r["condition"]): r for r in c["rows"]}
+    label = next(x["label"] for x in c["conditions"] if x["delay"].get("value") == 0.06)
+    assert at[("tp", label)]["settling_time"] < 0.5 * at[("none", label)]["settling_time"]
+    # past tau* = 0.0702 s the loop without a controller grows (and leaves the 1 m bound); TDPA and tp hold it
+    past = {(r["controller"], r["tau"]): r for r in c["past_margin"]}
+    for tau in (0.075, 0.14):
+        assert not past[("none", tau)]["bounded"] and past[("none", tau)]["status"] == "stopped"
+        assert past[("tp", tau)]["bounded"] and past[("tp", tau)]["decay_rate"] < 0
+    assert past[("tdpa", 0.075)]["bounded"] and past[("tdpa", 0.075)]["max_abs_x"] < 0.01
+    # every abscissa the report prints beside -alpha is the certified one
+    assert v["certified_abscissa"] == -c["certificate"]["alpha"]

@@ -28,18 +28,21 @@ from testbed.physics.inputs import Step
 
 
 def delay_free_response(m: float, b: float, k: float, f: np.ndarray, dt: float) -> np.ndarray:
-    """x at the control instants of m x'' + b x' + k x = f, f held over each step (exact ZOH), from rest."""
+    """x at the control instants of m x'' + b x' + k x = f, f held over each step (exact ZOH), from rest.
+
+    The recursion z_{i+1} = Phi z_i + Gam f_i, x_i = z_i[0] is run as the equivalent second-order difference
+    equation (its transfer function, ``scipy.signal.lfilter``)."""
+    from scipy.signal import lfilter
+
     A = np.array([[0.0, 1.0], [-k / m, -b / m]])
     M = np.zeros((3, 3))
     M[:2, :2], M[1, 2] = A, 1.0 / m
     E = expm(M * dt)
     Phi, Gam = E[:2, :2], E[:2, 2]
-    z = np.zeros(2)
-    x = np.empty(len(f))
-    for i, fi in enumerate(f):
-        x[i] = z[0]
-        z = Phi @ z + Gam * fi
-    return x
+    # x(z) / f(z) = e1' (z I - Phi)^-1 Gam = (g0 z + (Phi01 g1 - Phi11 g0)) / (z^2 - tr z + det)
+    tr, det = Phi[0, 0] + Phi[1, 1], Phi[0, 0] * Phi[1, 1] - Phi[0, 1] * Phi[1, 0]
+    num = [0.0, Gam[0], Phi[0, 1] * Gam[1] - Phi[1, 1] * Gam[0]]
+    return lfilter(num, [1.0, -tr, det], np.asarray(f, dtype=float))
 
 
 def decay_rate(t: np.ndarray, x: np.ndarray, start: float, window: float = 0.1) -> tuple[float | None, bool]:

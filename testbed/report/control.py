@@ -8,6 +8,7 @@ abscissa against tau).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +27,15 @@ CONDITIONS = (
 #: constant delays past the margin tau* = 0.0702 s, run for ``PAST_DURATION`` s: does the loop stay bounded?
 PAST = (0.075, 0.14)
 PAST_DURATION = 20.0
+#: the delays (s) at which the rightmost roots of the open loop, damping and tp loops are reported
+ROOTS_AT = (0.06, 0.14)
+#: the scan of ``largest_stable_delay``: step and upper end (s)
+SCAN_STEP = 0.005
+SCAN_HI = 0.3
+#: the targets of the shipped design (issue 12): the exact closed loop's spectral abscissa at most
+#: ``abscissa`` (1/s) at every delay of ``abscissa_range`` (s); the step at ``settling_tau`` (s) settles in
+#: under ``settling_ratio`` times the open loop's settling time
+TARGETS = {"abscissa": -4.2, "abscissa_range": [0.0, 0.07], "settling_tau": 0.06, "settling_ratio": 0.5}
 MEASURES = ("bounded", "decay_rate", "settling_time", "max_abs_u", "rms_u", "energy_generated",
             "transparency_force_rel_rms", "position_error_rms")
 
@@ -41,16 +51,20 @@ def experiment_config(kind: str, delay: dict, estimator: str, *, damping: float 
 
 
 def control_section(*, damping: float = 100.0, design: str = "auto", duration: float = 3.0,
-                    out_dir: str | Path | None = None) -> dict[str, Any]:
+                    out_dir: str | Path | None = None,
+                    progress: Callable[[str, int, int], None] | None = None) -> dict[str, Any]:
     """Rows (controller x condition, with the measures), the exact verification of the design, the largest
-    stable constant delays, and (with ``out_dir``) the two figures. JSON-able except ``traces`` (the step
-    responses at 0.06 s, for the figure), which is removed before returning when figures are written."""
+    stable constant delays, and (with ``out_dir``) the two figures written there. JSON-able except ``traces``
+    (the step responses at 0.06 s) and ``abscissa_curves`` (the figures' data), which ``figures(section)``
+    draws and which are removed before returning when figures are written. ``progress(stage, done, total)``
+    follows the runs."""
     from testbed.config.experiment import from_config
     from testbed.control.closedloop import PhysicalGains, closed_loop_matrices, load
     from testbed.control.verify import largest_stable_delay, open_loop, spectral_abscissa
     from testbed.execution.runner import run_one
 
     rows, traces = [], {}
+    total, done = len(KINDS) * (len(CONDITIONS) + len(PAST)), 0
     for kind in KINDS:
         for label, delay, estimator in CONDITIONS:
             exp = from_config(experiment_config(kind, delay, estimator, damping=damping, design=design,
@@ -64,7 +78,15 @@ def control_section(*, damping: float = 100.0, design: str = "auto", duration: f
             rows.append({"controller": kind, "condition": label, "status": result.summary["status"],
                          **{m: measures.get(m) for m in MEASURES}})
             if label == "constant 0.06 s":
-                traces[kind] = (result.trace["t"], result.trace["x_device"])
+                from testbed.execution.control_measures import delay_free_response
+
+                tr = result.trace
+                traces[kind] = {"t": tr["t"], "x": tr["x_device"], "u": tr.get("u_control", np.zeros_like(tr["t"])),
+                                "x_free": delay_free_response(exp.plant.m, exp.plant.b, exp.plant.k,
+                                                              tr["f_operator"], exp.device.control_dt)}
+            done += 1
+            if progress is not None:
+                progress("control comparison", done, total)
             if kind == "tp" and design == "auto":
                 design = str(exp.controller.resolve_design())
     past = []
@@ -82,73 +104,110 @@ def control_section(*, damping: float = 100.0, design: str = "auto", duration: f
                          "decay_rate": measures["decay_rate"], "max_abs_x": float(np.max(np.abs(x))),
                          "last_2s_peak_to_peak": float(np.ptp(x[-2000:])) if len(x) >= 2000 else None,
                          "rms_u": measures["rms_u"], "max_abs_u": measures["max_abs_u"]})
+            done += 1
+            if progress is not None:
+                progress("control comparison", done, total)
     controller = load(design)
     plant = controller.plant
     ver = controller.metadata.get("verification_table", {})
+    fixed_damping = closed_loop_matrices(plant, PhysicalGains(0.0, damping, 0.0))
+    damping_curve = [spectral_abscissa(*fixed_damping[:2], tau)[0] for tau in ver["tau"]]
+    i_worst = int(np.argmax(damping_curve))
+    roots_at = {}
+    for tau in ROOTS_AT:
+        _, open_root = spectral_abscissa(*open_loop(plant)(tau), tau)
+        _, damping_root = spectral_abscissa(*fixed_damping[:2], tau)
+        _, tp_root = spectral_abscissa(*controller.closed_loop(tau)[:2], tau)
+        roots_at[f"{tau:g}"] = {"tau": tau, "open_loop": [open_root.real, abs(open_root.imag)],
+                               "damping": [damping_root.real, abs(damping_root.imag)],
+                               "tp": [tp_root.real, abs(tp_root.imag)]}
     reach = {
-        "open_loop": largest_stable_delay(open_loop(plant), 0.0, 0.3),
-        "damping": largest_stable_delay(lambda tau: closed_loop_matrices(plant, PhysicalGains(0.0, damping, 0.0)),
-                                        0.0, 0.3),
-        "tp": largest_stable_delay(controller.closed_loop, 0.0, 0.3),
-        "scan_step_s": 0.005, "scan_hi_s": 0.3,
-        "tp_abscissa_at_0.14": spectral_abscissa(*controller.closed_loop(0.14)[:2], 0.14)[0],
-        "open_abscissa_at_0.14": spectral_abscissa(*open_loop(plant)(0.14), 0.14)[0],
+        "open_loop": largest_stable_delay(open_loop(plant), 0.0, SCAN_HI, step=SCAN_STEP),
+        "damping": largest_stable_delay(lambda tau: fixed_damping, 0.0, SCAN_HI, step=SCAN_STEP),
+        "tp": largest_stable_delay(controller.closed_loop, 0.0, SCAN_HI, step=SCAN_STEP),
+        "scan_step_s": SCAN_STEP, "scan_hi_s": SCAN_HI,
         "note": "tp beyond its model's domain runs the gains of the domain's end (tau_hat clamped)",
     }
+    first = experiment_config("none", CONDITIONS[0][1], CONDITIONS[0][2], duration=duration)
     section = {"rows": rows, "past_margin": past, "verification": controller.metadata.get("verification"),
                "certificate": controller.metadata.get("certificate"),
                "physical_gains": controller.metadata.get("physical_gains"),
-               "largest_stable_delay": reach, "damping": damping, "design": str(design), "traces": traces}
+               "damping_verification": {"max_abscissa": float(damping_curve[i_worst]),
+                                        "max_abscissa_at": float(ver["tau"][i_worst]),
+                                        "delays_checked": len(damping_curve)},
+               "rightmost_roots": roots_at,
+               "largest_stable_delay": reach, "damping": damping, "design": str(design),
+               "design_config": "experiments/tp_design.toml",
+               "conditions": [{"label": label, "delay": dict(delay), "estimator": est}
+                              for label, delay, est in CONDITIONS],
+               "input": dict(first["input"]), "duration": duration, "seed": first["seed"],
+               "settling_band": 0.02, "targets": dict(TARGETS),
+               "traces": traces,
+               "abscissa_curves": {"tau": list(ver["tau"]), "open": list(ver["open"]), "tp": list(ver["closed"]),
+                                   "damping": damping_curve,
+                                   "alpha": controller.metadata["certificate"]["alpha"]}}
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        section["figures"] = [str(step_figure(traces, out / "control_steps.png")),
-                              str(abscissa_figure(ver, controller.metadata["certificate"]["alpha"],
-                                                  out / "control_abscissa.png"))]
-        section.pop("traces")
+        from testbed.io.provenance import write_atomic
+
+        pngs = figures(section)
+        for name, data in pngs.items():
+            write_atomic(out / name, data)
+        section["figures"] = [str(out / name) for name in pngs]
     return section
 
 
-def step_figure(traces: dict, path: Path) -> Path:
-    """Step responses of every controller at tau = 0.06 s, side by side."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, len(traces), figsize=(3.2 * len(traces), 2.8), sharey=True)
-    for ax, (kind, (t, x)) in zip(np.atleast_1d(axes), traces.items(), strict=True):
-        ax.plot(t, 1e3 * x, lw=1)
-        ax.axhline(0.5, color="0.6", lw=0.8, ls="--")
-        ax.set_title(kind)
-        ax.set_xlabel("t (s)")
-    np.atleast_1d(axes)[0].set_ylabel("x (mm)")
-    fig.suptitle("1 N step at 0.1 s, tau = 0.06 s (dashed: 1/k)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+def figures(section: dict[str, Any]) -> dict[str, bytes]:
+    """The two PNG figures of the section (file name -> bytes); removes ``traces`` and ``abscissa_curves``."""
+    traces, curves = section.pop("traces"), section.pop("abscissa_curves")
+    return {"control_steps.png": step_figure(traces, section["damping"]),
+            "control_abscissa.png": abscissa_figure(curves, section["damping"])}
 
 
-def abscissa_figure(table: dict, alpha: float, path: Path) -> Path:
-    """Spectral abscissa of the exact delayed loop against tau, open and closed loop, and the certified -alpha."""
-    import matplotlib
+def step_figure(traces: dict, damping: float) -> bytes:
+    """Step responses of every controller at tau = 0.06 s, side by side: position (top, mm, with the delay-free
+    response and the static 1/k) and the motor force u (bottom, N)."""
+    from testbed.report.figures import _png, plt
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    kinds = list(traces)
+    fig, axes = plt.subplots(2, len(kinds), figsize=(3.1 * len(kinds), 4.6), sharex=True, sharey="row",
+                             layout="constrained")
+    axes = np.atleast_2d(axes).reshape(2, len(kinds))
+    for j, kind in enumerate(kinds):
+        tr = traces[kind]
+        ax, bx = axes[0, j], axes[1, j]
+        ax.plot(tr["t"], 1e3 * tr["x_free"], color="0.55", lw=2.2, alpha=0.6, label="delay-free, no controller")
+        ax.plot(tr["t"], 1e3 * tr["x"], color="C0", lw=1.1, label="device")
+        ax.axhline(0.5, color="0.4", lw=0.7, ls="--", label="F/k")
+        title = kind if kind != "damping" else f"damping (b_c = {damping:g} N s/m)"
+        ax.set_title(title, fontsize=10)
+        bx.plot(tr["t"], tr["u"], color="C3", lw=1.0)
+        bx.axhline(0.0, color="0.6", lw=0.6)
+        bx.set_xlabel("t (s)")
+    axes[0, 0].set_ylabel("x (mm)")
+    axes[1, 0].set_ylabel("motor force u (N)")
+    axes[0, 0].legend(fontsize=7, loc="upper right")
+    fig.suptitle("1 N operator step at t = 0.1 s, constant delay 0.06 s", fontsize=11)
+    return _png(fig)
 
-    fig, ax = plt.subplots(figsize=(5.5, 3.4))
-    ax.plot(table["tau"], table["open"], label="open loop", lw=1.2)
-    ax.plot(table["tau"], table["closed"], label="closed loop (tp)", lw=1.2)
-    ax.axhline(-alpha, color="k", ls="--", lw=0.8, label=f"certified on the TP model: -{alpha:g}")
+
+def abscissa_figure(curves: dict, damping: float) -> bytes:
+    """Spectral abscissa of the exact delayed loop against tau: open loop, fixed damping and tp, beside the
+    certified -alpha and the target."""
+    from testbed.report.figures import _png, plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), layout="constrained")
+    ax.plot(curves["tau"], curves["open"], color="C0", lw=1.4, label="open loop (none)")
+    ax.plot(curves["tau"], curves["damping"], color="C2", lw=1.2, ls="-.", label=f"damping, b_c = {damping:g} N s/m")
+    ax.plot(curves["tau"], curves["tp"], color="C3", lw=1.4, label="tp (designed)")
+    ax.axhline(-curves["alpha"], color="k", ls="--", lw=0.9,
+               label=f"-alpha = {-curves['alpha']:g}: certified on the TP model (and the target)")
     ax.axhline(0, color="0.5", lw=0.6)
-    ax.set_xlabel("tau (s)")
-    ax.set_ylabel("max Re s (1/s)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    ax.set_xlabel("constant delay tau (s)")
+    ax.set_ylabel("spectral abscissa max Re s (1/s)")
+    ax.legend(fontsize=8, loc="lower right")
+    return _png(fig)
 
 
 def markdown_table(rows: list[dict]) -> str:

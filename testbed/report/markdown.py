@@ -100,6 +100,8 @@ def estimator_text(e: Mapping[str, Any] | None) -> str:
 
 def caption(file: str, n: N) -> str:
     """The caption of a figure of the report: what is plotted, the experiment behind it, sign conventions."""
+    if file.startswith("control_"):
+        return control_caption(file, n)
     exps = {e["name"]: e for e in n["experiments"]}
     m = n["model"]
     if file == "fig4_step_delays.png":
@@ -630,6 +632,189 @@ def _differences(n: N) -> list[str]:
         "and schedules the surrogate by an estimated, not the true, delay.", ""]
 
 
+# ------------------------------------------------------------------------------------------ control (issue 12)
+
+#: the columns of the control table: key of a row, header (with its unit), scale, digits
+CONTROL_COLUMNS = (("bounded", "bounded", None, 0), ("decay_rate", "decay rate (1/s)", 1.0, 3),
+                   ("settling_time", "settling 2 % (s)", 1.0, 3), ("max_abs_u", "max abs(u) (N)", 1.0, 3),
+                   ("rms_u", "RMS u (N)", 1.0, 3), ("energy_generated", "channel energy generated (mJ)", 1e3, 3),
+                   ("transparency_force_rel_rms", "felt force vs k x, RMS rel. error (%)", 100.0, 3),
+                   ("position_error_rms", "position error vs delay-free, RMS (um)", 1e6, 3))
+
+
+def _control_value(row: Mapping[str, Any], key: str, scale: float | None, digits: int) -> str:
+    value = row.get(key)
+    if scale is None or value is None:
+        return _g(value)
+    return _g(scale * value, digits)
+
+
+def _control_setup(c: N) -> str:
+    """The runs of the control section in words, from report.json."""
+    conds = "; ".join((x["label"] if x["delay"]["kind"] == "constant" else
+                       delay_text(x["delay"])) + f" ({x['estimator']} estimator)"
+                      for x in c["conditions"])
+    return (f"{input_text(c['input'])}, {_g(c['duration'])} s per run (seed {_g(c['seed'])}), the paper's plant; "
+            f"`damping` injects b_c = {_g(c['damping'])} N s/m; `tp` is designed from `{c['design_config']}`. "
+            f"Conditions: {conds}")
+
+
+def control_caption(file: str, n: N) -> str:
+    """Captions of the control section's figures."""
+    c = n["control"]
+    if file == "control_steps.png":
+        return (f"Step responses of every local controller on the device at the constant delay "
+                f"{_g(c['targets']['settling_tau'])} s ({input_text(c['input'])}, exact estimator; the "
+                f"runs of that delay in the control table). Top: device position x (mm; x > 0 in the "
+                "direction of the operator's push), with the delay-free response of the same plant without "
+                "controller (thick, pale: the transparency reference) and F/k (dashed). Bottom: the motor force u "
+                "(N) the controller puts on the handle, m x'' = F_h + u - b x' - F_e(t - tau); u > 0 pushes along "
+                "F_h, so a controller that brakes the motion has u of the opposite sign to x'. TDPA's u switches on "
+                "and off from one control step to the next while its observer sees the channel generate energy (the "
+                "solid band).")
+    if file == "control_abscissa.png":
+        v, dv = c["verification"], c["damping_verification"]
+        lo, hi = c["targets"]["abscissa_range"]
+        return (f"Spectral abscissa max Re s (1/s) of the exact delayed loop against the constant delay, from "
+                f"its characteristic roots at the {_g(v['delays_checked'])} delays of the TP model's grid and "
+                f"the midpoints, {_g(lo)} .. {_g(hi)} s (the design's range): open loop, fixed damping injection "
+                f"b_c = {_g(c['damping'])} N s/m "
+                f"and the designed tp controller (`{c['design_config']}`), beside -alpha = "
+                f"{_g(v['certified_abscissa'])} 1/s, the decay rate certified by the LMIs on the TP model. "
+                "Negative: the loop is stable and its slowest mode decays as e^(max Re s t); the distance of the "
+                "tp curve below -alpha is the LMI's conservatism (and the model's error). Worst tp value "
+                f"{_g(v['max_abscissa'], 4)} 1/s at {_g(v['max_abscissa_at'])} s, damping {_g(dv['max_abscissa'], 4)} "
+                f"1/s at {_g(dv['max_abscissa_at'])} s.")
+    return file
+
+
+def _met(ok: bool) -> str:
+    return "met" if ok else "**not met**"
+
+
+def _control(n: N) -> list[str]:
+    """The control section: the designed controller against the targets, beside damping and TDPA (issue 12)."""
+    c = n.get("control")
+    if not c:
+        return []
+    rows = []
+    for kind in dict.fromkeys(r["controller"] for r in c["rows"]):
+        for i, r in enumerate(x for x in c["rows"] if x["controller"] == kind):
+            rows.append([f"**{kind}**" if i == 0 else "", r["condition"],
+                         *(_control_value(r, key, scale, digits) for key, _, scale, digits in CONTROL_COLUMNS)])
+    v, dv, t = c["verification"], c["damping_verification"], c["targets"]
+    reach, roots = c["largest_stable_delay"], c["rightmost_roots"]
+    tau_star = n["delay_margin"]["tau_star"]
+    at = {f"{r['controller']}|{r['condition']}": r for r in c["rows"]}
+    settle_label = next(x["label"] for x in c["conditions"] if x["delay"].get("value") == t["settling_tau"])
+    s_open, s_tp = at[f"none|{settle_label}"]["settling_time"], at[f"tp|{settle_label}"]["settling_time"]
+    s_damp = at[f"damping|{settle_label}"]["settling_time"]
+    r_tp = s_tp / s_open if s_tp is not None and s_open else None
+    r_damp = s_damp / s_open if s_damp is not None and s_open else None
+    tp_at, damp_at = at[f"tp|{settle_label}"], at[f"damping|{settle_label}"]
+    k60, k14 = (f"{x:g}" for x in sorted(float(k) for k in roots))
+    lo, hi = t["abscissa_range"]
+    gains = c["physical_gains"]
+    reach_rows = []
+    for key, label, worst in (("open_loop", "none (open loop)", (v["open_loop_max_abscissa"], None)),
+                              ("damping", f"damping, b_c = {_g(c['damping'])} N s/m",
+                               (dv["max_abscissa"], dv["max_abscissa_at"])),
+                              ("tp", "tp (designed)", (v["max_abscissa"], v["max_abscissa_at"]))):
+        name = "open_loop" if key == "open_loop" else key
+        reach_rows.append([label, _g(worst[0], 4) + ("" if worst[1] is None else f" at {_g(worst[1])} s"),
+                           _cx([roots[k60][name]], 4), _cx([roots[k14][name]], 4),
+                           (f"> {_g(reach[key])} (stable over the scan)" if reach[key] >= reach["scan_hi_s"]
+                            else _g(reach[key], 6)),
+                           _g(reach[key] / tau_star, 3) if reach[key] < reach["scan_hi_s"] else "-"])
+    past_rows = [[r["controller"], _g(r["tau"]), r["status"], _g(r["bounded"]), _g(r["decay_rate"], 3),
+                  _g(1e3 * r["max_abs_x"], 3),
+                  _g(1e6 * r["last_2s_peak_to_peak"], 3) if r["last_2s_peak_to_peak"] is not None else "-",
+                  _g(r["rms_u"], 3)] for r in c["past_margin"]]
+    tdpa = {r["tau"]: r for r in c["past_margin"] if r["controller"] == "tdpa"}
+    past_tau = sorted(tdpa)
+    abscissa_ok = v["max_abscissa"] <= t["abscissa"]
+    damping_ok = dv["max_abscissa"] <= t["abscissa"]
+    lines = [
+        "## Control in the loop: the designed TP controller beside damping injection and TDPA", "",
+        "A local controller on the device side commands a motor force u on the handle every control step from what "
+        "a real device has (measured position and velocity, the operator force, tau_hat): `none`; `damping` "
+        "(u = -b_c x'); `tdpa` (time-domain passivity: observer of the delayed channel's energy, adaptive damping "
+        "when it turns active); `tp` (u = -sum_r w_r(tau_hat) K_r z, parallel distributed compensation on the TP "
+        f"model's vertices, gains from LMIs certifying the decay rate alpha = {_g(c['certificate']['alpha'])} 1/s "
+        f"on every convex combination of the vertices; LMI status {c['certificate']['status']}, solver "
+        f"{c['certificate']['solver']}, LMI residual {_g(c['certificate']['lmi_residual'], 2)} re-checked by "
+        f"eigenvalues; in physical terms u = -K_x(tau) x - K_v(tau) x' + (K_x / k) F_h with K_x "
+        f"in {_g(gains['kx'][0], 4)} .. {_g(gains['kx'][1], 4)} N/m, K_v in {_g(gains['kv'][0], 3)} .. "
+        f"{_g(gains['kv'][1], 3)} N s/m). docs/control.md describes each.", "",
+        f"**What the design achieves.** Target 1, the exact closed loop's spectral abscissa at most "
+        f"{_g(t['abscissa'])} 1/s at every delay in [{_g(lo)}, {_g(hi)}] s: {_met(abscissa_ok)}, its largest value "
+        f"over the {_g(v['delays_checked'])} checked delays is {_g(v['max_abscissa'], 4)} 1/s (at "
+        f"{_g(v['max_abscissa_at'])} s), against {_g(v['open_loop_max_abscissa'], 3)} 1/s for the open loop; at "
+        f"{k60} s the rightmost root moves from {_cx([roots[k60]['open_loop']], 3)} to {_cx([roots[k60]['tp']], 3)} "
+        f"1/s (conjugate pairs written with +). Target 2, the step at {_g(t['settling_tau'])} s settling on the "
+        f"device in under {_g(t['settling_ratio'])} of the open loop's time: "
+        + (f"{_met(r_tp < t['settling_ratio'])}, {_g(s_tp, 3)} s against {_g(s_open, 3)} s (ratio {_g(r_tp, 3)})"
+           if r_tp is not None else "not measurable (a run did not settle)")
+        + f". It costs a motor force of at most {_g(tp_at['max_abs_u'], 3)} N (RMS {_g(tp_at['rms_u'], 3)} N) for "
+        f"the 1 N push. Past the model's range the controller runs the gains of its end: the loop stays stable "
+        + (f"over the whole scan to {_g(reach['scan_hi_s'])} s" if reach["tp"] >= reach["scan_hi_s"]
+           else f"up to {_g(reach['tp'], 4)} s")
+        + f" (abscissa {_cx([roots[k14]['tp']], 3)} 1/s at {k14} s, where the open loop's is "
+        f"{_cx([roots[k14]['open_loop']], 3)}), against the open loop's tau* = {_g(reach['open_loop'], 6)} s "
+        f"(analytic {_g(tau_star, 6)} s).", "",
+        f"**The honest comparison with plain damping injection.** b_c = {_g(c['damping'])} N s/m, one fixed gain and "
+        f"no model: target 1 {_met(damping_ok)} (largest abscissa {_g(dv['max_abscissa'], 3)} 1/s at "
+        f"{_g(dv['max_abscissa_at'])} s), target 2 "
+        + (f"{_met(r_damp < t['settling_ratio'])} ({_g(s_damp, 3)} s, ratio {_g(r_damp, 3)}"
+           if r_damp is not None else "not measurable (did not settle")
+        + f"), with a smaller force (max {_g(damp_at['max_abs_u'], 3)} N, RMS {_g(damp_at['rms_u'], 3)} N at "
+        f"{_g(t['settling_tau'])} s) and a felt-force error of {_pct(damp_at['transparency_force_rel_rms'])} "
+        f"against the tp controller's {_pct(tp_at['transparency_force_rel_rms'])}; its stable range ends at "
+        f"{_g(reach['damping'], 4)} s ({_g(reach['damping'] / tau_star, 3)} tau*), the tp controller's "
+        + (f"beyond the scan's {_g(reach['scan_hi_s'])} s" if reach["tp"] >= reach["scan_hi_s"]
+           else f"at {_g(reach['tp'], 4)} s")
+        + ". So the TP design's gain over damping injection is "
+        + ("a faster decay wherever it is scheduled" if v["max_abscissa"] < dv["max_abscissa"]
+           else "not a faster decay")
+        + f" (worst abscissa {_g(v['max_abscissa'], 3)} against {_g(dv['max_abscissa'], 3)} 1/s) and "
+        + ("a wider stable range" if reach["tp"] > reach["damping"] else "not a wider stable range")
+        + (", not stability itself, which damping gives on the whole range as well."
+           if damping_ok and reach["damping"] > hi else ".")
+        + " TDPA keeps the channel passive rather than the loop fast: "
+        + "; ".join(f"at {_g(tau)} s over {_g(tdpa[tau]['duration'])} s, bounded: {_g(tdpa[tau]['bounded'])}, "
+                    f"envelope decay rate {_g(tdpa[tau]['decay_rate'], 3)} 1/s, max |x| "
+                    f"{_g(1e3 * tdpa[tau]['max_abs_x'], 3)} mm, last 2 s peak to peak "
+                    f"{_g(1e6 * tdpa[tau]['last_2s_peak_to_peak'], 3)} um"
+                    for tau in past_tau if tdpa[tau]["last_2s_peak_to_peak"] is not None)
+        + f"; its felt-force error at {_g(t['settling_tau'])} s is "
+        + _pct(at[f"tdpa|{settle_label}"]["transparency_force_rel_rms"]) + ".", "",
+        "**The comparison** (" + _control_setup(c) + "). Every run on the MuJoCo device, measures from its 1 kHz "
+        "trace (docs/control.md):", "",
+        *_table(["controller", "delay", *(col[1] for col in CONTROL_COLUMNS)], rows), "",
+        "*bounded*: the run completed and the envelope of |x - x_end| over its last 0.1 s window is not above the "
+        "first; *decay rate*: slope of the log of that envelope after the step (negative = decaying); *settling*: "
+        f"the time after the step from which x stays within {_g(100 * c['settling_band'])} % of the run's own "
+        "final value ('-': still outside at the end); *u*: the motor force; *channel energy generated*: the "
+        "largest deficit of the energy stored in the delayed channel, integral (F_e(t - tau) - k x) x' dt; *felt "
+        "force*: F_e(t - tau) - u, the total force of the device on the hand, against the delay-free environment's "
+        "k x(t), RMS error / RMS k x; *position error*: x - x_0, x_0 the delay-free loop's response to the same F_h.",
+        "",
+        "**Exact verification** (characteristic roots of the linear delayed loop, not the TP model; the largest "
+        f"stable constant delay by a scan at {_g(1e3 * reach['scan_step_s'])} ms steps up to "
+        f"{_g(reach['scan_hi_s'])} s and bisection):", "",
+        *_table(["loop", f"max spectral abscissa on [{_g(lo)}, {_g(hi)}] s (1/s)",
+                 f"rightmost root at {k60} s (1/s)", f"rightmost root at {k14} s (1/s)", "largest stable delay (s)",
+                 "/ tau*"], reach_rows), "",
+        *_figure(n, "control_abscissa.png"),
+        *_figure(n, "control_steps.png"),
+        "**Past the margin**, constant delays, 20 s each (exact estimator; max |x| and the last 2 s over the whole "
+        "run; a run leaving the 1 m bound stops):", "",
+        *_table(["controller", "tau (s)", "status", "bounded", "decay rate (1/s)", "max abs(x) (mm)",
+                 "last 2 s peak to peak (um)", "RMS u (N)"], past_rows), "",
+    ]
+    return lines
+
+
 def _reproduce(n: N) -> list[str]:
     m, t = n["model"], n["timings"]
     cache = m.get("cache", {})
@@ -646,6 +831,6 @@ def _reproduce(n: N) -> list[str]:
 def render(n: N) -> str:
     """The whole ``report.md`` from the numbers of ``report.json``."""
     lines = [*_intro(n), *_summary(n), *_new_summary(n), *_experiments(n), *_fig4(n), *_transformation(n),
-             *_vertices(n), *_table2(n), *_varying(n), *_new_models(n), *_conformity(n), *_differences(n),
-             *_reproduce(n)]
+             *_vertices(n), *_table2(n), *_varying(n), *_new_models(n), *_conformity(n), *_control(n),
+             *_differences(n), *_reproduce(n)]
     return "\n".join(lines)

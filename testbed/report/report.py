@@ -113,6 +113,7 @@ def build(out_dir: str | Path, *, say: Say = _stderr, progress: Progress | None 
     pngs.update(_new_figures(new, results, rows))
     numbers["figures"] = _captions(numbers, pngs)
     timings["figures_s"] = time.perf_counter() - t0
+    pngs.update(_control_section(numbers, say=say, progress=progress, timings=timings))
     timings["total_s"] = time.perf_counter() - started
     numbers["timings"] = timings
     numbers["versions"] = versions()
@@ -450,6 +451,33 @@ def _new_figures(new: Mapping[str, Any], results: Mapping[str, list[RunResult]],
     out.update({f"rate_model_{name}": png for name, png in rate_model_figures(rate).items()})
     out["conformity.png"] = conformity.conformity_figure(rows)
     return out
+
+#: the figures of the control section (issue 12), after the paper's: file, what it shows
+CONTROL_ORDER = (("control_steps.png", "Control, step responses"),
+                 ("control_abscissa.png", "Control, spectral abscissa"))
+
+
+def _control_section(numbers: dict[str, Any], *, say: Say, progress: Progress | None,
+                     timings: dict[str, float]) -> dict[str, bytes]:
+    """The control section (issue 12, ``testbed.report.control``): every local controller on the device at the
+    table's delays, the past-margin runs and the exact verification into ``numbers["control"]``, the two figures
+    (returned as PNG bytes) with their captions appended to ``numbers["figures"]``."""
+    from testbed.report import control
+    from testbed.report.markdown import caption
+
+    t0 = time.perf_counter()
+    runs = len(control.KINDS) * (len(control.CONDITIONS) + len(control.PAST))
+    say(f"[control] {len(control.KINDS)} controllers x {len(control.CONDITIONS)} delay conditions + "
+        f"{len(control.PAST)} past the margin ({runs} runs), exact verification; tp design from "
+        "experiments/tp_design.toml (designed or reused from the cache)")
+    section = control.control_section(progress=progress)
+    pngs = control.figures(section)
+    numbers["control"] = section
+    numbers.setdefault("figures", []).extend(
+        {"file": file, "paper": ref, "caption": caption(file, numbers)} for file, ref in CONTROL_ORDER
+        if file in pngs)
+    timings["control_s"] = time.perf_counter() - t0
+    return pngs
 
 
 def _captions(n: Mapping[str, Any], pngs: Mapping[str, bytes]) -> list[dict[str, str]]:
