@@ -62,6 +62,7 @@ def control_section(*, damping: float = 100.0, design: str = "auto", duration: f
     from testbed.control.closedloop import PhysicalGains, closed_loop_matrices, load
     from testbed.control.verify import largest_stable_delay, open_loop, spectral_abscissa
     from testbed.execution.runner import run_one
+    from testbed.physics.plant import delay_margin
 
     rows, traces = [], {}
     total, done = len(KINDS) * (len(CONDITIONS) + len(PAST)), 0
@@ -128,6 +129,9 @@ def control_section(*, damping: float = 100.0, design: str = "auto", duration: f
         "scan_step_s": SCAN_STEP, "scan_hi_s": SCAN_HI,
         "note": "tp beyond its model's domain runs the gains of the domain's end (tau_hat clamped)",
     }
+    tau_star = delay_margin(plant).tau_star
+    reach["tau_star_analytic"] = tau_star
+    reach["relative_to_tau_star"] = {key: reach[key] / tau_star for key in ("open_loop", "damping", "tp")}
     first = experiment_config("none", CONDITIONS[0][1], CONDITIONS[0][2], duration=duration)
     section = {"rows": rows, "past_margin": past, "verification": controller.metadata.get("verification"),
                "certificate": controller.metadata.get("certificate"),
@@ -135,7 +139,7 @@ def control_section(*, damping: float = 100.0, design: str = "auto", duration: f
                "damping_verification": {"max_abscissa": float(damping_curve[i_worst]),
                                         "max_abscissa_at": float(ver["tau"][i_worst]),
                                         "delays_checked": len(damping_curve)},
-               "rightmost_roots": roots_at,
+               "rightmost_roots": roots_at, "settling_ratio": settling_ratios(rows),
                "largest_stable_delay": reach, "damping": damping, "design": str(design),
                "design_config": "experiments/tp_design.toml",
                "conditions": [{"label": label, "delay": dict(delay), "estimator": est}
@@ -156,6 +160,19 @@ def control_section(*, damping: float = 100.0, design: str = "auto", duration: f
             write_atomic(out / name, data)
         section["figures"] = [str(out / name) for name in pngs]
     return section
+
+
+def settling_ratios(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Each controller's settling time at the target's delay divided by the open loop's (None if either run did
+    not settle), and the condition they are taken at."""
+    label = next(lb for lb, delay, _ in CONDITIONS if delay.get("value") == TARGETS["settling_tau"])
+    at = {(r["controller"], r["condition"]): r["settling_time"] for r in rows}
+    base = at.get(("none", label))
+    out: dict[str, Any] = {"condition": label}
+    for kind in KINDS:
+        value = at.get((kind, label))
+        out[kind] = value / base if value is not None and base else None
+    return out
 
 
 def figures(section: dict[str, Any]) -> dict[str, bytes]:

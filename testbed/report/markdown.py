@@ -709,8 +709,7 @@ def _control(n: N) -> list[str]:
     settle_label = next(x["label"] for x in c["conditions"] if x["delay"].get("value") == t["settling_tau"])
     s_open, s_tp = at[f"none|{settle_label}"]["settling_time"], at[f"tp|{settle_label}"]["settling_time"]
     s_damp = at[f"damping|{settle_label}"]["settling_time"]
-    r_tp = s_tp / s_open if s_tp is not None and s_open else None
-    r_damp = s_damp / s_open if s_damp is not None and s_open else None
+    r_tp, r_damp = c["settling_ratio"]["tp"], c["settling_ratio"]["damping"]
     tp_at, damp_at = at[f"tp|{settle_label}"], at[f"damping|{settle_label}"]
     k60, k14 = (f"{x:g}" for x in sorted(float(k) for k in roots))
     lo, hi = t["abscissa_range"]
@@ -725,7 +724,7 @@ def _control(n: N) -> list[str]:
                            _cx([roots[k60][name]], 4), _cx([roots[k14][name]], 4),
                            (f"> {_g(reach[key])} (stable over the scan)" if reach[key] >= reach["scan_hi_s"]
                             else _g(reach[key], 6)),
-                           _g(reach[key] / tau_star, 3) if reach[key] < reach["scan_hi_s"] else "-"])
+                           _g(reach["relative_to_tau_star"][key], 3) if reach[key] < reach["scan_hi_s"] else "-"])
     past_rows = [[r["controller"], _g(r["tau"]), r["status"], _g(r["bounded"]), _g(r["decay_rate"], 3),
                   _g(1e3 * r["max_abs_x"], 3),
                   _g(1e6 * r["last_2s_peak_to_peak"], 3) if r["last_2s_peak_to_peak"] is not None else "-",
@@ -770,7 +769,7 @@ def _control(n: N) -> list[str]:
         + f"), with a smaller force (max {_g(damp_at['max_abs_u'], 3)} N, RMS {_g(damp_at['rms_u'], 3)} N at "
         f"{_g(t['settling_tau'])} s) and a felt-force error of {_pct(damp_at['transparency_force_rel_rms'])} "
         f"against the tp controller's {_pct(tp_at['transparency_force_rel_rms'])}; its stable range ends at "
-        f"{_g(reach['damping'], 4)} s ({_g(reach['damping'] / tau_star, 3)} tau*), the tp controller's "
+        f"{_g(reach['damping'], 4)} s ({_g(reach['relative_to_tau_star']['damping'], 3)} tau*), the tp controller's "
         + (f"beyond the scan's {_g(reach['scan_hi_s'])} s" if reach["tp"] >= reach["scan_hi_s"]
            else f"at {_g(reach['tp'], 4)} s")
         + ". So the TP design's gain over damping injection is "
