@@ -20,6 +20,8 @@ FIGURES = ("fig4_step_delays.png", "fig5_poles.png", "singular_values.png", "fig
            "fig7_weights_truncated.png", "vertex_frequency_responses.png", "fig9_constant_delay.png",
            "fig10_sine_delay.png", "fig11_random_delay.png")
 #: the new models' and the conformity study's figures, after the paper's
+#: the control section's figures (issue 12), after the new models' and the conformity study's
+CONTROL_FIGURES = ("control_steps.png", "control_abscissa.png")
 NEW_FIGURES = ("fig9_constant_delay_hifi.png", "fig10_sine_delay_rate.png", "rate_model_weights_tau.png",
                "rate_model_weights_rate.png", "rate_model_singular_values_modes.png", "conformity.png")
 #: the paper's Table 2, typed from the paper: delay (s) -> (L2 error, max error) (m)
@@ -58,7 +60,7 @@ def test_files_and_progress(report, paper_transform):
 def test_figures_in_the_papers_order_with_captions(report):
     out, numbers, _, _ = report
     text = (out / "report.md").read_text()
-    positions = [text.index(f"]({name})") for name in (*FIGURES, *NEW_FIGURES)]
+    positions = [text.index(f"]({name})") for name in (*FIGURES, *NEW_FIGURES, *CONTROL_FIGURES)]
     assert positions == sorted(positions)
     for fig in numbers["figures"]:
         assert len(fig["caption"]) > 80, fig["file"]

@@ -798,6 +798,7 @@ def _control(n: N) -> list[str]:
         "force*: F_e(t - tau) - u, the total force of the device on the hand, against the delay-free environment's "
         "k x(t), RMS error / RMS k x; *position error*: x - x_0, x_0 the delay-free loop's response to the same F_h.",
         "",
+        *_figure(n, "control_steps.png"),
         "**Exact verification** (characteristic roots of the linear delayed loop, not the TP model; the largest "
         f"stable constant delay by a scan at {_g(1e3 * reach['scan_step_s'])} ms steps up to "
         f"{_g(reach['scan_hi_s'])} s and bisection):", "",
@@ -805,7 +806,6 @@ def _control(n: N) -> list[str]:
                  f"rightmost root at {k60} s (1/s)", f"rightmost root at {k14} s (1/s)", "largest stable delay (s)",
                  "/ tau*"], reach_rows), "",
         *_figure(n, "control_abscissa.png"),
-        *_figure(n, "control_steps.png"),
         "**Past the margin**, constant delays, 20 s each (exact estimator; max |x| and the last 2 s over the whole "
         "run; a run leaving the 1 m bound stops):", "",
         *_table(["controller", "tau (s)", "status", "bounded", "decay rate (1/s)", "max abs(x) (mm)",
