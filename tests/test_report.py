@@ -355,7 +355,7 @@ def test_control_rows_for_every_controller_and_condition(report):
     assert [(r["controller"], r["condition"]) for r in c["rows"]] == [
         (kind, label) for kind in ("none", "damping", "tdpa", "tp") for label in labels]
     text = (out / "report.md").read_text()
-    section = text[text.index("## Control in the loop"):]
+    section = text[text.index("## 6. Control in the loop"):]
     table = [line for line in section.splitlines() if line.startswith("| ") and any(lb in line for lb in labels)]
     assert len(table) == 20
     for head in ("decay rate (1/s)", "settling 2 % (s)", "max abs(u) (N)", "RMS u (N)", "(mJ)", "(%)", "(um)"):

@@ -734,7 +734,7 @@ def _control(n: N) -> list[str]:
     abscissa_ok = v["max_abscissa"] <= t["abscissa"]
     damping_ok = dv["max_abscissa"] <= t["abscissa"]
     lines = [
-        "## Control in the loop: the designed TP controller beside damping injection and TDPA", "",
+        "## 6. Control in the loop: the designed TP controller beside damping injection and TDPA", "",
         "A local controller on the device side commands a motor force u on the handle every control step from what "
         "a real device has (measured position and velocity, the operator force, tau_hat): `none`; `damping` "
         "(u = -b_c x'); `tdpa` (time-domain passivity: observer of the delayed channel's energy, adaptive damping "
