@@ -41,8 +41,31 @@ class DomainWarning(UserWarning):
     """A delay outside the TP model's grid was clamped to the grid's end."""
 
 
+class _Polytope:
+    """What every polytopic model of this module has: a delay grid ``grid`` (s) and vertex systems ``vertices``
+    (R, n, n+1) = [A_r | B_r]."""
+
+    grid: np.ndarray
+    vertices: np.ndarray
+
+    @property
+    def domain(self) -> tuple[float, float]:
+        """(lo, hi) of the delay grid, s."""
+        return float(self.grid[0]), float(self.grid[-1])
+
+    @property
+    def states(self) -> int:
+        """n, the state dimension of every vertex system."""
+        return int(self.vertices.shape[1])
+
+    @property
+    def n_vertices(self) -> int:
+        """R, the number of vertex systems."""
+        return int(self.vertices.shape[0])
+
+
 @dataclass(frozen=True)
-class TPModel:
+class TPModel(_Polytope):
     """A TP model: weighting-function table on a delay grid, vertex systems, shared C and D (see module doc).
 
     grid: (M,) s, increasing; weights_table: (M, R); vertices: (R, n, n+1); C: (1, n); D: (1, 1);
@@ -76,19 +99,6 @@ class TPModel:
             )
 
     # ------------------------------------------------------------------------------------------ evaluation
-
-    @property
-    def domain(self) -> tuple[float, float]:
-        """(lo, hi) of the delay grid, s."""
-        return float(self.grid[0]), float(self.grid[-1])
-
-    @property
-    def states(self) -> int:
-        return int(self.vertices.shape[1])
-
-    @property
-    def n_vertices(self) -> int:
-        return int(self.vertices.shape[0])
 
     def clamp(self, tau) -> tuple[np.ndarray, int]:
         """Delays clamped into the domain (s) and how many had to be."""
@@ -207,7 +217,7 @@ RATE_ARRAYS = ("grid", "rate_grid", "weights", "rate_weights", "vertices", "C", 
 
 
 @dataclass(frozen=True)
-class RateTPModel:
+class RateTPModel(_Polytope):
     """A TP model scheduled by the delay tau (s) and its rate tau' (s/s):
     S(tau, rate) = sum_i sum_j w_i(tau) v_j(rate) S_ij (TPtool's structure for several parameters).
 
@@ -253,22 +263,9 @@ class RateTPModel:
                 f"C {self.C.shape}, D {self.D.shape}")
 
     @property
-    def domain(self) -> tuple[float, float]:
-        """(lo, hi) of the delay grid, s."""
-        return float(self.grid[0]), float(self.grid[-1])
-
-    @property
     def rate_domain(self) -> tuple[float, float]:
         """(lo, hi) of the rate grid, s/s."""
         return float(self.rate_grid[0]), float(self.rate_grid[-1])
-
-    @property
-    def states(self) -> int:
-        return int(self.vertices.shape[1])
-
-    @property
-    def n_vertices(self) -> int:
-        return int(self.vertices.shape[0])
 
     def clamp(self, tau, rate=0.0) -> tuple[np.ndarray, np.ndarray, int]:
         """Delays (s) and rates (s/s) clamped into the domain, and how many points had either clamped."""
