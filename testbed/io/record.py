@@ -54,11 +54,11 @@ def _changes(values: np.ndarray) -> np.ndarray | None:
 
 def blueprint(trace_keys: set[str]) -> rrb.Blueprint:
     """The default layout: position (device and surrogate overlaid), forces, delay, weights, 3D scene."""
-    plots = [rrb.TimeSeriesView(name="Position x (m)", origin="/",
-                                contents=["/device/x", "/surrogate/x"] if "x_surrogate" in trace_keys
-                                else ["/device/x"])]
+    entity = {name: _trace.BY_NAME[name].entity for name in ("x_device", "x_surrogate", "error_x")}
+    positions = [entity["x_device"], *([entity["x_surrogate"]] if "x_surrogate" in trace_keys else [])]
+    plots = [rrb.TimeSeriesView(name="Position x (m)", origin="/", contents=positions)]
     if "error_x" in trace_keys:
-        plots.append(rrb.TimeSeriesView(name="Error x device - surrogate (m)", origin="/error"))
+        plots.append(rrb.TimeSeriesView(name="Error x device - surrogate (m)", origin=entity["error_x"]))
     plots.append(rrb.TimeSeriesView(name="Forces (N)", origin="/force"))
     plots.append(rrb.TimeSeriesView(name="Delay (s)", origin="/delay"))
     if "weights" in trace_keys:
