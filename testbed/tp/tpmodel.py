@@ -47,6 +47,8 @@ class _Polytope:
 
     grid: np.ndarray
     vertices: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
 
     @property
     def domain(self) -> tuple[float, float]:
@@ -62,6 +64,12 @@ class _Polytope:
     def n_vertices(self) -> int:
         """R, the number of vertex systems."""
         return int(self.vertices.shape[0])
+
+    def vertex_systems(self) -> list[control.StateSpace]:
+        """The vertex systems S_r as continuous-time ``control.StateSpace`` objects (input F_h, output x); for a
+        rate model the R1 R2 vertices in the order i R2 + j (delay vertex i, rate vertex j)."""
+        n = self.states
+        return [control.ss(S[:, :n], S[:, n:], self.C, self.D) for S in self.vertices]
 
 
 @dataclass(frozen=True)
@@ -132,11 +140,6 @@ class TPModel(_Polytope):
         """The frozen model at delay tau (s) as a continuous-time ``control.StateSpace`` (input F_h, output x)."""
         A, B = self.system(float(tau))
         return control.ss(A, B, self.C, self.D)
-
-    def vertex_systems(self) -> list[control.StateSpace]:
-        """The vertex systems S_r as continuous-time ``control.StateSpace`` objects."""
-        n = self.states
-        return [control.ss(S[:, :n], S[:, n:], self.C, self.D) for S in self.vertices]
 
     @functools.cached_property
     def content_hash(self) -> str:
@@ -300,11 +303,6 @@ class RateTPModel(_Polytope):
         """The frozen model at (tau, rate) as a continuous-time ``control.StateSpace`` (input F_h, output x)."""
         A, B = self.system(float(tau), float(rate))
         return control.ss(A, B, self.C, self.D)
-
-    def vertex_systems(self) -> list[control.StateSpace]:
-        """The R1 R2 vertex systems as continuous-time ``control.StateSpace`` objects (index i R2 + j)."""
-        n = self.states
-        return [control.ss(S[:, :n], S[:, n:], self.C, self.D) for S in self.vertices]
 
     @functools.cached_property
     def content_hash(self) -> str:
