@@ -103,7 +103,7 @@ def main() -> None:
     def full(exp, out):
         def work():
             start = clocks()
-            run_one(exp, out)
+            run_one(exp, out, overwrite=True)  # the same run, repeated into one folder
             return since(start)
         return work
 
@@ -113,7 +113,7 @@ def main() -> None:
         compare("full loop + surrogate + estimator (constant)", table2, full(table2, tmp), r, 1.5)
         compare("full loop + surrogate + estimator (random)", fig11, full(fig11, tmp), r, 1.5)
         start = clocks()
-        result = run_one(fig4, tmp)
+        result = run_one(fig4, tmp, overwrite=True)
         wall, _ = since(start)
         size = Path(result.recording).stat().st_size
     print(f"  real-time factor of the full run: {args.seconds / wall:.1f}x; recording {size / 1e6:.2f} MB")
@@ -128,7 +128,9 @@ def main() -> None:
 
     laws = {"linear (damping, tp: gains per step)": lambda: device.LinearControl(np.zeros(n + 1),
                                                                               np.full(n + 1, 100.0), np.zeros(n + 1)),
-            "tdpa (Python law + remote energy channel)": lambda: TDPA(n + 1, ctl.device.control_dt, plan.dt)}
+            "tdpa two-port (Python law + remote side)": lambda: TDPA(n + 1, ctl.device.control_dt, plan.dt,
+                                                                     1000.0, "two-port"),
+            "tdpa one-port (Python law)": lambda: TDPA(n + 1, ctl.device.control_dt, plan.dt, 1000.0, "one-port")}
     for label, make in laws.items():
         ratios = []
         for _ in range(r):

@@ -274,13 +274,14 @@ def _verify(args) -> int:
     from testbed.execution.verify import verify
 
     result = verify(args.recording, rtol=args.rtol, atol=args.atol)
+    width = max((len(d.key) for d in result.deviations), default=14)
     for d in result.deviations:
         if d.note.startswith("not compared"):
-            print(f"{d.key:<14} {d.note}")
+            print(f"{d.key:<{width}} {d.note}")
             continue
         where = f" at t = {d.at_time:.3f} s" if d.at_time is not None and d.max_abs > 0 else ""
         status = "ok" if d.ok else "DEVIATES"
-        print(f"{d.key:<14} max |re-run - recorded| = {d.max_abs:.3g}{where} (bound {d.bound:.3g})  {status}"
+        print(f"{d.key:<{width}} max |re-run - recorded| = {d.max_abs:.3g}{where} (bound {d.bound:.3g})  {status}"
               + (f" ({d.note})" if d.note else ""))
     if result.model_note:
         print(f"note: {result.model_note}")

@@ -216,26 +216,110 @@ def test_zero_controller_leaves_the_trace_bit_identical():
         np.testing.assert_array_equal(plain.trace[key], controlled.trace[key])
 
 
-@pytest.mark.parametrize("tau", [0.075, 0.14])
-def test_tdpa_keeps_the_loop_bounded_past_the_margin(tau):
-    dur = 20.0
+def _tdpa_run(tau, observer, max_damping=None, dur=20.0, profile=None):
+    """A 1 N step at 0.1 s against the paper's spring under TDPA, built as a run builds it (default cap)."""
+    from testbed.control.laws import ControllerSpec, build
+
+    profile = profile if profile is not None else Constant(tau)
     n = int(round(dur / 1e-3))
-    args = (PAPER, device.Environment(), device.DeviceConfig(), Constant(tau), Step(1.0, 0.1), dur)
-    opened = device.simulate(*args)
-    assert opened.stopped is not None or np.abs(opened.trace["x_device"][-2000:]).max() > 0.01
-    plan = device.plan_physics(Constant(tau), device.Environment(), device.DeviceConfig())
-    law = TDPA(n + 1, 1e-3, plan.dt)
-    run = device.simulate(*args, controller=law)
-    x = run.trace["x_device"]
-    assert run.stopped is None
-    assert np.abs(x).max() < 5e-3  # m: 10 static deflections; the open loop leaves the 1 m bound
-    late, early = np.ptp(x[-2000:]), np.ptp(x[2000:4000])
-    assert late <= early * 1.05  # no growth over 20 s
-    # the passivity controller acted exactly when the observer saw a deficit, and dissipated it
+    plan = device.plan_physics(profile, device.Environment(), device.DeviceConfig())
+    ctl = build(ControllerSpec("tdpa", max_damping=max_damping, observer=observer), n, 1e-3, plan.dt, None,
+                mass=PAPER.m)
+    run = device.simulate(PAPER, device.Environment(), device.DeviceConfig(), profile, Step(1.0, 0.1), dur,
+                          controller=ctl.law)
+    return run, ctl
+
+
+def _port_energy(trace, drift):
+    """From the trace alone: E(t), the energy the handle has put into the channel and its passivity controllers
+    (left-point sums of (F_d - u) v dt, the observers' quadrature); the spring's stored energy k x_r^2 / 2 at the
+    remote contact point x_r = x - drift; and eps(t), a running bound on how far those sampled sums may differ
+    from the continuous integrals: per step |dx| (|dF_d| + |du|) + k dx_r^2 + |dx - v dt| (|k x_r| + |F_d - u|)."""
+    x, v, fd, u = (trace[k] for k in ("x_device", "v_device", "f_wall", "u_control"))
+    dt = 1e-3
+    xr = x - drift
+    dx, dxr = np.diff(x), np.diff(xr)
+    felt = fd - u
+    e = np.concatenate([[0.0], np.cumsum(felt[:-1] * v[:-1] * dt)])
+    slip = np.abs(dx - v[:-1] * dt)
+    step = (np.abs(dx) * (np.abs(np.diff(fd)) + np.abs(np.diff(u))) + PAPER.k * dxr ** 2
+            + slip * (np.abs(PAPER.k * xr[:-1]) + np.abs(felt[:-1])))
+    return e, 0.5 * PAPER.k * xr ** 2, np.concatenate([[0.0], np.cumsum(step)])
+
+
+@pytest.mark.parametrize("tau", [0.075, 0.14])
+def test_tdpa_two_port_keeps_the_loop_stable_past_the_margin(tau):
+    # tau* = 0.0702 s: the open loop grows out of the 1 m bound; Ryu, Artigas and Preusche's two-port holds it
+    opened = device.simulate(PAPER, device.Environment(), device.DeviceConfig(), Constant(tau), Step(1.0, 0.1), 20.0)
+    assert opened.stopped is not None
+    run, ctl = _tdpa_run(tau, "two-port")
+    law, x = ctl.law, run.trace["x_device"]
+    n = len(x)
+    assert run.stopped is None and n == 20001
+    assert np.abs(x).max() < 1e-2  # m: bounded (20 static deflections)
+    assert np.ptp(x[-2000:]) < 0.8 * np.ptp(x[2000:4000])  # the envelope shrinks over 20 s
+    drift = law.drifts[:n]
+    # the remote spring ends in balance with the operator's 1 N: k x_r = F_h (hand: x_r = 1 / 2000 m), within
+    # 5 % over the last 2 s; the handle sits deeper by the drift, the scheme's cost
+    assert abs(np.mean(x[-2000:] - drift[-2000:]) - 5e-4) < 0.05 * 5e-4
+    assert drift[-1] > 2 * 5e-4 and np.all(np.diff(drift) >= -1e-18)  # the remote contact point only lags
+    # the two-port with its controllers is passive, from the trace alone: what the handle put in covers what
+    # the spring holds, to the quadrature bound
+    e, spring, eps = _port_energy(run.trace, drift)
+    assert np.all(e - spring >= -eps)
+    assert np.min(e - spring) < 0  # the bound is needed (and used): sampled sums are not exact
+    # each observer stayed non-negative but for the step the controller's cap carries over
+    assert law.observed_remote[:n].min() >= 0.0
     active = law.damping[:n] > 0
     assert active.any() and np.all(law.observed[:n][active] < 0)
-    v = run.trace["v_device"][:n]
-    np.testing.assert_allclose(run.trace["u_control"][:n][active], -law.damping[:n][active] * v[active], rtol=1e-12)
+    v = run.trace["v_device"]
+    np.testing.assert_allclose(run.trace["u_control"][active], -law.damping[:n][active] * v[active], rtol=1e-12)
+    assert law.damping.max() <= PAPER.m / 1e-3  # the default cap m / control_dt
+
+
+@pytest.mark.parametrize("tau", [0.075, 0.14])
+def test_tdpa_one_port_brings_the_loop_to_rest_past_the_margin(tau):
+    run, ctl = _tdpa_run(tau, "one-port")
+    x = run.trace["x_device"]
+    assert run.stopped is None and len(x) == 20001
+    # at rest at the static deflection F_h / k = 0.5 mm (hand-computed), no drift: the remote tracks the handle
+    assert np.ptp(x[-2000:]) < 1e-9 and abs(x[-1] - 5e-4) < 1e-9
+    assert "passivity_drift" not in ctl.series(1) and ctl.law.damping.max() <= PAPER.m / 1e-3
+
+
+@pytest.mark.parametrize("observer", ["two-port", "one-port"])
+def test_tdpa_uncapped_observers_are_passive_from_the_trace(observer):
+    run, ctl = _tdpa_run(0.14, observer, max_damping=1e12, dur=5.0)
+    n = len(run.trace["t"])
+    drift = ctl.law.drifts[:n] if observer == "two-port" else np.zeros(n)
+    e, spring, eps = _port_energy(run.trace, drift)
+    # two-port: the channel alone is passive (E >= stored); one-port: the channel with the spring (E >= 0)
+    stored = spring if observer == "two-port" else 0.0
+    assert np.all(e - stored >= -eps)
+    # the same check fails without a controller: the delayed spring gives the handle energy
+    none = device.simulate(PAPER, device.Environment(), device.DeviceConfig(), Constant(0.14), Step(1.0, 0.1), 5.0)
+    tr = dict(none.trace, u_control=np.zeros_like(none.trace["t"]))
+    e0, _, eps0 = _port_energy(tr, np.zeros_like(tr["t"]))
+    assert np.min(e0 + eps0) < -1e-3
+
+
+def test_tdpa_reads_the_force_that_acts_under_a_varying_delay():
+    # the controller's delayed force is the one MuJoCo applies in the step it acts over (same buffer, same delay)
+    from testbed.physics.profiles import Sine
+
+    seen = []
+
+    class Spy(TDPA):
+        def __call__(self, k, x, v, f_h, f_delayed, e_delayed):
+            seen.append(f_delayed)
+            return super().__call__(k, x, v, f_h, f_delayed, e_delayed)
+
+    profile = Sine(0.03, 0.025, np.pi)
+    plan = device.plan_physics(profile, device.Environment(), device.DeviceConfig())
+    law = Spy(2001, 1e-3, plan.dt, 1000.0)
+    run = device.simulate(PAPER, device.Environment(), device.DeviceConfig(), profile, Step(1.0, 0.1), 2.0,
+                          controller=law)
+    np.testing.assert_array_equal(np.array(seen), run.trace["f_wall"])
 
 
 def test_controller_table_errors():
@@ -255,6 +339,8 @@ def test_controller_table_errors():
         load({"kind": "damping", "gain": 1.0})
     with pytest.raises(ModelFileError):
         load({"kind": "tp", "design": "/nonexistent/dir"})
+    with pytest.raises(ConfigError, match="controller.observer"):
+        load({"kind": "tdpa", "observer": "three-port"})
     # a sweep may switch the kind: the resolved table keeps the keys of the other kinds
     exp = from_config({"name": "s", "run": {"duration": 0.1}, "input": {"kind": "step", "time": 0.05},
                        "delay": {"kind": "constant", "value": 0.03},

@@ -353,17 +353,17 @@ def test_control_rows_for_every_controller_and_condition(report):
     assert [x["delay"].get("value") for x in c["conditions"][:3]] == [0.03, 0.06, 0.075]
     assert [x["delay"]["kind"] for x in c["conditions"][3:]] == ["sine", "uniform"]
     assert [(r["controller"], r["condition"]) for r in c["rows"]] == [
-        (kind, label) for kind in ("none", "damping", "tdpa", "tp") for label in labels]
+        (kind, label) for kind in ("none", "damping", "tdpa", "tdpa one-port", "tp") for label in labels]
     text = (out / "report.md").read_text()
     section = text[text.index("## 6. Control in the loop"):]
     table = [line for line in section.splitlines() if line.startswith("| ") and any(lb in line for lb in labels)]
-    assert len(table) == 20
+    assert len(table) == 25
     for head in ("decay rate (1/s)", "settling 2 % (s)", "max abs(u) (N)", "RMS u (N)", "(mJ)", "(%)", "(um)"):
         assert head in section, head
     for name in ("control_steps.png", "control_abscissa.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
         assert f"]({name})" in section
-    assert ("control comparison", 28, 28) in stages
+    assert ("control comparison", 35, 35) in stages
     # no controller means no motor force; damping injection u = -b_c v brakes: its force is not zero
     for r in c["rows"]:
         assert (r["max_abs_u"] == 0) == (r["controller"] == "none"), r
@@ -403,6 +403,15 @@ def test_control_targets_and_past_the_margin(report):
     for tau in (0.075, 0.14):
         assert not past[("none", tau)]["bounded"] and past[("none", tau)]["status"] == "stopped"
         assert past[("tp", tau)]["bounded"] and past[("tp", tau)]["decay_rate"] < 0
-    assert past[("tdpa", 0.075)]["bounded"] and past[("tdpa", 0.075)]["max_abs_x"] < 0.01
+    for tau in (0.075, 0.14):  # both TDPA variants hold it for 20 s, the envelope decaying
+        for label in ("tdpa", "tdpa one-port"):
+            r = past[(label, tau)]
+            assert r["status"] == "completed" and r["bounded"] and r["decay_rate"] < 0, (label, tau)
+            assert r["max_abs_x"] < 0.01, (label, tau)
+        # the cost: the two-port's remote contact point lags (the handle ends deeper than F_h / k = 0.5 mm by
+        # the drift); the one-port's comes to rest at F_h / k
+        two, one = past[("tdpa", tau)], past[("tdpa one-port", tau)]
+        assert two["max_drift"] > 5e-4 and two["final_x"] > 2 * 5e-4
+        assert one["max_drift"] is None and one["final_x"] == pytest.approx(5e-4, rel=1e-4)
     # every abscissa the report prints beside -alpha is the certified one
     assert v["certified_abscissa"] == -c["certificate"]["alpha"]

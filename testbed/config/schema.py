@@ -636,6 +636,7 @@ ESTIMATOR = Table("estimator", "The delay estimate tau_hat the surrogate is sche
                   seeded_doc="with noise > 0 or rate_noise > 0")
 
 CONTROLLER_KINDS = ("none", "damping", "tdpa", "tp")
+TDPA_OBSERVERS = ("two-port", "one-port")
 
 CONTROLLER = Table("controller", "A local controller on the device side: every control step it reads the measured "
                    "position and velocity, the operator force, the delayed remote force and tau_hat, and commands "
@@ -646,8 +647,16 @@ CONTROLLER = Table("controller", "A local controller on the device side: every c
                            "controller)", "none", choices=CONTROLLER_KINDS),
                        Key("damping", "float", "b_c of kind = damping (required there)", None, "N s/m", lo=0.0,
                            default_doc="none"),
-                       Key("max_damping", "float", "cap of the passivity controller's adaptive damping (tdpa)", None,
-                           "N s/m", lo=0.0, lo_open=True, default_doc="no cap"),
+                       Key("max_damping", "float", "cap of the passivity controllers' adaptive damping (tdpa); the "
+                           "default m / device.control_dt is the largest damping whose force, held over a control "
+                           "step, does not reverse the handle's velocity", None, "N s/m", lo=0.0, lo_open=True,
+                           default_doc="m / control_dt"),
+                       Key("observer", "str", "for tdpa: `two-port` (Ryu, Artigas and Preusche: the channel's energy "
+                           "flows observed at both ends, each side's input energy sent to the other, a passivity "
+                           "controller at each end: adaptive damping at the handle, a slowed remote contact point "
+                           "whose lag is the position drift) or `one-port` (Hannaford and Ryu: the channel and the "
+                           "environment observed as one port at the handle, adaptive damping only)", "two-port",
+                           choices=TDPA_OBSERVERS),
                        Key("design", "str", "for tp: a design directory written by `testbed design` (relative to "
                            "the experiment file), or `auto` (design `design_config` when the run starts, cached by "
                            "content)", "auto"),

@@ -2,16 +2,29 @@
 one run: ``none``, ``damping`` (u = -b_c v), ``tp`` (the designed delay-scheduled controller, gains at tau_hat)
 and ``tdpa`` (time-domain passivity approach on the delayed force channel).
 
-TDPA (Ryu and Hannaford's passivity observer / controller, in the form of Artigas, Ryu and Preusche for
-time-varying delay): the channel carries the handle's velocity to the remote spring undelayed and the spring's
-force back with delay tau(t). Port powers are split into what enters and what leaves the channel:
-remote side, power into the channel P_in_R = max(0, -F_e v) (the spring giving energy back), integrated every
-physics step into E_in_R and sent with each force sample (it reaches the device through the same MuJoCo delay
-buffer as the force); device side, P_out_L = max(0, -F_d v) with F_d = F_e(t - tau) the force acting now.
-The passivity observer W = E_in_R(t - tau) - E_out_L(t) must stay >= 0 (the channel gives the device no more
-energy than the remote side put in); when it would go negative the passivity controller adds damping
-alpha = -W / (v^2 dt) at the local port (u = -alpha v, capped at ``max_damping``), which dissipates the deficit
-over the control step, and E_out_L is credited with what it dissipates.
+TDPA. The channel carries the handle's velocity to the remote environment undelayed and the environment's force
+back with delay tau(t); the handle feels F_d = F_e(t - tau). Power into the channel at the handle P_L = F_d v,
+out of it into the environment P_R = F_e v_r (v_r the remote contact point's velocity).
+
+- ``observer = "two-port"`` (Ryu, Artigas and Preusche's scheme for time-varying delay): each power is split
+  into its input and output parts. The device side integrates E_in_L (P_L > 0) and sends it with the velocity;
+  the remote side integrates E_in_R (P_R < 0, the environment giving energy back) every physics step and sends
+  it with each force sample, through the same MuJoCo delay buffer. Two observers: at the handle
+  W_L = E_in_R(t - tau) - E_out_L(t), at the remote side W_R = E_in_L(t) - E_out_R(t); each must stay >= 0
+  (the channel gives out no more, in each direction, than was put in). Input energies only grow, so a delayed
+  one is a lower bound and the scheme holds for any delay curve; the device keeps the largest received.
+  Passivity controllers: at the handle adaptive damping alpha = -W_L / (v^2 dt) when W_L < 0 (u = -alpha v,
+  the deficit dissipated over the control step, E_out_L credited with it); at the remote side, when the
+  environment would take more than W_R over a physics step, its contact point is slowed to v_r with
+  F_e v_r h = max(W_R, 0) (impedance causality: the remote PC acts on the velocity). The lag it accumulates,
+  the drift x - x_r, is this scheme's known cost: a softer wall (the handle ends deeper than F_h / k).
+- ``observer = "one-port"`` (Hannaford and Ryu's observer for haptic interfaces): the channel and the
+  environment together are one port at the handle, W = integral F_d v dt (the environment's stored energy
+  counts as available); adaptive damping at the handle when W < 0. Needs nothing from the remote side and
+  moves no contact point: no drift, force distortion only.
+
+Both keep the device's side passive whatever the delay; the device's own damping b then makes the loop decay.
+The damping is capped at ``max_damping`` (default m / control_dt, ``default_max_damping``: why).
 """
 
 from __future__ import annotations
@@ -24,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from testbed.config import schema
 from testbed.errors import ConfigError
 from testbed.physics.device import LinearControl
 
@@ -35,14 +49,16 @@ class ControllerSpec:
     """The ``[controller]`` table, checked (``testbed.config.schema.CONTROLLER``).
 
     kind: one of KINDS. damping: b_c of ``damping``, N s/m. max_damping: cap of TDPA's adaptive damping, N s/m
-    (inf: none). design: for ``tp``, the directory of a design, or "auto" (design ``design_config`` when the run
-    starts, cached by content: loading an experiment writes nothing). design_path: the design directory given;
+    (None: m / control_dt, ``default_max_damping``). observer: TDPA's, one of OBSERVERS. design: for ``tp``,
+    the directory of a design, or "auto" (design ``design_config`` when the run starts, cached by content:
+    loading an experiment writes nothing). design_path: the design directory given;
     config_path: the design TOML for "auto" (both resolved against the experiment file at load).
     """
 
     kind: str = "none"
     damping: float | None = None
-    max_damping: float = math.inf
+    max_damping: float | None = None
+    observer: str = "two-port"
     design: str = "auto"
     design_config: str = "tp_design.toml"
     design_path: Path | None = None
@@ -51,7 +67,7 @@ class ControllerSpec:
     def to_table(self) -> dict[str, Any]:
         """The resolved table: every key (those of other kinds too, so that a sweep can switch the kind)."""
         return {"kind": self.kind, "damping": self.damping,
-                "max_damping": self.max_damping if math.isfinite(self.max_damping) else None,
+                "max_damping": self.max_damping, "observer": self.observer,
                 "design": str(self.design_path) if self.design_path is not None else self.design,
                 "design_config": self.design_config}
 
@@ -73,7 +89,8 @@ def controller_spec(table: dict[str, Any], source: str) -> ControllerSpec:
         raise ConfigError("controller.damping: required for kind = 'damping' (N s/m)")
     cap = table.get("max_damping")
     spec = ControllerSpec(kind, damping=None if damping is None else float(damping),
-                          max_damping=math.inf if cap is None else float(cap),
+                          max_damping=None if cap is None else float(cap),
+                          observer=str(table.get("observer", "two-port")),
                           design=str(table.get("design", "auto")),
                           design_config=str(table.get("design_config", "tp_design.toml")))
     if kind != "tp":
@@ -129,50 +146,98 @@ def design_cache(config_path: Path) -> Path:
 # ------------------------------------------------------------------------------------------------ the laws
 
 
-class TDPA:
-    """The passivity observer and controller of the delayed force channel (module docstring); one per run.
+OBSERVERS = schema.TDPA_OBSERVERS
 
-    control_dt, physics_dt: s; max_damping: N s/m. Records, per control instant, the observed energy W (J,
-    before the controller acts) and the damping it applied (N s/m).
+
+def default_max_damping(mass: float, control_dt: float) -> float:
+    """TDPA's damping cap when none is given, N s/m: m / control_dt, the largest damping whose force, held over
+    one control step, does not reverse the handle's velocity (v_{k+1} = (1 - alpha dt / m) v_k >= 0). Above it
+    the held force overshoots and the energy the observer is credited (alpha v^2 dt) is no longer what was
+    dissipated: the loop chatters where it should come to rest."""
+    return float(mass) / float(control_dt)
+
+
+class TDPA:
+    """The passivity observers and controllers of the delayed force channel (module docstring); one per run.
+
+    control_dt, physics_dt: s; max_damping: N s/m; observer: "two-port" (both ports of the channel, energy
+    flows split and exchanged, a PC at each end) or "one-port" (the device's port alone). Records, per control
+    instant: the device side's observed energy W_L (J, before its PC acts), the damping it applied (N s/m),
+    and for the two-port the remote side's W_R (J) and the drift x - x_r of the remote contact point (m).
     """
 
-    energy = True
-
-    def __init__(self, n: int, control_dt: float, physics_dt: float, max_damping: float = math.inf) -> None:
+    def __init__(self, n: int, control_dt: float, physics_dt: float, max_damping: float = math.inf,
+                 observer: str = "two-port") -> None:
+        if observer not in OBSERVERS:
+            raise ConfigError(f"controller.observer = {observer!r}: must be one of {', '.join(OBSERVERS)}")
         self.dt, self.h, self.cap = float(control_dt), float(physics_dt), float(max_damping)
-        self.e_in_remote = 0.0  # remote side: energy the spring put into the channel, J
-        self.e_received = 0.0  # device side: the largest remote energy received so far, J
-        self.e_out_local = 0.0  # device side: energy the channel gave the device, net of what the PC dissipated
+        self.observer = observer
+        self.energy = observer == "two-port"  # a remote side, and the energy sent with the force
+        self.e_in_left = 0.0  # device side: energy the handle put into the channel (sent forward), J
+        self.e_out_left = 0.0  # device side: energy the channel gave the handle, net of what its PC dissipated
+        self.e_received = 0.0  # device side: the largest remote input energy received so far, J
+        self.e_in_remote = 0.0  # remote side: energy the environment put into the channel (sent back), J
+        self.e_out_remote = 0.0  # remote side: energy the channel gave the environment, J
+        self.drift = 0.0  # remote side: x - x_r, how far its contact point lags the handle, m
+        self.e_port = 0.0  # one-port: net energy the handle put into the channel and environment, J
         self.observed = np.zeros(n)
         self.damping = np.zeros(n)
+        self.observed_remote = np.zeros(n)
+        self.drifts = np.zeros(n)
 
-    def remote(self, x: float, v: float, f_e: float) -> float:
-        """At the remote side, every physics step: integrate the power the spring returns; the sample sent."""
-        p = -f_e * v
+    def remote(self, x: float, v: float, force) -> tuple[float, float]:
+        """The remote side, every physics step: the environment's force at the contact point x_r = x - drift,
+        its power accounted; when the channel would give the environment more than the handle put in
+        (W_R = E_in_L - E_out_R < 0), the remote PC slows the contact point (the force's work over the step is
+        at most W_R) and the drift grows. Returns (force, E_in_R: the sample sent back)."""
+        f = force(x - self.drift, v)
+        p = f * v  # power the channel gives the environment if the contact point moves with the handle
         if p > 0.0:
-            self.e_in_remote += p * self.h
-        return self.e_in_remote
+            w = self.e_in_left - self.e_out_remote
+            if p * self.h > w:  # deficit: the contact point moves at v_r, f v_r h = max(w, 0)
+                v_r = max(w, 0.0) / (f * self.h)
+                self.drift += (v - v_r) * self.h
+                p = f * v_r
+            self.e_out_remote += p * self.h
+        else:
+            self.e_in_remote -= p * self.h
+        return f, self.e_in_remote
 
     def __call__(self, k: int, x: float, v: float, f_h: float, f_delayed: float, e_delayed: float) -> float:
-        # the remote energy only grows; a delay that grows faster than time reads older samples, so the device
-        # keeps the largest energy received so far (Artigas et al.: the newest packet's counter)
-        if e_delayed > self.e_received:
-            self.e_received = e_delayed
-        e_delayed = self.e_received
-        p_out = -f_delayed * v  # power the channel's force gives the device now
-        if p_out > 0.0:
-            self.e_out_local += p_out * self.dt
-        w = e_delayed - self.e_out_local
+        p = f_delayed * v  # power into the channel at the handle (the delayed force pushes towards -x)
+        if self.observer == "one-port":
+            self.e_port += p * self.dt
+            w = self.e_port
+        else:
+            if p > 0.0:
+                self.e_in_left += p * self.dt
+            else:
+                self.e_out_left -= p * self.dt
+            # the remote energy only grows; a delay that grows faster than time reads older samples, so the
+            # device keeps the largest energy received so far (Artigas et al.: the newest packet's counter)
+            if e_delayed > self.e_received:
+                self.e_received = e_delayed
+            w = self.e_received - self.e_out_left
+            self.observed_remote[k] = self.e_in_left - self.e_out_remote
+            self.drifts[k] = self.drift
         self.observed[k] = w
         if w < 0.0 and v != 0.0:
             alpha = min(-w / (v * v * self.dt), self.cap)
-            self.e_out_local -= alpha * v * v * self.dt
+            dissipated = alpha * v * v * self.dt
+            if self.observer == "one-port":
+                self.e_port += dissipated
+            else:
+                self.e_out_left -= dissipated
             self.damping[k] = alpha
             return -alpha * v
         return 0.0
 
     def series(self, count: int) -> dict[str, np.ndarray]:
-        return {"passivity_energy": self.observed[:count].copy(), "passivity_damping": self.damping[:count].copy()}
+        out = {"passivity_energy": self.observed[:count].copy(), "passivity_damping": self.damping[:count].copy()}
+        if self.energy:
+            out["passivity_energy_remote"] = self.observed_remote[:count].copy()
+            out["passivity_drift"] = self.drifts[:count].copy()
+        return out
 
 
 @dataclass
@@ -206,15 +271,18 @@ class RunController:
 
 
 def build(spec: ControllerSpec, n: int, control_dt: float, physics_dt: float,
-          tau_hat: np.ndarray | None) -> RunController | None:
-    """The controller of one run of n + 1 control instants; tau_hat (n + 1,) s for ``tp`` (its scheduling)."""
+          tau_hat: np.ndarray | None, mass: float = 1.0) -> RunController | None:
+    """The controller of one run of n + 1 control instants; tau_hat (n + 1,) s for ``tp`` (its scheduling);
+    mass (kg): the handle's, for TDPA's default damping cap m / control_dt."""
     if spec.kind == "none":
         return None
     if spec.kind == "damping":
         zero = np.zeros(n + 1)
         return RunController(spec, LinearControl(zero, np.full(n + 1, float(spec.damping)), zero), {})
     if spec.kind == "tdpa":
-        return RunController(spec, TDPA(n + 1, control_dt, physics_dt, spec.max_damping), {})
+        cap = spec.max_damping if spec.max_damping is not None else default_max_damping(mass, control_dt)
+        return RunController(spec, TDPA(n + 1, control_dt, physics_dt, cap, spec.observer), {},
+                             {"observer": spec.observer, "max_damping": cap})
     from testbed.control.closedloop import load
 
     path = spec.resolve_design()

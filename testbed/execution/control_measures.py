@@ -8,8 +8,10 @@ remote force acting on the handle, u the controller's force):
   environment's k x(t); transparency error = RMS(F_felt - k x) / RMS(k x).
 - position error against the delay-free response x_0 of m x'' + b x' + k x = F_h (same operator force, no
   delay, no controller; ZOH of the sampled force, exact discretization): RMS and max of x - x_0, m.
-- channel energy E_ch(t) = integral (F_d - k x) v dt, the energy stored in the delayed channel (what the device
-  put in minus what the spring took); energy generated = max(0, -min_t E_ch), J.
+- channel energy E_ch(t) = integral (F_d v - k x_r v_r) dt, the energy stored in the delayed channel (what the
+  device put in minus what the spring took; x_r = x - drift is the remote contact point and v_r its velocity,
+  the handle's unless a two-port TDPA slowed it); energy generated = max(0, -min_t E_ch), J. max_drift: the
+  largest |x - x_r|, m (two-port TDPA only).
 - decay rate: slope of log max|x - x_end| over 0.1 s windows after the input's last change, fitted while the
   envelope is above 1e-6 of its first value (1/s; negative = decaying); bounded: the run completed and the
   last window's envelope is not above the first's.
@@ -84,8 +86,14 @@ def run_measures(exp, trace: dict[str, np.ndarray]) -> dict[str, Any]:
     rms_env = float(np.sqrt(np.mean(kx ** 2)))
     x0 = delay_free_response(p.m, p.b, p.k, fh, dt)
     e_pos = x - x0
-    power = (fd - kx) * v
-    e_ch = np.concatenate([[0.0], np.cumsum(0.5 * (power[1:] + power[:-1]) * dt)])
+    drift = trace.get("passivity_drift")
+    x_r = x - drift if drift is not None else x
+    # the spring at x_r takes k x_r v_r = k x_r (v - drift'): trapezoids of (F_d - k x_r) v, plus k x_r d(drift)
+    power = (fd - p.k * x_r) * v
+    step = 0.5 * (power[1:] + power[:-1]) * dt
+    if drift is not None:
+        step = step + 0.5 * p.k * (x_r[1:] + x_r[:-1]) * np.diff(drift)
+    e_ch = np.concatenate([[0.0], np.cumsum(step)])
     start = exp.input.time if isinstance(exp.input, Step) else 0.0
     rate, bounded = decay_rate(t, x, start)
     out: dict[str, Any] = {
@@ -98,6 +106,8 @@ def run_measures(exp, trace: dict[str, np.ndarray]) -> dict[str, Any]:
         "position_error_rms": float(np.sqrt(np.mean(e_pos ** 2))),
         "position_error_max": float(np.max(np.abs(e_pos))),
     }
+    if drift is not None:
+        out["max_drift"] = float(np.max(np.abs(drift)))
     if isinstance(exp.input, Step):
         tail = x[-max(len(x) // 10, 1):]
         x_end = float(tail.mean())

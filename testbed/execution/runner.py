@@ -232,7 +232,8 @@ def _controller(exp: Experiment, physics: _device.PhysicsPlan, stage):
     from testbed.control.laws import build
 
     n = len(_device.control_times(exp.duration, exp.device.control_dt)) - 1
-    return build(exp.controller, n, exp.device.control_dt, physics.dt, stage.tau_hat if stage is not None else None)
+    return build(exp.controller, n, exp.device.control_dt, physics.dt, stage.tau_hat if stage is not None else None,
+                 mass=exp.plant.m)
 
 
 def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: float, control=None):

@@ -94,6 +94,12 @@ SERIES: tuple[Series, ...] = (
            "a running sum over the loop's signals: the loop's accumulated rounding"),
     Series("passivity_damping", "N s/m", "/passivity/damping", "passivity controller damping", "integration",
            "computed from the loop's signals: the loop's accumulated rounding"),
+    Series("passivity_energy_remote", "J", "/passivity/energy_remote", "remote passivity observer energy "
+           "(two-port TDPA)", "integration", "a running sum over the loop's signals: the loop's accumulated "
+           "rounding"),
+    Series("passivity_drift", "m", "/passivity/drift", "lag x - x_r of the remote contact point behind the handle "
+           "(two-port TDPA)", "integration", "a running sum over the loop's signals: the loop's accumulated "
+           "rounding"),
     Series("control_kx", "N/m", "/control/kx", "stiffness gain of a tp controller at tau_hat", "elementwise",
            "the design's gains interpolated at tau_hat, elementwise (4 ulp of its peak)"),
     Series("control_kv", "N s/m", "/control/kv", "damping gain of a tp controller at tau_hat", "elementwise",

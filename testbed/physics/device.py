@@ -17,6 +17,7 @@ spring is an affine bias actuator, force = k x inside every stage: an ordinary O
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import time as _time
 from collections.abc import Callable
@@ -154,7 +155,7 @@ def _compiled(params: ImpedanceParams, environment: Environment, plan: PhysicsPl
             act.gainprm[0] = 0.0
             if plan.delayed:
                 act.nsample, act.delay = max(plan.nsample, 1), plan.capacity
-                act.interp = INTERPOLATIONS.index(interp)
+                act.interp = INTERPOLATIONS.index("zoh")  # a counter: never interpolated past its samples
     for name in SENSORS:  # MuJoCo records the sensors of the last record_steps physics steps in mjData.history
         spec.sensor(name).nsample = max(int(record_steps), 0)
     spec.option.timestep = plan.dt
@@ -213,16 +214,21 @@ class LinearControl:
 class StepControl(Protocol):
     """A local controller evaluated in Python every control step.
 
-    ``energy``: the remote side sends a value along with every force sample (``remote(x, v, f_e)``, called each
-    physics step at the remote side, e.g. its energy), which reaches the device through the force's delay.
+    ``energy``: the controller has a remote side. ``remote(x, v, force) -> (f_e, sample)`` is called every
+    physics step at the remote side with the handle's position (m) and velocity (m/s), which reach it undelayed,
+    and ``force(x_r, v_r)``, the environment's force law (N) at a remote contact point; it returns the force the
+    environment produces (N, written into the wall's delay buffer; ``force(x, v)`` unless the remote side moves
+    its contact point) and a value sent back with it (e.g. the remote energy, J), which reaches the device
+    through the same delay (read zero-order-held: a counter is never interpolated past a sample it has).
     ``__call__(k, x, v, f_h, f_delayed, e_delayed) -> u`` at control instant k: measured position (m) and
     velocity (m/s), operator force (N), the delayed remote force that is acting now (N) and the delayed remote
-    value; returns the motor force u (N), held over the step.
+    value (0 without a remote side); returns the motor force u (N), held over the step.
     """
 
     energy: bool
 
-    def remote(self, x: float, v: float, f_e: float) -> float: ...
+    def remote(self, x: float, v: float,
+               force: Callable[[float, float], float]) -> tuple[float, float]: ...
 
     def __call__(self, k: int, x: float, v: float, f_h: float, f_delayed: float, e_delayed: float) -> float: ...
 
@@ -265,6 +271,12 @@ def simulate(params: ImpedanceParams, environment: Environment, device: DeviceCo
     measures and held over the step, and the trace gains ``u_control`` (N). None: the loop of old, untouched.
     """
     plan = plan_physics(profile, environment, device)
+    if not plan.delayed and getattr(controller, "energy", False):
+        # a remote side writes the environment's force itself (at its own contact point): no affine shortcut,
+        # the zero delay is served by the buffer (read of the current command)
+        plan = dataclasses.replace(plan, delayed=True, nsample=SAMPLES_PER_DELAY,
+                                   rule=plan.rule + "; served by the buffer at delay 0 (the controller has a "
+                                   "remote side)")
     t = control_times(duration, device.control_dt)
     n = len(t) - 1
     sub = plan.substeps
@@ -442,17 +454,21 @@ def _controlled_stepper(model, data, params, environment, plan, fh: list, taus: 
     interp = int(model.actuator_history[wall_id][1]) if plan.delayed else 0
     scratch = np.zeros(1)
 
-    def remote_force() -> float:
-        x = qpos[0]
-        if environment.kind == "wall":
-            f = k_spring * (x - x_wall) + c_wall * qvel[0] if x > x_wall else 0.0
+    if environment.kind == "wall":
+        def force(x: float, v: float) -> float:  # the environment's force law at a contact point (x, v)
+            f = k_spring * (x - x_wall) + c_wall * v if x > x_wall else 0.0
             return f if f > 0.0 else 0.0
-        return k_spring * x
+    else:
+        def force(x: float, v: float) -> float:
+            return k_spring * x
 
-    def delayed(actuator: int) -> float:  # the command of ``actuator`` as it is read now (after its delay)
+    def remote_force() -> float:
+        return force(float(qpos[0]), float(qvel[0]))
+
+    def delayed(actuator: int, how: int) -> float:  # the command of ``actuator`` as it is read now (after its delay)
         if not plan.delayed:
             return float(ctrl[actuator]) if actuator != wall_id else remote_force()
-        return float(read(model, data, actuator, data.time, scratch, interp)[0])
+        return float(read(model, data, actuator, data.time, scratch, how)[0])
 
     if isinstance(controller, LinearControl):
         kx, kv, kf = (np.asarray(a, dtype=float).tolist() for a in (controller.kx, controller.kv, controller.kf))
@@ -462,19 +478,23 @@ def _controlled_stepper(model, data, params, environment, plan, fh: list, taus: 
         remote = None
     else:
         def law(k: int) -> float:
-            e = delayed(energy_id) if energy_id >= 0 else 0.0
-            return float(controller(k, float(qpos[0]), float(qvel[0]), fh[k], delayed(wall_id), e))
+            e = delayed(energy_id, 0) if energy_id >= 0 else 0.0
+            return float(controller(k, float(qpos[0]), float(qvel[0]), fh[k], delayed(wall_id, interp), e))
         remote = controller.remote if energy_id >= 0 else None
 
     def command() -> None:
-        if plan.delayed:
+        if remote is not None:  # the remote side produces the force (at its contact point) and its sample
+            ctrl[wall_id], ctrl[energy_id] = remote(float(qpos[0]), float(qvel[0]), force)
+        elif plan.delayed:
             ctrl[wall_id] = remote_force()
-        if remote is not None:
-            ctrl[energy_id] = remote(float(qpos[0]), float(qvel[0]), remote_force())
 
     def steps(k0: int, k1: int) -> None:
         for k in range(k0, k1):
             ctrl[0] = fh[k]
+            if taus is not None:  # the law reads the buffers with the delay of the step it acts over
+                delay[wall_id] = taus[k * sub]
+                if energy_id >= 0:
+                    delay[energy_id] = taus[k * sub]
             u[k] = ctrl[motor_id] = law(k)
             for i in range(k * sub, (k + 1) * sub):
                 if taus is not None:

@@ -14,7 +14,17 @@ from typing import Any
 
 import numpy as np
 
-KINDS = ("none", "damping", "tdpa", "tp")
+#: the controllers compared, by label: the ``[controller]`` keys of each (beyond ``damping``, ``design``). TDPA
+#: twice: the two-port scheme of Ryu, Artigas and Preusche (a passivity controller at each end, the remote one
+#: slowing the contact point: position drift) and the one-port observer at the handle (no drift)
+CONTROLLERS: dict[str, dict[str, str]] = {
+    "none": {"kind": "none"},
+    "damping": {"kind": "damping"},
+    "tdpa": {"kind": "tdpa", "observer": "two-port"},
+    "tdpa one-port": {"kind": "tdpa", "observer": "one-port"},
+    "tp": {"kind": "tp"},
+}
+KINDS = tuple(CONTROLLERS)
 #: the conditions of the table: (label, [delay] table, estimator kind)
 CONDITIONS = (
     ("constant 0.03 s", {"kind": "constant", "value": 0.03}, "exact"),
@@ -37,17 +47,17 @@ SCAN_HI = 0.3
 #: under ``settling_ratio`` times the open loop's settling time
 TARGETS = {"abscissa": -4.2, "abscissa_range": [0.0, 0.07], "settling_tau": 0.06, "settling_ratio": 0.5}
 MEASURES = ("bounded", "decay_rate", "settling_time", "max_abs_u", "rms_u", "energy_generated",
-            "transparency_force_rel_rms", "position_error_rms")
+            "transparency_force_rel_rms", "position_error_rms", "static_gain_ratio", "max_drift")
 
 
-def experiment_config(kind: str, delay: dict, estimator: str, *, damping: float = 100.0,
+def experiment_config(label: str, delay: dict, estimator: str, *, damping: float = 100.0,
                       design: str = "auto", duration: float = 3.0) -> dict[str, Any]:
-    """The resolved-config mapping of one comparison run (1 N step at 0.1 s)."""
-    return {"name": f"control_{kind}", "seed": 12, "run": {"duration": duration},
+    """The resolved-config mapping of one comparison run (1 N step at 0.1 s) of the controller ``label``
+    (a key of ``CONTROLLERS``)."""
+    controller = {**CONTROLLERS[label], "damping": damping, "design": design, "design_config": "tp_design.toml"}
+    return {"name": "control_" + label.replace(" ", "_"), "seed": 12, "run": {"duration": duration},
             "input": {"kind": "step", "amplitude": 1.0, "time": 0.1}, "delay": dict(delay),
-            "estimator": {"kind": estimator},
-            "controller": {"kind": kind, "damping": damping, "design": design, "design_config": "tp_design.toml"},
-            "output": {"record": False}}
+            "estimator": {"kind": estimator}, "controller": controller, "output": {"record": False}}
 
 
 def control_section(*, damping: float = 100.0, design: str = "auto", duration: float = 3.0,
@@ -104,7 +114,8 @@ def control_section(*, damping: float = 100.0, design: str = "auto", duration: f
                          "status": result.summary["status"], "bounded": measures["bounded"],
                          "decay_rate": measures["decay_rate"], "max_abs_x": float(np.max(np.abs(x))),
                          "last_2s_peak_to_peak": float(np.ptp(x[-2000:])) if len(x) >= 2000 else None,
-                         "rms_u": measures["rms_u"], "max_abs_u": measures["max_abs_u"]})
+                         "rms_u": measures["rms_u"], "max_abs_u": measures["max_abs_u"],
+                         "final_x": measures.get("final_x"), "max_drift": measures.get("max_drift")})
             done += 1
             if progress is not None:
                 progress("control comparison", done, total)
@@ -140,7 +151,7 @@ def control_section(*, damping: float = 100.0, design: str = "auto", duration: f
                                         "max_abscissa_at": float(ver["tau"][i_worst]),
                                         "delays_checked": len(damping_curve)},
                "rightmost_roots": roots_at, "settling_ratio": settling_ratios(rows),
-               "largest_stable_delay": reach, "damping": damping, "design": str(design),
+               "largest_stable_delay": reach, "damping": damping, "design": str(design), "plant_k": float(plant.k),
                "design_config": "experiments/tp_design.toml",
                "conditions": [{"label": label, "delay": dict(delay), "estimator": est}
                               for label, delay, est in CONDITIONS],
@@ -197,7 +208,7 @@ def step_figure(traces: dict, damping: float) -> bytes:
         ax.plot(tr["t"], 1e3 * tr["x_free"], color="0.55", lw=2.2, alpha=0.6, label="delay-free, no controller")
         ax.plot(tr["t"], 1e3 * tr["x"], color="C0", lw=1.1, label="device")
         ax.axhline(0.5, color="0.4", lw=0.7, ls="--", label="F/k")
-        title = kind if kind != "damping" else f"damping (b_c = {damping:g} N s/m)"
+        title = {"damping": f"damping (b_c = {damping:g} N s/m)", "tdpa": "tdpa (two-port)"}.get(kind, kind)
         ax.set_title(title, fontsize=10)
         bx.plot(tr["t"], tr["u"], color="C3", lw=1.0)
         bx.axhline(0.0, color="0.6", lw=0.6)

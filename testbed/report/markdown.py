@@ -639,7 +639,8 @@ CONTROL_COLUMNS = (("bounded", "bounded", None, 0), ("decay_rate", "decay rate (
                    ("settling_time", "settling 2 % (s)", 1.0, 3), ("max_abs_u", "max abs(u) (N)", 1.0, 3),
                    ("rms_u", "RMS u (N)", 1.0, 3), ("energy_generated", "channel energy generated (mJ)", 1e3, 3),
                    ("transparency_force_rel_rms", "felt force vs k x, RMS rel. error (%)", 100.0, 3),
-                   ("position_error_rms", "position error vs delay-free, RMS (um)", 1e6, 3))
+                   ("position_error_rms", "position error vs delay-free, RMS (um)", 1e6, 3),
+                   ("static_gain_ratio", "x_end k / F_h", 1.0, 3), ("max_drift", "max drift (mm)", 1e3, 3))
 
 
 def _control_value(row: Mapping[str, Any], key: str, scale: float | None, digits: int) -> str:
@@ -688,6 +689,31 @@ def control_caption(file: str, n: N) -> str:
     return file
 
 
+def _scaled(value: float | None, scale: float, digits: int) -> str:
+    return "-" if value is None else _g(scale * value, digits)
+
+
+def _tdpa_text(c: N, label: str, at: Mapping[str, Any], settle_label: str) -> str:
+    """One TDPA variant past the margin, in words, from report.json."""
+    what = {"tdpa": "The two-port scheme (`tdpa`: Ryu, Artigas and Preusche; an observer and a passivity "
+                    "controller at each end of the channel, the remote one slowing the remote contact point)",
+            "tdpa one-port": "The one-port observer at the handle (`tdpa one-port`: Hannaford and Ryu; the channel "
+                             "and the spring as one port, damping at the handle only)"}[label]
+    runs = sorted((r for r in c["past_margin"] if r["controller"] == label), key=lambda r: r["tau"])
+    parts = []
+    for r in runs:
+        text = (f"at {_g(r['tau'])} s over {_g(r['duration'])} s {r['status']}, bounded: {_g(r['bounded'])}, "
+                f"envelope decay rate {_g(r['decay_rate'], 3)} 1/s, max |x| {_g(1e3 * r['max_abs_x'], 3)} mm, "
+                f"last 2 s peak to peak {_scaled(r['last_2s_peak_to_peak'], 1e6, 3)} um")
+        if r.get("final_x") is not None:
+            text += f", final x {_g(1e3 * r['final_x'], 4)} mm (F_h / k = {_g(1e3 / c['plant_k'], 4)} mm)"
+        if r.get("max_drift") is not None:
+            text += f" with a drift of {_g(1e3 * r['max_drift'], 3)} mm"
+        parts.append(text)
+    felt = at[f"{label}|{settle_label}"]["transparency_force_rel_rms"]
+    return (f"{what}: " + "; ".join(parts) + f"; its felt-force error at {settle_label} is {_pct(felt)}.")
+
+
 def _met(ok: bool) -> str:
     return "met" if ok else "**not met**"
 
@@ -728,17 +754,21 @@ def _control(n: N) -> list[str]:
     past_rows = [[r["controller"], _g(r["tau"]), r["status"], _g(r["bounded"]), _g(r["decay_rate"], 3),
                   _g(1e3 * r["max_abs_x"], 3),
                   _g(1e6 * r["last_2s_peak_to_peak"], 3) if r["last_2s_peak_to_peak"] is not None else "-",
-                  _g(r["rms_u"], 3)] for r in c["past_margin"]]
-    tdpa = {r["tau"]: r for r in c["past_margin"] if r["controller"] == "tdpa"}
-    past_tau = sorted(tdpa)
+                  _g(r["rms_u"], 3), _scaled(r.get("final_x"), 1e3, 4), _scaled(r.get("max_drift"), 1e3, 3)]
+                 for r in c["past_margin"]]
+    tdpa_text = " ".join(_tdpa_text(c, label, at, settle_label) for label in ("tdpa", "tdpa one-port")
+                         if any(r["controller"] == label for r in c["past_margin"]))
     abscissa_ok = v["max_abscissa"] <= t["abscissa"]
     damping_ok = dv["max_abscissa"] <= t["abscissa"]
     lines = [
         "## 6. Control in the loop: the designed TP controller beside damping injection and TDPA", "",
         "A local controller on the device side commands a motor force u on the handle every control step from what "
         "a real device has (measured position and velocity, the operator force, tau_hat): `none`; `damping` "
-        "(u = -b_c x'); `tdpa` (time-domain passivity: observer of the delayed channel's energy, adaptive damping "
-        "when it turns active); `tp` (u = -sum_r w_r(tau_hat) K_r z, parallel distributed compensation on the TP "
+        "(u = -b_c x'); `tdpa` (time-domain passivity, the two-port scheme: the delayed channel's energy flows "
+        "observed at both ends, each side's input energy sent to the other, adaptive damping at the handle and a "
+        "slowed remote contact point when a flow turns active); `tdpa one-port` (the channel and the spring observed "
+        "as one port at the handle, adaptive damping only); `tp` (u = -sum_r w_r(tau_hat) K_r z, parallel "
+        "distributed compensation on the TP "
         f"model's vertices, gains from LMIs certifying the decay rate alpha = {_g(c['certificate']['alpha'])} 1/s "
         f"on every convex combination of the vertices; LMI status {c['certificate']['status']}, solver "
         f"{c['certificate']['solver']}, LMI residual {_g(c['certificate']['lmi_residual'], 2)} re-checked by "
@@ -779,14 +809,7 @@ def _control(n: N) -> list[str]:
         + ("a wider stable range" if reach["tp"] > reach["damping"] else "not a wider stable range")
         + (", not stability itself, which damping gives on the whole range as well."
            if damping_ok and reach["damping"] > hi else ".")
-        + " TDPA keeps the channel passive rather than the loop fast: "
-        + "; ".join(f"at {_g(tau)} s over {_g(tdpa[tau]['duration'])} s, bounded: {_g(tdpa[tau]['bounded'])}, "
-                    f"envelope decay rate {_g(tdpa[tau]['decay_rate'], 3)} 1/s, max |x| "
-                    f"{_g(1e3 * tdpa[tau]['max_abs_x'], 3)} mm, last 2 s peak to peak "
-                    f"{_g(1e6 * tdpa[tau]['last_2s_peak_to_peak'], 3)} um"
-                    for tau in past_tau if tdpa[tau]["last_2s_peak_to_peak"] is not None)
-        + f"; its felt-force error at {_g(t['settling_tau'])} s is "
-        + _pct(at[f"tdpa|{settle_label}"]["transparency_force_rel_rms"]) + ".", "",
+        + " TDPA keeps the device's side of the channel passive rather than the loop fast. " + tdpa_text, "",
         "**The comparison** (" + _control_setup(c) + "). Every run on the MuJoCo device, measures from its 1 kHz "
         "trace (docs/control.md):", "",
         *_table(["controller", "delay", *(col[1] for col in CONTROL_COLUMNS)], rows), "",
@@ -794,7 +817,9 @@ def _control(n: N) -> list[str]:
         "first; *decay rate*: slope of the log of that envelope after the step (negative = decaying); *settling*: "
         f"the time after the step from which x stays within {_g(100 * c['settling_band'])} % of the run's own "
         "final value ('-': still outside at the end); *u*: the motor force; *channel energy generated*: the "
-        "largest deficit of the energy stored in the delayed channel, integral (F_e(t - tau) - k x) x' dt; *felt "
+        "largest deficit of the energy stored in the delayed channel, integral (F_e(t - tau) x' - k x_r x_r') dt "
+        "(x_r the remote contact point: x, less the two-port TDPA's drift); *x_end k / F_h*: the final position "
+        "against the wall's static deflection; *max drift*: the two-port's largest x - x_r; *felt "
         "force*: F_e(t - tau) - u, the total force of the device on the hand, against the delay-free environment's "
         "k x(t), RMS error / RMS k x; *position error*: x - x_0, x_0 the delay-free loop's response to the same F_h.",
         "",
@@ -809,7 +834,7 @@ def _control(n: N) -> list[str]:
         "**Past the margin**, constant delays, 20 s each (exact estimator; max |x| and the last 2 s over the whole "
         "run; a run leaving the 1 m bound stops):", "",
         *_table(["controller", "tau (s)", "status", "bounded", "decay rate (1/s)", "max abs(x) (mm)",
-                 "last 2 s peak to peak (um)", "RMS u (N)"], past_rows), "",
+                 "last 2 s peak to peak (um)", "RMS u (N)", "final x (mm)", "max drift (mm)"], past_rows), "",
     ]
     return lines
 
