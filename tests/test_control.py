@@ -430,6 +430,10 @@ def test_design_cli_and_loading_writes_nothing(paper_transform, tmp_path, monkey
     assert c.feedforward == "static_gain" and c.metadata["verification"]["meets_target"]
     assert main(["design", str(config), "--out", str(tmp_path / "e"), "--set", "design.rounds=0"]) == 2
     assert "design.rounds" in capsys.readouterr().err
+    for bad in ("-1", "500"):  # negative, or more than the model plant's b = 100 N s/m (the device's b < 0)
+        assert main(["design", str(config), "--out", str(tmp_path / "f"), "--set", f"design.pre_damping={bad}"]) == 2
+        assert "design.pre_damping" in capsys.readouterr().err
+    assert not (tmp_path / "f").exists()
     # loading the shipped controller experiment resolves its design config but designs nothing yet
     empty = tmp_path / "cache"
     empty.mkdir()

@@ -353,17 +353,17 @@ def test_control_rows_for_every_controller_and_condition(report):
     assert [x["delay"].get("value") for x in c["conditions"][:3]] == [0.03, 0.06, 0.075]
     assert [x["delay"]["kind"] for x in c["conditions"][3:]] == ["sine", "uniform"]
     assert [(r["controller"], r["condition"]) for r in c["rows"]] == [
-        (kind, label) for kind in ("none", "damping", "tdpa", "tdpa one-port", "tp") for label in labels]
+        (kind, label) for kind in ("none", "damping", "tdpa", "tdpa one-port", "tp", "tp wide") for label in labels]
     text = (out / "report.md").read_text()
     section = text[text.index("## 6. Control in the loop"):]
     table = [line for line in section.splitlines() if line.startswith("| ") and any(lb in line for lb in labels)]
-    assert len(table) == 25
+    assert len(table) == 30
     for head in ("decay rate (1/s)", "settling 2 % (s)", "max abs(u) (N)", "RMS u (N)", "(mJ)", "(%)", "(um)"):
         assert head in section, head
     for name in ("control_steps.png", "control_abscissa.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
         assert f"]({name})" in section
-    assert ("control comparison", 35, 35) in stages
+    assert ("control comparison", 42, 42) in stages
     # no controller means no motor force; damping injection u = -b_c v brakes: its force is not zero
     for r in c["rows"]:
         assert (r["max_abs_u"] == 0) == (r["controller"] == "none"), r
@@ -413,5 +413,23 @@ def test_control_targets_and_past_the_margin(report):
         two, one = past[("tdpa", tau)], past[("tdpa one-port", tau)]
         assert two["max_drift"] > 5e-4 and two["final_x"] > 2 * 5e-4
         assert one["max_drift"] is None and one["final_x"] == pytest.approx(5e-4, rel=1e-4)
+    # the TP model past the margin (stabilized grid on [0, 0.14] s): the exact loop of the real device is stable
+    # there, its reported root at 0.14 s solves the hand-derived quasi-polynomial
+    # s^2 + (b + K_v) s + K_x + k e^(-s tau) = 0 with the controller's gains (K_v including the pre-damping), and
+    # the device's decay at 0.14 s is that root's real part
+    from testbed.control.closedloop import load
+
+    w = c["wide"]
+    assert w["verification"]["stable"] and w["verification"]["delays_checked"] == 273
+    assert w["delay_range"] == [0.0, 0.14] and w["pre_damping"] == 100.0
+    wide = load(w["design"])
+    g = wide.physical_gains(0.14)
+    k2 = float(wide.gains(0.14)[0][1])
+    assert g.kv == pytest.approx(k2 + 100.0, rel=1e-12)  # the pre-damping beside the scheduled gain
+    root = complex(*c["rightmost_roots"]["0.14"]["tp_wide"])
+    residual = root * root + (100.0 + g.kv) * root + g.kx + 2000.0 * np.exp(-root * 0.14)
+    assert abs(residual) < 1e-7 * (abs(root) ** 2 + 2000 + g.kx)
+    assert root.real < 0 and c["largest_stable_delay"]["tp_wide"] > 0.14
+    assert past[("tp wide", 0.14)]["decay_rate"] == pytest.approx(root.real, rel=0.05)
     # every abscissa the report prints beside -alpha is the certified one
     assert v["certified_abscissa"] == -c["certificate"]["alpha"]

@@ -61,8 +61,10 @@ class Controller:
 
     grid (M,) s and weights (M, R): the TP model's weighting functions; vertices (R, n, n+1): its [A_r | B_r];
     K (R, 1, n): the vertex gains (u = -sum_r w_r K_r z); X (n, n): the Lyapunov matrix of the certificate
-    (V = z' X^-1 z); plant: the device's m, b, k; mapping: "state" or "state+force"; metadata: certificate,
-    verification, provenance (JSON-able).
+    (V = z' X^-1 z); plant: the device's m, b, k; mapping: "state" or "state+force"; pre_damping: N s/m, a
+    fixed damping u = -pre_damping v the controller adds beside the scheduled gains, when the TP model is that of
+    the pre-stabilized device (identified with b + pre_damping: a "stabilized grid" past the open loop's margin);
+    metadata: certificate, verification, provenance (JSON-able).
     """
 
     grid: np.ndarray
@@ -73,6 +75,7 @@ class Controller:
     plant: ImpedanceParams
     mapping: str = "state"
     feedforward: str = "none"
+    pre_damping: float = 0.0
     metadata: Mapping[str, Any] = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
@@ -127,7 +130,7 @@ class Controller:
             g = PhysicalGains(float((k1 + k2 * a1) / d), float(k2 / d), float(k2 * beta1 / d))
         if self.feedforward == "static_gain":
             g = PhysicalGains(g.kx, g.kv, g.kx / self.plant.k)
-        return g
+        return PhysicalGains(g.kx, g.kv + self.pre_damping, g.kf)
 
     def physical_gains_table(self, tau: np.ndarray) -> np.ndarray:
         """(K, 3) rows [kx, kv, kf] at each delay of ``tau`` (vectorised ``physical_gains``)."""
@@ -145,6 +148,7 @@ class Controller:
             g = np.stack([(k1 + k2 * a1) / d, k2 / d, k2 * beta1 / d], axis=1)
         if self.feedforward == "static_gain":
             g[:, 2] = g[:, 0] / self.plant.k
+        g[:, 1] += self.pre_damping
         return g
 
     def closed_loop(self, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -176,7 +180,7 @@ def _arrays(c: Controller) -> dict[str, np.ndarray]:
 
 def _header(c: Controller) -> dict[str, Any]:
     return {**dict(c.metadata), "format": FORMAT, "format_version": FORMAT_VERSION, "kind": "tp",
-            "mapping": c.mapping, "feedforward": c.feedforward,
+            "mapping": c.mapping, "feedforward": c.feedforward, "pre_damping": c.pre_damping,
             "plant": {"m": c.plant.m, "b": c.plant.b, "k": c.plant.k},
             "domain": list(c.domain), "vertices": int(c.K.shape[0]),
             "gains": c.K[:, 0, :].tolist()}
@@ -210,8 +214,10 @@ def load(path: str | Path) -> Controller:
     try:
         plant = ImpedanceParams(**header["plant"])
         meta = {k: v for k, v in header.items() if k not in ("format", "format_version", "kind", "mapping", "plant",
-                                                             "domain", "vertices", "gains", "feedforward")}
+                                                             "domain", "vertices", "gains", "feedforward",
+                                                             "pre_damping")}
         return Controller(arrays["grid"], arrays["weights"], arrays["vertices"], arrays["K"], arrays["X"], plant,
-                          str(header["mapping"]), str(header["feedforward"]), meta)
+                          str(header["mapping"]), str(header["feedforward"]), float(header.get("pre_damping", 0.0)),
+                          meta)
     except (KeyError, TypeError) as err:
         raise ModelFileError(f"{js}: incomplete controller header ({err})") from None

@@ -43,6 +43,10 @@ class DesignSettings:
     combination of the vertex systems) or "grid" (the frozen conditions at the model's own weights on the grid
     delays and midpoints: the parameter curve the model actually takes; a gridded certificate).
     target: required spectral abscissa of the exact closed loop on the grid and midpoints, 1/s (or none).
+    pre_damping: N s/m, >= 0: the TP model is that of the device pre-stabilized by u = -pre_damping v (its
+    transform's plant has b = the device's b + pre_damping, a "stabilized grid" that reaches past the open loop's
+    margin); the controller applies that damping beside the scheduled gains, and the device's plant is the
+    model's with b - pre_damping.
     """
 
     alpha: Any = 4.2
@@ -53,6 +57,7 @@ class DesignSettings:
     feedforward: str = "none"
     conditions: str = "vertices"
     target: Any = None
+    pre_damping: float = 0.0
 
     def __post_init__(self) -> None:
         a = self.alpha
@@ -73,6 +78,10 @@ class DesignSettings:
             raise ConfigError(f"design.damping_weight = {w!r}: must be a number >= 0")
         if isinstance(self.rounds, bool) or not isinstance(self.rounds, int) or not 1 <= self.rounds <= 20:
             raise ConfigError(f"design.rounds = {self.rounds!r}: must be an integer in [1, 20]")
+        p = self.pre_damping
+        if isinstance(p, bool) or not isinstance(p, (int, float)) or not np.isfinite(p) or p < 0:
+            raise ConfigError(f"design.pre_damping = {p!r}: must be a number >= 0 (N s/m)")
+        object.__setattr__(self, "pre_damping", float(p))
         t = self.target
         if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float)) or not np.isfinite(t)):
             raise ConfigError(f"design.target = {t!r}: must be a number (1/s)")
@@ -174,6 +183,7 @@ def design(model, plant: ImpedanceParams, settings: DesignSettings, *, source: d
     """Design, check and verify (module docstring); returns the controller with its certificate and verification
     in ``metadata``. Raises ``lmi.DesignError`` when the LMIs are infeasible."""
     started = time.perf_counter()
+    device = device_plant(plant, settings.pre_damping)  # refused before any LMI is solved
     A = np.asarray(model.vertices[:, :, :-1])
     B = np.asarray(model.vertices[:, :, -1:])
     taus = check_delays(model.grid)
@@ -192,8 +202,8 @@ def design(model, plant: ImpedanceParams, settings: DesignSettings, *, source: d
                 X = lmi.lyapunov_for(A, B, K, alpha, points)
     t_lmi = time.perf_counter() - started
     residual = lmi.lmi_residual(A, B, K, X, alpha, points)
-    controller = Controller(model.grid, model.weights_table, model.vertices, K, X, plant, settings.mapping,
-                            settings.feedforward)
+    controller = Controller(model.grid, model.weights_table, model.vertices, K, X, device, settings.mapping,
+                            settings.feedforward, settings.pre_damping)
     t0 = time.perf_counter()
     check = verify(controller, taus)
     t_verify = time.perf_counter() - t0
@@ -207,7 +217,7 @@ def design(model, plant: ImpedanceParams, settings: DesignSettings, *, source: d
         "settings": {"alpha": settings.alpha, "mapping": settings.mapping, "objective": settings.objective,
                      "damping_weight": settings.damping_weight, "rounds": settings.rounds,
                      "conditions": settings.conditions, "feedforward": settings.feedforward,
-                     "target": settings.target},
+                     "target": settings.target, "pre_damping": settings.pre_damping},
         "physical_gains": {"kx": [float(gains[:, 0].min()), float(gains[:, 0].max())],
                            "kv": [float(gains[:, 1].min()), float(gains[:, 1].max())],
                            "kf": [float(gains[:, 2].min()), float(gains[:, 2].max())]},
@@ -217,8 +227,16 @@ def design(model, plant: ImpedanceParams, settings: DesignSettings, *, source: d
         "versions": versions(),
         "timings": {"lmi_s": t_lmi, "verify_s": t_verify},
     }
-    return Controller(model.grid, model.weights_table, model.vertices, K, X, plant, settings.mapping,
-                      settings.feedforward, meta)
+    return Controller(model.grid, model.weights_table, model.vertices, K, X, device, settings.mapping,
+                      settings.feedforward, settings.pre_damping, meta)
+
+
+def device_plant(plant: ImpedanceParams, pre_damping: float) -> ImpedanceParams:
+    """The device's plant under a model of the device pre-stabilized by ``pre_damping`` (N s/m): b less it."""
+    if pre_damping > plant.b:
+        raise ConfigError(f"design.pre_damping = {pre_damping:g} N s/m: above the model plant's b = {plant.b:g} "
+                          "N s/m (the model's b is the device's plus the pre-damping)")
+    return dataclasses.replace(plant, b=plant.b - pre_damping)
 
 
 def design_file(path: str | Path, out_dir: str | Path, overrides=()) -> tuple[Controller, Path]:

@@ -22,8 +22,12 @@ CONTROLLERS: dict[str, dict[str, str]] = {
     "damping": {"kind": "damping"},
     "tdpa": {"kind": "tdpa", "observer": "two-port"},
     "tdpa one-port": {"kind": "tdpa", "observer": "one-port"},
-    "tp": {"kind": "tp"},
+    "tp": {"kind": "tp", "design_config": "tp_design.toml"},
+    "tp wide": {"kind": "tp", "design_config": "tp_design_wide.toml"},
 }
+#: the designs of the tp controllers: the paper's TP model on [0, 0.07] s, and the stabilized grid on
+#: [0, 0.14] s (the model of the device pre-stabilized by damping injection, experiments/stabilized_transform.toml)
+DESIGNS = {"tp": "experiments/tp_design.toml", "tp wide": "experiments/tp_design_wide.toml"}
 KINDS = tuple(CONTROLLERS)
 #: the conditions of the table: (label, [delay] table, estimator kind)
 CONDITIONS = (
@@ -54,7 +58,7 @@ def experiment_config(label: str, delay: dict, estimator: str, *, damping: float
                       design: str = "auto", duration: float = 3.0) -> dict[str, Any]:
     """The resolved-config mapping of one comparison run (1 N step at 0.1 s) of the controller ``label``
     (a key of ``CONTROLLERS``)."""
-    controller = {**CONTROLLERS[label], "damping": damping, "design": design, "design_config": "tp_design.toml"}
+    controller = {"damping": damping, "design": design, "design_config": "tp_design.toml", **CONTROLLERS[label]}
     return {"name": "control_" + label.replace(" ", "_"), "seed": 12, "run": {"duration": duration},
             "input": {"kind": "step", "amplitude": 1.0, "time": 0.1}, "delay": dict(delay),
             "estimator": {"kind": estimator}, "controller": controller, "output": {"record": False}}
@@ -76,10 +80,11 @@ def control_section(*, damping: float = 100.0, design: str = "auto", duration: f
 
     rows, traces = [], {}
     total, done = len(KINDS) * (len(CONDITIONS) + len(PAST)), 0
+    designs = {label: (design if label == "tp" else "auto") for label in DESIGNS}
     for kind in KINDS:
         for label, delay, estimator in CONDITIONS:
-            exp = from_config(experiment_config(kind, delay, estimator, damping=damping, design=design,
-                                                duration=duration))
+            exp = from_config(experiment_config(kind, delay, estimator, damping=damping,
+                                                design=designs.get(kind, "auto"), duration=duration))
             result = run_one(exp)
             measures = dict(result.summary.get("control") or {})
             if kind == "none":  # the same measures for the loop without a controller
@@ -98,13 +103,13 @@ def control_section(*, damping: float = 100.0, design: str = "auto", duration: f
             done += 1
             if progress is not None:
                 progress("control comparison", done, total)
-            if kind == "tp" and design == "auto":
-                design = str(exp.controller.resolve_design())
+            if kind in designs and designs[kind] == "auto":
+                designs[kind] = str(exp.controller.resolve_design())
     past = []
     for kind in KINDS:
         for tau in PAST:
             exp = from_config(experiment_config(kind, {"kind": "constant", "value": tau}, "exact", damping=damping,
-                                                design=design, duration=PAST_DURATION))
+                                                design=designs.get(kind, "auto"), duration=PAST_DURATION))
             result = run_one(exp)
             from testbed.execution.control_measures import run_measures
 
@@ -119,7 +124,8 @@ def control_section(*, damping: float = 100.0, design: str = "auto", duration: f
             done += 1
             if progress is not None:
                 progress("control comparison", done, total)
-    controller = load(design)
+    design = designs["tp"]
+    controller, wide = load(design), load(designs["tp wide"])
     plant = controller.plant
     ver = controller.metadata.get("verification_table", {})
     fixed_damping = closed_loop_matrices(plant, PhysicalGains(0.0, damping, 0.0))
@@ -130,19 +136,23 @@ def control_section(*, damping: float = 100.0, design: str = "auto", duration: f
         _, open_root = spectral_abscissa(*open_loop(plant)(tau), tau)
         _, damping_root = spectral_abscissa(*fixed_damping[:2], tau)
         _, tp_root = spectral_abscissa(*controller.closed_loop(tau)[:2], tau)
+        _, wide_root = spectral_abscissa(*wide.closed_loop(tau)[:2], tau)
         roots_at[f"{tau:g}"] = {"tau": tau, "open_loop": [open_root.real, abs(open_root.imag)],
                                "damping": [damping_root.real, abs(damping_root.imag)],
-                               "tp": [tp_root.real, abs(tp_root.imag)]}
+                               "tp": [tp_root.real, abs(tp_root.imag)],
+                               "tp_wide": [wide_root.real, abs(wide_root.imag)]}
     reach = {
         "open_loop": largest_stable_delay(open_loop(plant), 0.0, SCAN_HI, step=SCAN_STEP),
         "damping": largest_stable_delay(lambda tau: fixed_damping, 0.0, SCAN_HI, step=SCAN_STEP),
         "tp": largest_stable_delay(controller.closed_loop, 0.0, SCAN_HI, step=SCAN_STEP),
+        "tp_wide": largest_stable_delay(wide.closed_loop, 0.0, SCAN_HI, step=SCAN_STEP),
         "scan_step_s": SCAN_STEP, "scan_hi_s": SCAN_HI,
-        "note": "tp beyond its model's domain runs the gains of the domain's end (tau_hat clamped)",
+        "note": "a tp controller beyond its model's domain runs the gains of the domain's end (tau_hat clamped)",
     }
     tau_star = delay_margin(plant).tau_star
     reach["tau_star_analytic"] = tau_star
-    reach["relative_to_tau_star"] = {key: reach[key] / tau_star for key in ("open_loop", "damping", "tp")}
+    reach["relative_to_tau_star"] = {key: reach[key] / tau_star for key in ("open_loop", "damping", "tp", "tp_wide")}
+    wide_table = wide.metadata.get("verification_table", {})
     first = experiment_config("none", CONDITIONS[0][1], CONDITIONS[0][2], duration=duration)
     section = {"rows": rows, "past_margin": past, "verification": controller.metadata.get("verification"),
                "certificate": controller.metadata.get("certificate"),
@@ -152,7 +162,13 @@ def control_section(*, damping: float = 100.0, design: str = "auto", duration: f
                                         "delays_checked": len(damping_curve)},
                "rightmost_roots": roots_at, "settling_ratio": settling_ratios(rows),
                "largest_stable_delay": reach, "damping": damping, "design": str(design), "plant_k": float(plant.k),
-               "design_config": "experiments/tp_design.toml",
+               "design_config": DESIGNS["tp"],
+               "wide": {"design": designs["tp wide"], "design_config": DESIGNS["tp wide"],
+                        "pre_damping": wide.pre_damping, "delay_range": list(wide.domain),
+                        "verification": wide.metadata.get("verification"),
+                        "certificate": wide.metadata.get("certificate"),
+                        "conditions": wide.metadata.get("settings", {}).get("conditions"),
+                        "physical_gains": wide.metadata.get("physical_gains")},
                "conditions": [{"label": label, "delay": dict(delay), "estimator": est}
                               for label, delay, est in CONDITIONS],
                "input": dict(first["input"]), "duration": duration, "seed": first["seed"],
@@ -160,7 +176,12 @@ def control_section(*, damping: float = 100.0, design: str = "auto", duration: f
                "traces": traces,
                "abscissa_curves": {"tau": list(ver["tau"]), "open": list(ver["open"]), "tp": list(ver["closed"]),
                                    "damping": damping_curve,
-                                   "alpha": controller.metadata["certificate"]["alpha"]}}
+                                   "alpha": controller.metadata["certificate"]["alpha"],
+                                   "wide_tau": list(wide_table.get("tau", [])),
+                                   "wide_open": list(wide_table.get("open", [])),
+                                   "wide": list(wide_table.get("closed", [])),
+                                   "wide_damping": [spectral_abscissa(*fixed_damping[:2], tau)[0]
+                                                    for tau in wide_table.get("tau", [])]}}
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
@@ -226,11 +247,18 @@ def abscissa_figure(curves: dict, damping: float) -> bytes:
     from testbed.report.figures import _png, plt
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0), layout="constrained")
-    ax.plot(curves["tau"], curves["open"], color="C0", lw=1.4, label="open loop (none)")
-    ax.plot(curves["tau"], curves["damping"], color="C2", lw=1.2, ls="-.", label=f"damping, b_c = {damping:g} N s/m")
-    ax.plot(curves["tau"], curves["tp"], color="C3", lw=1.4, label="tp (designed)")
+    wide = bool(curves.get("wide_tau"))
+    tau = curves["wide_tau"] if wide else curves["tau"]
+    ax.plot(tau, curves["wide_open"] if wide else curves["open"], color="C0", lw=1.4, label="open loop (none)")
+    ax.plot(tau, curves["wide_damping"] if wide else curves["damping"], color="C2", lw=1.2, ls="-.",
+            label=f"damping, b_c = {damping:g} N s/m")
+    ax.plot(curves["tau"], curves["tp"], color="C3", lw=1.4, label="tp (paper's TP model, [0, 0.07] s)")
+    if wide:
+        ax.plot(curves["wide_tau"], curves["wide"], color="C4", lw=1.4,
+                label="tp wide (stabilized grid, [0, 0.14] s)")
+    ax.set_ylim(top=max(5.0, max(curves["wide_open"] if wide else curves["open"]) + 0.5))
     ax.axhline(-curves["alpha"], color="k", ls="--", lw=0.9,
-               label=f"-alpha = {-curves['alpha']:g}: certified on the TP model (and the target)")
+               label=f"-alpha = {-curves['alpha']:g}: certified on each TP model (the target of tp)")
     ax.axhline(0, color="0.5", lw=0.6)
     ax.set_xlabel("constant delay tau (s)")
     ax.set_ylabel("spectral abscissa max Re s (1/s)")

@@ -680,7 +680,8 @@ def control_caption(file: str, n: N) -> str:
                 f"its characteristic roots at the {_g(v['delays_checked'])} delays of the TP model's grid and "
                 f"the midpoints, {_g(lo)} .. {_g(hi)} s (the design's range): open loop, fixed damping injection "
                 f"b_c = {_g(c['damping'])} N s/m "
-                f"and the designed tp controller (`{c['design_config']}`), beside -alpha = "
+                f"and the designed tp controller (`{c['design_config']}`), and on [0, 0.14] s the tp wide "
+                f"controller of the stabilized grid (`{c['wide']['design_config']}`), beside -alpha = "
                 f"{_g(v['certified_abscissa'])} 1/s, the decay rate certified by the LMIs on the TP model. "
                 "Negative: the loop is stable and its slowest mode decays as e^(max Re s t); the distance of the "
                 "tp curve below -alpha is the LMI's conservatism (and the model's error). Worst tp value "
@@ -729,6 +730,9 @@ def _control(n: N) -> list[str]:
             rows.append([f"**{kind}**" if i == 0 else "", r["condition"],
                          *(_control_value(r, key, scale, digits) for key, _, scale, digits in CONTROL_COLUMNS)])
     v, dv, t = c["verification"], c["damping_verification"], c["targets"]
+    wide = c["wide"]
+    wv = wide["verification"]
+    wlo, whi = wide["delay_range"]
     reach, roots = c["largest_stable_delay"], c["rightmost_roots"]
     tau_star = n["delay_margin"]["tau_star"]
     at = {f"{r['controller']}|{r['condition']}": r for r in c["rows"]}
@@ -744,9 +748,12 @@ def _control(n: N) -> list[str]:
     for key, label, worst in (("open_loop", "none (open loop)", (v["open_loop_max_abscissa"], None)),
                               ("damping", f"damping, b_c = {_g(c['damping'])} N s/m",
                                (dv["max_abscissa"], dv["max_abscissa_at"])),
-                              ("tp", "tp (designed)", (v["max_abscissa"], v["max_abscissa_at"]))):
+                              ("tp", "tp (designed)", (v["max_abscissa"], v["max_abscissa_at"])),
+                              ("tp_wide", f"tp wide (stabilized grid, b_c = {_g(wide['pre_damping'])} N s/m beside)",
+                               (wv["max_abscissa"], wv["max_abscissa_at"]))):
         name = "open_loop" if key == "open_loop" else key
-        reach_rows.append([label, _g(worst[0], 4) + ("" if worst[1] is None else f" at {_g(worst[1])} s"),
+        reach_rows.append([label, _g(worst[0], 4) + ("" if worst[1] is None else f" at {_g(worst[1])} s")
+                           + (f" (on [{_g(wlo)}, {_g(whi)}] s)" if key == "tp_wide" else ""),
                            _cx([roots[k60][name]], 4), _cx([roots[k14][name]], 4),
                            (f"> {_g(reach[key])} (stable over the scan)" if reach[key] >= reach["scan_hi_s"]
                             else _g(reach[key], 6)),
@@ -810,6 +817,18 @@ def _control(n: N) -> list[str]:
         + (", not stability itself, which damping gives on the whole range as well."
            if damping_ok and reach["damping"] > hi else ".")
         + " TDPA keeps the device's side of the channel passive rather than the loop fast. " + tdpa_text, "",
+        f"**A TP model past the margin.** The paper's TP model ends at 0.07 s: past tau* the device cannot be "
+        f"identified at a fixed delay. `{wide['design_config']}` designs on a stabilized grid instead: the TP model of "
+        f"the device pre-stabilized by damping injection b_c = {_g(wide['pre_damping'])} N s/m (stable to "
+        f"{_g(reach['damping'], 4)} s), identified at 137 delays of [{_g(wlo)}, {_g(whi)}] s, the controller "
+        f"applying that damping beside its scheduled gains. The vertex LMIs have no common Lyapunov function on "
+        f"this range, so its certificate alpha = {_g(wide['certificate']['alpha'])} 1/s is gridded (the frozen "
+        f"conditions at the model's weights on the grid and midpoints; status {wide['certificate']['status']}). "
+        f"The exact closed loop of the real device: stable at all {_g(wv['delays_checked'])} checked delays, worst "
+        f"abscissa {_g(wv['max_abscissa'], 4)} 1/s at {_g(wv['max_abscissa_at'])} s (target "
+        f"{_g(wv['target'])}: {_met(bool(wv['meets_target']))}), {_cx([roots[k14]['tp_wide']], 3)} 1/s at "
+        f"{k14} s; stable up to {_g(reach['tp_wide'], 4)} s ({_g(reach['relative_to_tau_star']['tp_wide'], 3)} "
+        f"tau*). Its rows `tp wide` below and in the past-margin table are the same controller on the device.", "",
         "**The comparison** (" + _control_setup(c) + "). Every run on the MuJoCo device, measures from its 1 kHz "
         "trace (docs/control.md):", "",
         *_table(["controller", "delay", *(col[1] for col in CONTROL_COLUMNS)], rows), "",

@@ -469,7 +469,8 @@ def _control_section(numbers: dict[str, Any], *, say: Say, progress: Progress | 
     runs = len(control.KINDS) * (len(control.CONDITIONS) + len(control.PAST))
     say(f"[control] {len(control.KINDS)} controllers x {len(control.CONDITIONS)} delay conditions + "
         f"{len(control.PAST)} past the margin ({runs} runs), exact verification; tp design from "
-        "experiments/tp_design.toml (designed or reused from the cache)")
+        "experiments/tp_design.toml, tp wide from experiments/tp_design_wide.toml (each designed or reused from "
+        "the cache)")
     section = control.control_section(progress=progress)
     pngs = control.figures(section)
     numbers["control"] = section
