@@ -434,6 +434,9 @@ def test_design_cli_and_loading_writes_nothing(paper_transform, tmp_path, monkey
         assert main(["design", str(config), "--out", str(tmp_path / "f"), "--set", f"design.pre_damping={bad}"]) == 2
         assert "design.pre_damping" in capsys.readouterr().err
     assert not (tmp_path / "f").exists()
+    # a directory name with a dot is a directory, not a file stem
+    assert main(["design", str(config), "--out", str(tmp_path / "design.v2")]) == 0
+    assert (tmp_path / "design.v2" / "controller.npz").is_file() and not (tmp_path / "controller.npz").exists()
     # loading the shipped controller experiment resolves its design config but designs nothing yet
     empty = tmp_path / "cache"
     empty.mkdir()

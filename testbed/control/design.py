@@ -244,5 +244,7 @@ def design_file(path: str | Path, out_dir: str | Path, overrides=()) -> tuple[Co
     cfg = load_config(path, overrides)
     model = resolve_model(cfg)
     controller = design(model, cfg.plant, cfg.settings, source={"name": cfg.name})
-    npz, _ = save(controller, out_dir)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)  # --out names a directory, dots in its name or not
+    npz, _ = save(controller, out)
     return controller, npz.parent
