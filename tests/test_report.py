@@ -16,6 +16,10 @@ from testbed.report import paper
 from testbed.report.markdown import render
 from testbed.report.report import build, exact_response, system_facts
 
+#: one worker builds the report (the module-scoped fixture) and runs all of this module (pyproject: --dist
+#: loadgroup); without the group each xdist worker would build its own copy
+pytestmark = pytest.mark.xdist_group("report")
+
 FIGURES = ("fig4_step_delays.png", "fig5_poles.png", "singular_values.png", "fig6_weights_exact.png",
            "fig7_weights_truncated.png", "vertex_frequency_responses.png", "fig9_constant_delay.png",
            "fig10_sine_delay.png", "fig11_random_delay.png")
