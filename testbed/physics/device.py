@@ -488,28 +488,25 @@ def _controlled_stepper(model, data, params, environment, plan, fh: list, taus: 
         elif plan.delayed:
             ctrl[wall_id] = remote_force()
 
+    def set_delay(i: int) -> None:  # the delay of physics step i, on the wall's buffer and the energy's
+        if taus is not None:
+            delay[wall_id] = taus[i]
+            if energy_id >= 0:
+                delay[energy_id] = taus[i]
+
     def steps(k0: int, k1: int) -> None:
         for k in range(k0, k1):
             ctrl[0] = fh[k]
-            if taus is not None:  # the law reads the buffers with the delay of the step it acts over
-                delay[wall_id] = taus[k * sub]
-                if energy_id >= 0:
-                    delay[energy_id] = taus[k * sub]
+            set_delay(k * sub)  # the law reads the buffers with the delay of the step it acts over
             u[k] = ctrl[motor_id] = law(k)
             for i in range(k * sub, (k + 1) * sub):
-                if taus is not None:
-                    delay[wall_id] = taus[i]
-                    if energy_id >= 0:
-                        delay[energy_id] = taus[i]
+                set_delay(i)
                 command()
                 step(model, data)
 
     def finish(n: int) -> None:
         ctrl[0] = fh[n]
-        if taus is not None:
-            delay[wall_id] = taus[n * sub]
-            if energy_id >= 0:
-                delay[energy_id] = taus[n * sub]
+        set_delay(n * sub)
         u[n] = ctrl[motor_id] = law(n)
         command()
         mujoco.mj_forward(model, data)
