@@ -62,6 +62,8 @@ class Series:
             raise ValueError(f"series {self.name}: compare = {self.compare!r} is not one of {COMPARISONS}")
 
 
+#: the bound's reason for the controllers' series computed from the loop's signals (running sums among them)
+_LOOP_WHY = "computed from the loop's signals (running sums among them): the loop's accumulated rounding"
 _DEVICE_WHY = ("MuJoCo's RK4 loop: accumulated rounding of a stable loop, 4 s N eps max|s| (bit-identical "
                "on the supported mujoco range, measured 4.0.1 vs 4.1.0)")
 
@@ -87,19 +89,15 @@ SERIES: tuple[Series, ...] = (
     Series("weights", "1", "/surrogate/weights", "TP weighting functions at tau_hat, one column per vertex",
            "none", "not unique to rounding: the hull (CNO's Nelder-Mead end point) moves them by ~1e-7 between "
            "BLAS kernels while S(tau) = sum_r w_r S_r does not; x_surrogate checks S(tau)", columns=True),
-    # declared for the stages that come next: they fill them, recording and verify follow
-    Series("u_control", "N", "/control/u", "controller force", "integration",
-           "computed inside the device loop from its state: the loop's accumulated rounding"),
-    Series("passivity_energy", "J", "/passivity/energy", "passivity observer energy", "integration",
-           "a running sum over the loop's signals: the loop's accumulated rounding"),
+    # the controllers' series (testbed.control.laws): present in runs with a controller
+    Series("u_control", "N", "/control/u", "controller force", "integration", _LOOP_WHY),
+    Series("passivity_energy", "J", "/passivity/energy", "passivity observer energy", "integration", _LOOP_WHY),
     Series("passivity_damping", "N s/m", "/passivity/damping", "passivity controller damping", "integration",
-           "computed from the loop's signals: the loop's accumulated rounding"),
+           _LOOP_WHY),
     Series("passivity_energy_remote", "J", "/passivity/energy_remote", "remote passivity observer energy "
-           "(two-port TDPA)", "integration", "a running sum over the loop's signals: the loop's accumulated "
-           "rounding"),
+           "(two-port TDPA)", "integration", _LOOP_WHY),
     Series("passivity_drift", "m", "/passivity/drift", "lag x - x_r of the remote contact point behind the handle "
-           "(two-port TDPA)", "integration", "a running sum over the loop's signals: the loop's accumulated "
-           "rounding"),
+           "(two-port TDPA)", "integration", _LOOP_WHY),
     Series("control_kx", "N/m", "/control/kx", "stiffness gain of a tp controller at tau_hat", "elementwise",
            "the design's gains interpolated at tau_hat, elementwise (4 ulp of its peak)"),
     Series("control_kv", "N s/m", "/control/kv", "damping gain of a tp controller at tau_hat", "elementwise",
