@@ -269,6 +269,10 @@ value = 0.02
     ('[operator]\nkind = "impedance"\n', "operator.kind = 'impedance': the hand's impedance drives the bilateral"),
     ('[remote]\nkind = "mujoco"\n[delay_forward]\nkind = "sine"\noffset = 0.01\namplitude = 0.02\nomega = 1.0\n',
      "delay_forward.offset"),
+    ('[remote]\nkind = "mujoco"\n[delay_forward]\nkind = "network"\nnetem = "delay 10ms"\nseed = 1\nperiod = 0.00037\n',
+     "delay_forward.period = 0.00037"),
+    ('[remote]\nkind = "mujoco"\n[delay_forward]\nkind = "network"\nnetem = "delay 10ms lose 1%"\nseed = 1\n',
+     "delay_forward.netem"),
 ])
 def test_bad_remote_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, table, expected):
     (tmp_path / "broken.xml").write_text("<mujoco><worldbody><body name='slave'></worldbody></mujoco>")
@@ -307,3 +311,85 @@ def test_a_wall_on_an_offset_body_is_refused_at_load(tmp_path):
     path.write_text(BASE + '[remote]\nkind = "mujoco"\nscene = "cart.xml"\n')
     with pytest.raises(testbed.errors.ConfigError, match="geom 'wall' must be fixed"):
         testbed.load_experiment(path)
+
+
+# ------------------------------------------------------------------------------------------ packet channels
+
+
+def held_samples_reference(remote, backward, forward, *, dt, sub, n, force):
+    """The bilateral loop in free space with both channels carrying packets, written from the equations alone:
+    between two physics steps every input is constant (F_h over its control step, each channel's held sample), so
+    z = [x', x, x_s', x_s] advances by the exact zero-order-hold discretization. The receiver's rule, written here
+    from the packet logs: at a physics step's start the sample held is the one with the newest send stamp among
+    those arrived by then (0 before the first); a sample is the sender's value at its send instant."""
+    from scipy.linalg import expm
+
+    h = dt / sub
+    ms, ds, kc, bc = remote.mass, remote.damping, remote.coupling_k, remote.coupling_b
+    a = np.array([[-P.b / P.m, 0, 0, 0], [1, 0, 0, 0], [0, 0, -(ds + bc) / ms, -kc / ms], [0, 0, 1, 0]])
+    bmat = np.array([[1 / P.m, -1 / P.m, 0], [0, 0, 0], [0, 0, 1 / ms], [0, 0, 0]])
+    big = np.zeros((7, 7))
+    big[:4, :4], big[:4, 4:] = a * h, bmat * h
+    e = expm(big)
+    ad, bd = e[:4, :4], e[:4, 4:]
+
+    def holder(profile):
+        log = profile.packets()[0]
+        arrived = np.isfinite(log.arrival)
+        send, arrival = log.send[arrived], log.arrival[arrived]
+        return lambda t: send[arrival <= t + 1e-12].max(initial=-1.0)
+
+    held_b, held_f = holder(backward), holder(forward)
+    steps = n * sub
+    z = np.zeros(4)
+    command = np.zeros(steps + 1)  # the master's k_c x + b_c v at each step (the forward samples)
+    coupling = np.zeros(steps + 1)  # the slave's coupling force F_c at each step (the backward samples)
+    x = np.zeros((n + 1, 2))
+    for i in range(steps + 1):
+        t = i * h
+        command[i] = kc * z[1] + bc * z[0]
+        s_f = held_f(t)
+        c_held = command[round(s_f / h)] if s_f >= 0 else 0.0
+        coupling[i] = c_held - kc * z[3] - bc * z[2]
+        s_b = held_b(t)
+        f_held = coupling[round(s_b / h)] if s_b >= 0 else 0.0
+        if i % sub == 0:
+            x[i // sub] = z[1], z[3]
+        if i < steps:
+            z = ad @ z + bd @ np.array([force(t), f_held, c_held])
+    return x
+
+
+def test_both_channels_as_packets_match_the_held_sample_loop():
+    """Position-position in free space, each channel a FIFO netem stream with jitter and bursty loss (issue 19.2:
+    "each any delay kind, the packet channel included"): the handle and the slave match the exact held-sample
+    loop, built from the packet logs and the equations, to RK4's error (measured ~1e-12 m; bound 1e-9 m)."""
+    remote = bl.Remote(kind="mujoco", architecture="position-position", wall_x=0.5)
+    config, duration = device.DeviceConfig(), 0.4
+    backward = profiles.Network(netem="delay 20ms 5ms loss gemodel 5% 30%", order="fifo", seed=3).for_run(
+        duration, config.control_dt)
+    forward = profiles.Network(netem="delay 15ms 4ms loss gemodel 5% 30%", order="fifo", seed=4,
+                               period=0.002).for_run(duration, config.control_dt)
+    plan = bl.plan_channels(backward, forward, remote, config)
+    run = bl.simulate(P, remote, bl.Operator(), config, backward, forward, inputs.Step(1.0, 0.0), duration,
+                      scene=SCENE)
+    n = len(run.trace["t"]) - 1
+    x = held_samples_reference(remote, backward, forward, dt=config.control_dt, sub=plan.physics.substeps, n=n,
+                               force=lambda t: 1.0)
+    assert backward.packets()[0].arrival.size > 300 and np.isnan(backward.packets()[0].arrival).any()
+    assert np.max(np.abs(x[:, 0])) > 1e-3  # the handle moved: a comparison of something
+    assert np.max(np.abs(run.trace["x_device"] - x[:, 0])) < 1e-9
+    assert np.max(np.abs(run.trace["x_remote"] - x[:, 1])) < 1e-9
+
+
+def test_packet_channel_plan_makes_each_period_whole_steps():
+    """A packet period of 1.5 control steps needs an even number of substeps: the plan raises the contact's count
+    to the next that fits (hand-derived: the contact rule asks for ceil(10 ms / T_remote), then even)."""
+    remote = bl.Remote(kind="mujoco", wall_k=1e4)
+    config = device.DeviceConfig()
+    forward = profiles.Network(netem="delay 10ms", period=0.0015).for_run(0.2, config.control_dt)
+    plan = bl.plan_channels(profiles.Constant(0.02), forward, remote, config)
+    need = math.ceil(bl.STEPS_PER_TIME_CONSTANT * config.control_dt / bl.time_constant(remote) * (1 - 1e-9))
+    sub = plan.physics.substeps
+    assert sub >= need and sub % 2 == 0 and sub - need < 2
+    assert plan.forward_capacity >= 0.0115 - 1e-12

@@ -399,11 +399,13 @@ def _single(raw: dict, source: str, *, resolve: bool) -> Experiment:
         raw["delay"] = _packet_paths(raw["delay"], source)
     delay = kinded("delay", raw["delay"], _profiles.KINDS, seeds, top_seed)
     if getattr(delay, "network", False):  # packets: simulated (or replayed) over this run, period defaulted
-        delay = delay.for_run(run.duration, device.control_dt)
-        if isinstance(delay, _profiles.Trace) and delay.file_hash is None and resolve:
-            delay = dataclasses.replace(delay, file_hash=delay.measured().content_hash)
+        delay = _for_run(delay, run.duration, device.control_dt, resolve)
     output = build_dataclass(OutputConfig, _section(raw, "output"), "output")
+    if isinstance(raw.get("delay_forward"), dict) and raw["delay_forward"].get("kind") in _PACKET_KINDS:
+        raw["delay_forward"] = _packet_paths(raw["delay_forward"], source)
     remote, delay_forward, hand, scene = _remote(raw, source, seeds, top_seed, environment)
+    if getattr(delay_forward, "network", False):  # the forward stream's packets, as the backward one's
+        delay_forward = _for_run(delay_forward, run.duration, device.control_dt, resolve)
     plan = _check_run(operator, delay, environment, device, run, remote, delay_forward)
 
     surrogate_config = surrogate = None
@@ -472,7 +474,13 @@ def _remote(raw: dict, source: str, seeds: dict, top_seed: int | None, environme
     hand = build_dataclass(_bilateral.Operator, _section(raw, "operator"), "operator")
     forward = None
     if "delay_forward" in raw:
-        forward = kinded("delay_forward", raw["delay_forward"], _profiles.KINDS, seeds, top_seed)
+        try:
+            forward = kinded("delay_forward", raw["delay_forward"], _profiles.KINDS, seeds, top_seed)
+        except ConfigError as err:  # a packet kind checks its words under [delay]'s name: this is the forward one
+            if err.key is None or not err.key.startswith("delay."):
+                raise
+            raise ConfigError(err.reason, key="delay_forward." + err.key[len("delay."):], value=err.value,
+                              file=err.file) from None
     if remote.kind != "mujoco":
         if forward is not None:
             raise ConfigError("a forward channel needs a remote scene: set [remote] kind = 'mujoco'",
@@ -549,6 +557,15 @@ def _resolved(operator: _inputs.OperatorInput, device: DeviceConfig, run: RunCon
 
 
 _PACKET_KINDS = ("network", "trace")
+
+
+def _for_run(delay: Any, duration: float, control_dt: float, resolve: bool) -> Any:
+    """A packet delay over this run (its packets simulated or replayed up to ``duration``, its period defaulted to
+    ``control_dt``), a trace's content hash recorded when the configuration is resolved."""
+    delay = delay.for_run(duration, control_dt)
+    if isinstance(delay, _profiles.Trace) and delay.file_hash is None and resolve:
+        delay = dataclasses.replace(delay, file_hash=delay.measured().content_hash)
+    return delay
 
 
 def _packet_paths(table: dict, source: str) -> dict:

@@ -255,9 +255,10 @@ class _PacketStage:
 
     KEYS = ("packet_stamp", "packet_arrival")
 
-    def __init__(self, exp: Experiment, physics: _device.PhysicsPlan) -> None:
+    def __init__(self, exp: Experiment, physics: _device.PhysicsPlan, delay: Any = None) -> None:
         self.exp = exp
-        self.delay: Any = cast(Any, exp.delay)  # a packet kind (``network`` or ``trace``)
+        # a packet kind (``network`` or ``trace``): the backward stream's, or ``delay`` (the forward stream's)
+        self.delay: Any = cast(Any, exp.delay if delay is None else delay)
         n = round(exp.duration / exp.device.control_dt)
         self.reception = self.delay.reception(physics.dt, n * physics.substeps)
         sub = physics.substeps
@@ -395,6 +396,8 @@ def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: 
             summary["stability"] = stability_measures(exp, trace["t"], trace["x_device"])
         if packets is not None:
             summary["network"] = packets.summary()
+        if getattr(exp.delay_forward, "network", False):  # the forward stream's packets: its counts and channel
+            summary["network_forward"] = _PacketStage(exp, run_plan.physics, exp.delay_forward).summary()
         summary["timings"] = {
             "device_loop_s": dev.wall_time,
             "per_physics_step_us": dev.wall_time / max(dev.steps, 1) * 1e6,

@@ -20,11 +20,13 @@ the step is finished by ``mj_RungeKutta``, which is what ``mj_step`` runs after 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -214,43 +216,110 @@ def plan_channels(backward: DelayProfile, forward: DelayProfile | None, remote: 
                   device: _device.DeviceConfig) -> ChannelPlan:
     """The physics step for both channels and the contact (docs/bilateral.md, "The physics step"): substeps =
     max(ceil(3 control_dt / tau_min) over both channels' positive delays, ceil(10 control_dt / T_remote)),
-    capped at 64; the buffers sized like the single-channel plan's."""
+    capped at 64; the buffers sized like the single-channel plan's. A packet channel (``delay.kind`` "network" or
+    "trace") takes no part in tau_min: its held samples are read exactly (zero-order hold, ``network_delays``), so
+    the step must instead make its packet period a whole number of physics steps, at least two
+    (``device.network_substeps``); its buffer reaches its oldest held sample."""
     dt_c = device.control_dt
-    channels = [("backward", float(backward.lo), float(backward.hi))]
+    channels = [("backward", "delay", backward)]
     if forward is not None:
-        channels.append(("forward", float(forward.lo), float(forward.hi)))
-    if device.buffer_capacity is not None and backward.hi > device.buffer_capacity * (1 + 1e-12):
+        channels.append(("forward", "delay_forward", forward))
+    if device.buffer_capacity is not None and not _packets(backward) and backward.hi > device.buffer_capacity * (
+            1 + 1e-12):
         raise ConfigError(f"delay: the profile reaches {backward.hi:g} s, above device.buffer_capacity = "
                           f"{device.buffer_capacity:g} s")
     t_remote = time_constant(remote)
-    positive = [lo for _, lo, _ in channels if lo > 0]
+    positive = [float(p.lo) for _, _, p in channels if not _packets(p) and p.lo > 0]
     need_delay = math.ceil(_device.SAMPLES_PER_DELAY * dt_c / min(positive) * (1 - 1e-9)) if positive else 1
     need_contact = math.ceil(STEPS_PER_TIME_CONSTANT * dt_c / t_remote * (1 - 1e-9))
+    packet_channels = [(table, p) for _, table, p in channels if _packets(p)]
     if device.substeps != "auto":
         substeps, rule = int(device.substeps), f"substeps = {device.substeps} (set by the experiment)"
+        for table, p in packet_channels:
+            _packet_substeps(table, p, device)
     else:
         need = max(1, need_delay, need_contact)
         substeps = min(need, _device.MAX_SUBSTEPS)
         rule = (f"substeps = max(ceil(3 control_dt / tau_min) = {need_delay}, ceil(10 control_dt / T_remote) = "
                 f"{need_contact}) with T_remote = {t_remote:.4g} s" + (f", capped at {_device.MAX_SUBSTEPS}"
                                                                      if need > _device.MAX_SUBSTEPS else ""))
+        if packet_channels:
+            fitting = _fitting_substeps(substeps, packet_channels, device)
+            rule += (f", raised to {fitting}" if fitting > substeps else "") + (
+                f" (each packet period a whole number of at least {_device.STEPS_PER_PERIOD} physics steps)")
+            substeps = fitting
     dt = dt_c / substeps
-    zero = [name for name, lo, _ in channels if lo == 0]
+    zero = [name for name, _, p in channels if not _packets(p) and p.lo == 0]
     if forward is None:
         zero.append("forward")
     if zero:
         rule += "; " + " and ".join(sorted(set(zero))) + " channel delay reaches 0: its command is read now (held "
         rule += "over the physics step)"
-    resolved = (not zero and all(lo >= _device.SAMPLES_PER_DELAY * dt * (1 - 1e-9) for _, lo, _ in channels)
+    held = [name for name, _, p in channels if _packets(p)]
+    if held:
+        rule += "; " + " and ".join(held) + " packets: held samples read zero-order-held"
+    resolved = (not zero and all(_packets(p) or p.lo >= _device.SAMPLES_PER_DELAY * dt * (1 - 1e-9)
+                                 for _, _, p in channels)
                 and t_remote >= STEPS_PER_TIME_CONSTANT * dt * (1 - 1e-9))
 
     def slots(capacity: float) -> int:
         return math.ceil(capacity / dt * (1 - 1e-12)) + _device.SAMPLES_PER_DELAY
 
-    capacity = device.buffer_capacity if device.buffer_capacity is not None else float(backward.hi)
-    physics = _device.PhysicsPlan(substeps, dt, True, slots(capacity), capacity, bool(resolved), rule)
-    f_hi = float(forward.hi) if forward is not None else 0.0
+    def reach(profile: DelayProfile) -> float:  # how far back the buffer is read (s)
+        return _packet_reach(profile, dt, substeps, dt_c) if _packets(profile) else float(profile.hi)
+
+    b_reach = reach(backward)
+    if device.buffer_capacity is not None and b_reach > device.buffer_capacity * (1 + 1e-12):
+        raise ConfigError(f"the held samples reach {b_reach:g} s back (the oldest read of the buffer), above "
+                          f"device.buffer_capacity = {device.buffer_capacity:g} s")
+    capacity = device.buffer_capacity if device.buffer_capacity is not None else b_reach
+    physics = _device.PhysicsPlan(substeps, dt, True, slots(capacity), capacity, bool(resolved), rule,
+                                  network=_packets(backward))
+    f_hi = reach(forward) if forward is not None else 0.0
     return ChannelPlan(physics, slots(f_hi) if forward is not None and f_hi > 0 else 0, f_hi, t_remote)
+
+
+def _packets(profile: DelayProfile | None) -> bool:
+    """Whether a channel carries packets (``delay.kind`` "network" or "trace"): its samples are held."""
+    return bool(getattr(profile, "network", False))
+
+
+def packet_period(profile: DelayProfile, device: _device.DeviceConfig) -> float:
+    """A packet channel's sampling period (s): its ``period``, else the control step."""
+    period = getattr(profile, "period", None)
+    return float(period if period is not None else device.control_dt)
+
+
+def _packet_substeps(table: str, profile: DelayProfile, device: _device.DeviceConfig) -> int:
+    """``device.network_substeps`` for one packet channel, its error naming that channel's table."""
+    try:
+        return _device.network_substeps(packet_period(profile, device), device)
+    except ConfigError as err:
+        raise ConfigError(err.reason, key=f"{table}.period", value=err.value) from None
+
+
+def _fitting_substeps(low: int, packet_channels, device: _device.DeviceConfig) -> int:
+    """The fewest substeps from ``low`` up to ``MAX_SUBSTEPS`` per control step that suit every packet channel."""
+    for substeps in range(low, _device.MAX_SUBSTEPS + 1):
+        fixed = dataclasses.replace(device, substeps=substeps)
+        try:
+            for table, profile in packet_channels:
+                _packet_substeps(table, profile, fixed)
+        except ConfigError:
+            continue
+        return substeps
+    table, profile = packet_channels[0]
+    raise ConfigError(f"no physics step of at least {low} per control step (up to {_device.MAX_SUBSTEPS}) makes "
+                      "every packet period a whole number of at least "
+                      f"{_device.STEPS_PER_PERIOD} physics steps", key=f"{table}.period",
+                      value=packet_period(profile, device))
+
+
+def _packet_reach(profile: DelayProfile, dt: float, substeps: int, control_dt: float) -> float:
+    """How far back (s) a packet channel's buffer is read over the run: its oldest read plus two steps."""
+    packets: Any = profile
+    steps = round(packets._horizon() / control_dt) * substeps
+    return float(_device.network_delays(packets.reception(dt, steps), dt).max()) + 2 * dt
 
 
 # ------------------------------------------------------------------------------------------------ the model
@@ -378,21 +447,21 @@ def simulate(params: ImpedanceParams, remote: Remote, operator: Operator, device
     n = len(t) - 1
     sub = phys.substeps
     u = operator_input.sample(t, device.control_dt)
-    mid = (np.arange(n * sub + 1) + 0.5) * phys.dt  # delays held over a physics step: its midpoint's
-    taus_b = backward.sample(mid, device.control_dt)
     no_forward = Constant(0.0)
     forward_profile = forward if forward is not None else no_forward
-    taus_f = forward_profile.sample(mid, device.control_dt)
+    taus_b, every_b = _channel_delays(backward, phys.dt, n * sub, device)
+    taus_f, every_f = _channel_delays(forward_profile, phys.dt, n * sub, device)
     tau_t = backward.sample(t, device.control_dt)
     tau_ft = forward_profile.sample(t, device.control_dt)
     model = build_model(params, remote, operator, plan, interp=device.interp, scene=scene,
                         tau_b0=float(taus_b[0]), tau_f0=float(taus_f[0]) if plan.forward_delayed else 0.0)
+    _hold_packets(model, every_b is not None, every_f is not None and plan.forward_delayed)
     data = mujoco.MjData(model)
     rows = np.zeros((n + 1, 8))
     steps, finish = _stepper(model, data, remote, plan, u.tolist(),
                              None if backward.constant else taus_b.tolist(),
                              None if forward_profile.constant or not plan.forward_delayed else taus_f.tolist(),
-                             float(backward.hi) == 0.0, rows)
+                             float(backward.hi) == 0.0 and every_b is None, rows, every_b, every_f)
     bound = device.position_bound
     stopped, last, simulated, wall_time = _device.drive(
         n, steps, finish, lambda k0, k1: _check_bounds(rows, k0, k1, bound, device.control_dt),
@@ -400,6 +469,28 @@ def simulate(params: ImpedanceParams, remote: Remote, operator: Operator, device
     trace = _slice(t, rows, tau_t, tau_ft, 0, last + 1)
     return _device.DeviceRun({k: v.copy() for k, v in trace.items()}, stopped, phys, wall_time,
                              steps=simulated * sub)
+
+
+def _channel_delays(profile: DelayProfile, dt: float, steps: int,
+                    device: _device.DeviceConfig) -> tuple[np.ndarray, int | None]:
+    """A channel's buffer delay at each physics step 0..steps (s) and, for packets, the physics steps between two
+    samples its sender takes (None otherwise). Packets: ``device.network_delays`` (every RK4 stage reads the held
+    sample); other kinds: the delay at the step's midpoint (MuJoCo holds it over the step's stages)."""
+    if _packets(profile):
+        packets: Any = profile
+        every = round(packet_period(profile, device) / dt)
+        return _device.network_delays(packets.reception(dt, steps), dt), every
+    mid = (np.arange(steps + 1) + 0.5) * dt
+    return profile.sample(mid, device.control_dt), None
+
+
+def _hold_packets(model: mujoco.MjModel, backward: bool, forward: bool) -> None:
+    """Read a packet channel's buffer zero-order-held (its samples are held between packets): the ``wall``
+    actuator for the backward channel, the slave's coupling for the forward one (``actuator_history``'s interp)."""
+    zoh = schema.INTERPOLATIONS.index("zoh")
+    for name, held in (("wall", backward), (PREFIX + "coupling", forward)):
+        if held:
+            model.actuator_history[model.actuator(name).id, 1] = zoh
 
 
 #: the columns of the loop's sample rows
@@ -427,11 +518,13 @@ def _check_bounds(rows, k0: int, k1: int, bound: float, control_dt: float) -> tu
 
 
 def _stepper(model, data, remote: Remote, plan: ChannelPlan, u: list, taus_b: list | None, taus_f: list | None,
-             back_now: bool, rows: np.ndarray) -> tuple[Callable, Callable]:
+             back_now: bool, rows: np.ndarray, every_b: int | None = None,
+             every_f: int | None = None) -> tuple[Callable, Callable]:
     """The hot loop: ``(steps, finish)`` as in ``device._stepper``. Per physics step: the delays (if they vary),
     the forward command k_c x + b_c v, ``mj_forward``, the backward command read from MuJoCo (the contact force,
     or the coupling actuator's force), then ``mj_RungeKutta`` (``mj_step`` when the backward delay is 0: its
-    command is then read now, so the forward pass is redone with it)."""
+    command is then read now, so the forward pass is redone with it). every_b, every_f: a packet channel's
+    sender samples only every this many physics steps, and its command holds that sample until the next."""
     qpos, qvel, ctrl, frc, sensordata = data.qpos, data.qvel, data.ctrl, data.actuator_force, data.sensordata
     delay = model.actuator_delay
     op, back = model.actuator("operator").id, model.actuator("wall").id
@@ -455,10 +548,12 @@ def _stepper(model, data, remote: Remote, plan: ChannelPlan, u: list, taus_b: li
             delay[back] = taus_b[i]
         if taus_f is not None:
             delay[couple] = taus_f[i]
-        ctrl[couple] = kc * qpos[0] + bc * qvel[0]
+        if every_f is None or i % every_f == 0:
+            ctrl[couple] = kc * qpos[0] + bc * qvel[0]
         forward_pass(model, data)
         f = contact()
-        ctrl[back] = f if pf else frc[couple]
+        if every_b is None or i % every_b == 0:
+            ctrl[back] = f if pf else frc[couple]
         return f
 
     def record(k: int, f: float) -> None:
