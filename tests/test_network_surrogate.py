@@ -248,36 +248,29 @@ def test_a_network_transform_beside_a_delay_it_cannot_follow_is_refused(tmp_path
     assert not (tmp_path / "out").exists()
 
 
-class SawtoothDelay:
-    """A delay profile as issue 16's packet kind reads it: the age of the held sample (s) at each instant."""
-
-    constant, lo, hi = False, 0.0, 0.2
-
-    def __init__(self, log):
-        self.log = log
-
-    def sample(self, t, dt):
-        stamps = applied_stamps(self.log, t)
-        return np.where(np.isfinite(stamps), t - stamps, t)
-
-
 def test_the_runner_stage_drives_a_network_model_from_the_receiver(floor):
+    """A real packet delay (netem FIFO, jitter, Gilbert-Elliott bursts) at the device's physics step (two per
+    1 ms packet period): the stage reads the receiver's stamps and arrivals, never the true delay; the truth is
+    the exact held-sample loop on the same stamps."""
     from testbed.execution import runner
 
-    log = fifo_stream(StreamSpec(0.03, 0.01, 0.05, 4.0), 1.0, seed=4)
-    exp = load_experiment(shipped_experiment("table2_constant.toml"), ["run.duration=0.6", "estimator.kind=timestamp"])
-    exp = dataclasses.replace(exp.runs()[0], delay=SawtoothDelay(log))
-    stage = runner._SurrogateStage(exp, floor, dev.plan_delays(0.02, 0.02, dev.Environment(), dev.DeviceConfig()))
+    exp = load_experiment(shipped_experiment("network_loss.toml"),
+                          ["run.duration=0.6", "delay.netem='delay 30ms 10ms loss gemodel 1.315789% 25%'",
+                           "surrogate.transform=network_transform.toml"]).runs()[0]
+    physics = exp.physics_plan()
+    assert physics.substeps == 2
+    h = H / 2
+    stage = runner._SurrogateStage(exp, floor, physics)
     t = dev.control_times(0.6, H)
     u = exp.input.sample(t, H)
-    stamps = applied_stamps(log, t)
-    x = held_sample_response(P, u[:-1], stamps[:-1], H)
+    stamps = exp.delay.reception(h, 2 * len(t)).held_stamp()[:2 * len(t)]
+    x = held_sample_response(P, u, stamps, H, substeps=2)[:-1]
     for k0, k1 in ((0, 250), (250, 601)):
         stage({"t": t[k0:k1], "f_operator": u[k0:k1], "x_device": x[k0:k1]})
     error = stage.series()["error_x"]
-    alone = ns.simulate(floor, u, ns.schedule_from_stamps(stamps, t), H).y
+    alone = ns.simulate(floor, u, ns.schedule_from_stamps(stamps, np.arange(len(stamps)) * h), H, substeps=2).y
     np.testing.assert_allclose(x - error, alone, rtol=0, atol=1e-12 * np.max(np.abs(alone)))
-    assert np.max(np.abs(error)) < 1e-6
+    assert np.max(np.abs(error)) < 1e-6 and np.max(np.abs(x)) > 1e-4
 
 
 # ----------------------------------------------------------------------------------------------- accuracy

@@ -936,7 +936,8 @@ NETWORK_SETTINGS = Table("transform", "The network TP model (`testbed.tp.network
                          "re-mapped at each, scheduled by the window length a (the age of the held sample) and, at "
                          "an arrival, by the ratio a'/a (the keys of `testbed.tp.network_model.NetworkSettings`).", (
     Key("lo", "float", "smallest window length (age of the held sample) of the grid (> 0: the flow is scheduled "
-        "by 1/a; the flow is held at each physics step's midpoint, so half the 1 kHz step)", 0.0005, "s",
+        "by 1/a; the flow is held at each physics step's midpoint, so half the physics step: 0.5 ms under packets "
+        "every 1 ms control step, two physics steps each)", 0.00025, "s",
         lo=0.0, lo_open=True),
     Key("hi", "float", "largest window length of the grid (a longer hold is clamped and counted)", 0.25, "s",
         lo=0.0, lo_open=True),

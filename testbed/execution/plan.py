@@ -277,8 +277,9 @@ def _model_plan(exp: Experiment) -> ModelPlan:
                      mismatches, tpmodel.unstable_delays(model), table)
 
 
-def _check_network(exp: Experiment, model: ModelPlan) -> None:
-    """A network model (``tp.network_model``) follows held packet samples: refused beside any other delay."""
+def _check_network(exp: Experiment, model: ModelPlan) -> bool:
+    """A network model (``tp.network_model``) follows held packet samples: refused beside any other delay. True
+    for a network model."""
     from testbed.physics.profiles import KINDS
     from testbed.tp import network_model
 
@@ -287,6 +288,7 @@ def _check_network(exp: Experiment, model: ModelPlan) -> None:
     if network:
         kind = next((k for k, cls in KINDS.items() if type(exp.delay) is cls), type(exp.delay).__name__)
         network_model.check_followable(kind, f"{exp.source}: " if exp.source else "")
+    return network
 
 
 def _file_kind(path: Path) -> str | None:
@@ -295,12 +297,18 @@ def _file_kind(path: Path) -> str | None:
     return tpmodel.load(path).metadata.get("kind")
 
 
-def _check_domain(exp: Experiment, model: ModelPlan) -> None:
+def _check_domain(exp: Experiment, model: ModelPlan, midpoint: float | None = None) -> None:
+    """The delays the run schedules its model with inside the model's domain, or clamping asked for. A network
+    model (``midpoint``: half the physics step, s) schedules its flow by the held sample's window at the
+    midpoint of each physics step, the age + h/2 (``online.network_surrogate``), not by the age itself."""
     lo, hi = model.domain
     delay = exp.delay
-    if (delay.lo < lo or delay.hi > hi) and not exp.surrogate.clamp:
+    shift = midpoint or 0.0
+    if (delay.lo + shift < lo or delay.hi + shift > hi) and not exp.surrogate.clamp:
         where = f"{exp.source}: " if exp.source else ""
-        raise ConfigError(f"{where}surrogate: the delay profile spans [{delay.lo:g}, {delay.hi:g}] s, outside the "
+        what = ("the delay profile spans" if midpoint is None else
+                f"the held sample's window at the physics steps' midpoints (its age + {shift:g} s) spans")
+        raise ConfigError(f"{where}surrogate: {what} [{delay.lo + shift:g}, {delay.hi + shift:g}] s, outside the "
                           f"TP model's delay domain [{lo:g}, {hi:g}] s; set surrogate.clamp = true to clamp tau_hat "
                           "into it (counted)")
 
@@ -387,8 +395,8 @@ def plan_run(exp: Experiment, out_dir: Path | None = None, *, models: dict | Non
         if key not in models:
             models[key] = _model_plan(exp)
         model = models[key]
-        _check_network(exp, model)
-        _check_domain(exp, model)
+        network = _check_network(exp, model)
+        _check_domain(exp, model, physics.dt / 2 if network else None)
     samples = round(exp.duration / exp.device.control_dt) + 1
     # the estimate the experiment's limit is checked with at load (schema.MAX_RUN_MEMORY), not checked again
     memory = schema.run_memory(samples - 1, physics.substeps, not exp.delay.constant)

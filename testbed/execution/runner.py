@@ -248,6 +248,33 @@ class _SurrogateStage:
         return out
 
 
+def replay_surrogate(result: RunResult, model, estimator=None) -> dict[str, Any]:
+    """Another TP model beside a finished run's device, fed exactly as the run's own surrogate is (the same
+    ``_SurrogateStage``: tau_hat, the rate, or a network model's receiver schedule, from the run's experiment and
+    its physics plan, ``estimator`` defaulting to the run's). The device does not depend on the surrogate beside
+    it (the surrogate is open loop), so this is what a run with ``model`` as its surrogate would give, without
+    running the device again: ``x_surrogate``, ``error_x`` (m, at the control instants), ``weights``,
+    ``clamped`` (count) and ``stopped`` (None, or why the surrogate was stopped). Delays outside the model's
+    domain are clamped and counted, whatever the run's ``surrogate.clamp``."""
+    import dataclasses
+    import warnings
+
+    from testbed.tp.tpmodel import DomainWarning
+
+    exp = result.experiment
+    if estimator is not None:
+        exp = dataclasses.replace(exp, estimator=estimator)
+    if exp.estimator is None:
+        raise ValueError(f"{result.name}: no [estimator] to schedule a surrogate with: pass estimator=")
+    stage = _SurrogateStage(exp, model, exp.physics_plan())
+    tr = result.trace
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DomainWarning)
+        out = stage({"t": tr["t"], "f_operator": tr["f_operator"], "x_device": tr["x_device"]})
+    return {"x_surrogate": out["x_surrogate"], "error_x": out["error_x"], "weights": out["weights"],
+            "clamped": stage.clamped, "stopped": stage.stopped}
+
+
 class _PacketStage:
     """A packet delay's receiver beside the device loop (the rule itself: ``testbed.network.receiver``): the stamp
     and the arrival of the packet held at each control instant, added to each block as it completes; the packet

@@ -9,9 +9,9 @@ in the window's growth, as the device holds its delay per step). A lost packet i
 growing, the hold is extended. The window is the surrogate's own state: between arrivals it needs nothing.
 
 ``schedule_from_stamps`` turns the applied send stamps (the receiver's log) into a ``ReceiverSchedule``;
-``schedule_from_ages`` recovers it from the age of the applied sample at each physics step (an arrival is a step
-where the age did not grow by a full step). ``simulate`` runs a whole trace (vectorized: one exponential per
-distinct window, one affine scan); it continues from ``x0`` and ``window0``, so blocks chain exactly.
+``run_schedule`` is the schedule of a run beside the device, read off the receiver itself (``testbed.network.
+receiver``: the very reception the device applies). ``simulate`` runs a whole trace (vectorized: one exponential
+per distinct window, one affine scan); it continues from ``x0`` and ``window0``, so blocks chain exactly.
 """
 
 from __future__ import annotations
@@ -60,16 +60,6 @@ def schedule_from_stamps(stamps: np.ndarray, times: np.ndarray) -> ReceiverSched
     previous = np.concatenate([[np.nan], stamps[:-1]])
     arrival = known & ~(previous == stamps)
     return ReceiverSchedule(arrival, np.where(known, times - stamps, np.nan))
-
-
-def schedule_from_ages(age: np.ndarray, step: float) -> ReceiverSchedule:
-    """The schedule of the age of the applied sample at each physics step (s, step h s apart): an arrival wherever
-    the age did not grow by (about) a full step since the step before (a newer sample is younger than the held
-    one grown by h), and at the first step."""
-    age = np.asarray(age, dtype=float)
-    arrival = np.ones(len(age), dtype=bool)
-    arrival[1:] = age[1:] < age[:-1] + 0.5 * step
-    return ReceiverSchedule(arrival, age)
 
 
 @dataclass(frozen=True)
@@ -136,12 +126,17 @@ class RunSchedule:
 
 
 def run_schedule(delay, estimator, control_steps: int, dt: float, substeps: int) -> RunSchedule:
-    """The schedule of a run beside the device: the delay profile read at each physics step's start is the age of
-    the applied sample (what a packet kind's tau is, issue 16), an arrival where it did not grow by a step, and
-    the age the surrogate is told at an arrival is the estimator's (``timestamp``: the send stamp through the
-    receiver's clock; its bias, noise, quantization and filter act on it as on any tau_hat)."""
+    """The schedule of a run beside the device under a packet delay (``delay.kind = "network"`` or ``"trace"``),
+    from the receiver's own reception on the run's physics steps (``delay.reception``: what the device applies):
+    an arrival wherever the held sample's stamp changes, and the age the surrogate is told there is the
+    estimator's (``timestamp``: the send stamp read through the receiver's clock, ``delay.read_age``; its bias,
+    noise, quantization and filter act on it as on any tau_hat). Before the first arrival the held sample is the
+    remote side at rest (stamp 0, no force: the age counted from t = 0), as the device has it, so the first
+    packet to land with stamp 0 changes nothing."""
     h = dt / substeps
-    t = np.arange(control_steps * substeps) * h
-    age = np.asarray(delay.sample(t, dt), dtype=float)
-    told = estimator.estimate(t, age, h, h, link=delay if getattr(delay, "network", False) else None)
-    return RunSchedule(ReceiverSchedule(schedule_from_ages(age, h).arrival, np.maximum(told, 0.0)), substeps)
+    steps = control_steps * substeps
+    t = np.arange(steps) * h
+    stamps = delay.reception(h, steps).held_stamp()[:steps]
+    schedule = schedule_from_stamps(stamps, t)
+    told = estimator.estimate(t, t - stamps, h, h, link=delay)
+    return RunSchedule(ReceiverSchedule(schedule.arrival, np.maximum(told, 0.0)), substeps)
