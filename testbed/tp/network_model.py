@@ -102,11 +102,12 @@ class NetworkSettings:
     ``schema.NETWORK_SETTINGS``).
 
     lo, hi, points, spacing: the grid of the window length a (s; lo > 0: the flow is scheduled by 1/a, and it is
-    held at the midpoint of each physics step, so a fresh packet's first step is scheduled at h/2: the default lo
-    is half the device's physics step under packets every 1 ms control step, h = 0.5 ms; hi covers long holds
-    through lost bursts); collocation: N, the window states (Chebyshev nodes) unless ``nodes`` lists all N + 1 from 0 to 1; hull: of the flow's mode (closed two-vertex
-    form); ident_delays (s), ident_duration (s), ident_nodes: the device runs the plant is identified from, as
-    ``structured``'s (constant delays: the plant does not depend on the channel).
+    held at the midpoint of each physics step, so a fresh packet's first step is scheduled at h/2: the default lo is
+    half the device's physics step under packets every 1 ms control step, h = 0.5 ms; hi covers long holds through
+    lost bursts); collocation: N, the window states (Chebyshev nodes) unless ``nodes`` lists all N + 1 from 0 to 1;
+    hull: of the flow's mode (closed two-vertex form); ident_delays (s), ident_duration (s), ident_nodes: the device
+    runs the plant is identified from, as ``structured``'s (constant delays: the plant does not depend on the
+    channel).
     """
 
     lo: float = 0.00025
