@@ -55,13 +55,15 @@ def _errors(result, model, estimator=None) -> tuple[np.ndarray, int]:
     return out["error_x"], int(out["clamped"])
 
 
-def device_rows(results: Sequence, models: Mapping[str, Any], floor=None, *, own: str = "network") -> list[dict]:
-    """One row per (model, channel) over finished device runs ``results`` (each under a packet delay, with a
-    surrogate beside it): ``own`` (the label of the runs' own surrogate: its error as the run recorded it), then
-    each of ``models`` replayed beside the same runs; ``floor`` (a model, e.g. the network structure with the true
-    plant: ``online.network_study.shipped_models``) gives each row's ``floor`` (m, the largest error of the floor
-    over the channel's runs). Channels in the order of the runs; the errors over the whole run (m, at the control
-    instants), the largest and the RMS over all runs of a channel (its seeds)."""
+def device_rows(results: Sequence, models: Mapping[str, Any], floor=None, *,
+                own: str | None = "network") -> list[dict]:
+    """One row per (model, channel) over finished device runs ``results`` (each under a packet delay, with the
+    timestamp estimator): ``own`` (the label of the runs' own surrogate: its error as the run recorded it; None: the
+    runs' surrogate is not reported), then each of ``models`` replayed beside the same runs; ``floor`` (a model,
+    e.g. the network structure with the true plant: ``online.network_study.shipped_models``) gives each row's
+    ``floor`` (m, the largest error of the floor over the channel's runs). Channels in the order of the runs; the
+    errors over the whole run (m, at the control instants), the largest and the RMS over all runs of a channel (its
+    seeds)."""
     channels: dict[str, list] = {}
     for r in results:
         channels.setdefault(channel_label(r), []).append(r)
@@ -69,7 +71,7 @@ def device_rows(results: Sequence, models: Mapping[str, Any], floor=None, *, own
     for label, group in channels.items():
         floors[label] = (max(float(np.max(np.abs(_errors(r, floor)[0]))) for r in group)
                          if floor is not None else None)
-    labels = [own, *[m for m in models if m != own]]
+    labels = ([own] if own is not None else []) + [m for m in models if m != own]
     rows = []
     for name in labels:
         for label, group in channels.items():
