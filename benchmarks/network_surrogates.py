@@ -2,6 +2,7 @@
 held-sample loop on the issue's channels, and the targets.
 
     TESTBED_CACHE=... python benchmarks/network_surrogates.py [--seeds 1 2 3 4] [--duration 1.0] [--nodes 6 8 ...]
+    TESTBED_CACHE=... python benchmarks/network_surrogates.py --device [--seeds 1 2 3 4] [--duration 1.0]
 
 Builds (or reuses from the cache) the paper's, the higher-order, the rate-aware and the network model (each from
 its shipped transform file, identified from the device) and the white-box floor (the network structure with the
@@ -13,6 +14,11 @@ arrivals and ages, the others the age as tau_hat with the timestamp estimator). 
 10x better than the best of today's models on every channel; then the white-box floor for other node counts
 (``--nodes``; how the shipped count was chosen). Not a timing benchmark: the numbers are the machine's only
 through rounding.
+
+``--device``: the same table on the MuJoCo device instead (``testbed.execution.network_surrogates``): the runs of
+``experiments/network_surrogates.toml`` (FIFO netem channels of the same ranges, the network surrogate beside the
+device, driven by the receiver), the other models and the floor replayed beside the same runs, the error against
+the device itself.
 """
 
 from __future__ import annotations
@@ -34,7 +40,22 @@ def main() -> None:
     parser.add_argument("--json", action="store_true", help="print the rows and the summary as JSON")
     parser.add_argument("--nodes", type=int, nargs="*", default=[6, 8, 10, 12, 16],
                         help="also the white-box floor with Chebyshev nodes of these counts (none: skip)")
+    parser.add_argument("--device", action="store_true",
+                        help="on the MuJoCo device (experiments/network_surrogates.toml) instead of the held loop")
     args = parser.parse_args()
+    if args.device:
+        from testbed.execution import network_surrogates
+
+        rows, _ = network_surrogates.run_study(args.seeds, args.duration)
+        if args.json:
+            print(json.dumps({"rows": rows, "summary": study.summary(rows)}, indent=1))
+            return
+        print(f"on the MuJoCo device: seeds {args.seeds}, {args.duration:g} s runs, 1 N step at 0.1 s, "
+              "timestamp estimator\n")
+        print(study.format_rows(rows))
+        print()
+        print_targets(study.summary(rows))
+        return
     models, floor = study.shipped_models()
     runs = study.channel_runs(study.ISSUE_CHANNELS, seeds=args.seeds, duration=args.duration)
     rows = study.surrogate_rows(models, runs, floor_model=floor)
@@ -45,15 +66,7 @@ def main() -> None:
     print(f"seeds {args.seeds}, {args.duration:g} s runs, 1 N step at 0.1 s, timestamp estimator\n")
     print(study.format_rows(rows))
     print()
-    print(f"network: max error {result['max_abs_error']:.3g} m (target <= 1e-6): "
-          f"{'met' if result['max_abs_error'] <= 1e-6 else 'NOT met'}")
-    print(f"network / floor: at most {result['ratio_to_floor']:.5g} (target <= 2): "
-          f"{'met' if result['ratio_to_floor'] <= 2 else 'NOT met'}")
-    print(f"best of today's models / network: at least {result['gain_over_best_today']:.3g} on every channel "
-          f"(target >= 10): {'met' if result['gain_over_best_today'] >= 10 else 'NOT met'}")
-    for name, (lo, hi) in result["today"].items():
-        print(f"  {name:6s} max errors {lo:.2g} to {hi:.2g} m")
-    print(f"  floor  max errors {result['floor'][0]:.2g} to {result['floor'][1]:.2g} m")
+    print_targets(result)
     print("\nunsynchronized clocks: the network model told ages off by a constant bias (issue 16.4's offset):")
     for bias in (1e-4, 1e-3):
         biased = [study.clock_biased(r, bias) for r in runs]
@@ -67,6 +80,19 @@ def main() -> None:
         for label, floor_model in node_floors(args.nodes).items():
             worst = max(r["max_abs_error"] for r in study.surrogate_rows({label: floor_model}, runs))
             print(f"  {label:<34s} {floor_model.states:3d} states  max error {worst:.3g} m")
+
+
+def print_targets(result: dict) -> None:
+    """The targets of issue 17.1 from ``network_study.summary``."""
+    print(f"network: max error {result['max_abs_error']:.3g} m (target <= 1e-6): "
+          f"{'met' if result['max_abs_error'] <= 1e-6 else 'NOT met'}")
+    print(f"network / floor: at most {result['ratio_to_floor']:.5g} (target <= 2): "
+          f"{'met' if result['ratio_to_floor'] <= 2 else 'NOT met'}")
+    print(f"best of today's models / network: at least {result['gain_over_best_today']:.3g} on every channel "
+          f"(target >= 10): {'met' if result['gain_over_best_today'] >= 10 else 'NOT met'}")
+    for name, (lo, hi) in result["today"].items():
+        print(f"  {name:6s} max errors {lo:.2g} to {hi:.2g} m")
+    print(f"  floor  max errors {result['floor'][0]:.2g} to {result['floor'][1]:.2g} m")
 
 
 def constant_delay_misses():

@@ -193,3 +193,33 @@ def test_device_under_the_worst_sawtooth_inside_the_certified_range(shipped, tmp
         exp = check.sawtooth_experiment(ages, t, tmp_path / "design", duration=2.0)
         got = check.device_check(exp, certs[0.0]["tau_lo"], certs[0.0]["tau_hi"])
         assert got["in_class"] and got["bounded"] and got["decay_rate"] < 0 and got["passed"]
+
+
+def test_worst_packet_channels_stay_in_the_certified_class():
+    """The netem channels of the device check, through the receiver alone (no device): each age signal from the
+    first arrival on lies in [tau_lo, tau_hi] with rate <= 1; the longest ramp by hand: a packet of delay 0 every
+    70 ms ages to 69 ms at the control instants (1 ms apart) and drops to 0 at each arrival."""
+    from testbed.execution.experiment import from_config
+
+    channels = dict(check.worst_channels(0.0, 0.07))
+    assert len(channels) == 5
+    t = 1e-3 * np.arange(3001)
+    for name, delay in channels.items():
+        exp = from_config({"name": "c", "seed": 1, "run": {"duration": 3.0}, "input": {"kind": "step"}, "delay": delay})
+        tau = exp.delay.sample(t, 1e-3)
+        start = np.flatnonzero(np.diff(tau) < -5e-4)[0] + 1 if np.any(np.diff(tau) < -5e-4) else 0
+        cls = check.delay_class(t[start:], tau[start:], 0.0, 0.07)
+        assert cls["in_class"], (name, cls)
+        if "longest ramp" in name:
+            assert delay["period"] == pytest.approx(0.07) and cls["tau_max"] == pytest.approx(0.069)
+            assert cls["tau_min"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_device_under_a_worst_packet_channel_inside_the_certified_range(shipped, tmp_path):
+    c, certs = shipped
+    save(c, tmp_path / "design")
+    name, delay = check.worst_channels(0.0, 0.07)[2]  # jitter over the whole range, FIFO: the slowest decay
+    assert delay["kind"] == "network" and delay["order"] == "fifo"
+    got = check.device_check(check.channel_experiment(delay, tmp_path / "design", duration=2.0), 0.0, 0.07)
+    assert got["in_class"] and got["bounded"] and got["decay_rate"] < 0 and got["passed"], got
+    assert got["tau_max"] > 0.06  # the channel reaches up to the range's end

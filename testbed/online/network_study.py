@@ -161,14 +161,15 @@ def surrogate_rows(models: Mapping[str, object], runs: Sequence[ChannelRun], flo
 
 def format_rows(rows: Sequence[dict]) -> str:
     """The rows as an aligned text table (what the benchmark prints)."""
-    head = (f"{'model':<10} {'channel':<38} {'max |e| (m)':>11} {'rms (m)':>9} {'floor (m)':>9} {'/floor':>7} "
+    w = max([38, *(len(r["channel"]) for r in rows)])
+    head = (f"{'model':<10} {'channel':<{w}} {'max |e| (m)':>11} {'rms (m)':>9} {'floor (m)':>9} {'/floor':>7} "
             f"{'clamped':>7}")
     lines = [head, "-" * len(head)]
     for r in rows:
         floor = r["floor"]
         ratio = f"{r['max_abs_error'] / floor:7.4g}" if floor else f"{'':>7}"
         floor_text = f"{floor:9.2e}" if floor is not None else f"{'':>9}"
-        lines.append(f"{r['model']:<10} {r['channel']:<38} {r['max_abs_error']:11.2e} {r['rms_error']:9.2e} "
+        lines.append(f"{r['model']:<10} {r['channel']:<{w}} {r['max_abs_error']:11.2e} {r['rms_error']:9.2e} "
                      f"{floor_text} {ratio} {r['clamped']:7d}")
     return "\n".join(lines)
 
