@@ -491,3 +491,29 @@ def test_network_section_clocks(report):
     assert abs(symmetric["mean"]) < 5e-4 and symmetric["max_abs"] < 0.005
     assert asymmetric["half_asymmetry"] == pytest.approx(-0.01, abs=1e-15)
     assert abs(asymmetric["mean"] - asymmetric["half_asymmetry"]) < 0.002 / 2 + 1e-12
+
+
+# ------------------------------------------------- the surrogates and the certificate under the network (17.5)
+
+
+def test_network_surrogates_and_certificate(report):
+    out, numbers, _, _ = report
+    w = json.loads((out / "report.json").read_text())["network"]
+    rows = w["surrogates"]
+    assert {r["model"] for r in rows} == {"network", "paper", "hifi", "rate"}
+    for r in rows:
+        assert {"model", "channel", "max_abs_error", "rms_error", "floor"} <= set(r)
+        assert 0 < r["rms_error"] < r["max_abs_error"] and r["floor"] > 0
+        assert 0.02 <= r["mean_delay"] <= 0.05 and r["jitter"] <= 0.015 and r["loss"] <= 0.1 + 1e-6
+    for r in (r for r in rows if r["model"] == "network"):
+        assert r["max_abs_error"] <= 1e-6 and r["max_abs_error"] <= 2 * r["floor"], r
+        paper_row = next(p for p in rows if p["model"] == "paper" and p["channel"] == r["channel"])
+        assert paper_row["max_abs_error"] >= 10 * r["max_abs_error"]
+    c = w["certificate"]
+    assert (c["tau_lo"], c["tau_hi"], c["rate_bound"], c["status"]) == (0.0, 0.07, 1.0, "certified")
+    for r in c["device"]:  # every worst channel's age inside [0, 0.07] s from its first arrival, the loop decaying
+        assert r["in_class"] and r["bounded"] and r["decay_rate"] < 0 and 0 <= r["tau_max"] <= 0.07
+    assert (out / "network_surrogates.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    text = (out / "report.md").read_text()
+    assert "### The surrogates beside the device under packet channels" in text
+    assert "### The certificate under the network" in text

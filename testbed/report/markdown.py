@@ -896,6 +896,8 @@ def _reproduce(n: N) -> list[str]:
 def network_caption(file: str, n: N) -> str:
     """Captions of the figures of the section "Under a packet network" (issue 16)."""
     w = n["network"]
+    if file == "network_surrogates.png":
+        return network_models_caption(n)
     exps = {e["name"]: e for e in w["experiments"]}
     if file == "network_ages.png":
         a = w["ages_figure"]
@@ -1006,9 +1008,72 @@ def _network(n: N) -> list[str]:
         "channels.", ""]
 
 
+def network_models_caption(n: N) -> str:
+    """The caption of the surrogates' figure under packet channels (issue 17.5)."""
+    e = n["network"]["surrogates_study"]["experiment"]
+    return (f"Each surrogate's largest |device - surrogate| over the {e['runs']} runs of `{e['file']}` ("
+            f"{input_text(e['input'])}, {_g(e['duration'])} s, the {e['estimator']} estimator), per channel "
+            "(FIFO netem, one packet per 1 ms control step, Gilbert-Elliott bursts), against the channel's jitter "
+            "(left) and mean loss (right); black bars: the white-box floor of the network structure (the true plant, "
+            "the same nodes and re-mapping), labelled with the channel's mean one-way delay; dashed: the target "
+            "1e-6 m of the network model.")
+
+
+def _network_models(n: N) -> list[str]:
+    """The surrogates beside the device under packet channels and the network certificate (issue 17, 1 and 4)."""
+    w = n.get("network") or {}
+    rows, study, c = w.get("surrogates"), w.get("surrogates_study"), w.get("certificate")
+    if not rows or not study:
+        return []
+    s, e = study["summary"], study["experiment"]
+    table = [[r["model"], f"`{r['channel']}`", _g(r["max_abs_error"], 3), _g(r["rms_error"], 3), _g(r["floor"], 3),
+              _g(r["max_abs_error"] / r["floor"], 4) if r["floor"] and r["max_abs_error"] is not None else "",
+              _g(r["clamped"])] for r in rows]
+    out = [
+        "### The surrogates beside the device under packet channels", "",
+        "The network surrogate (`experiments/network_transform.toml`, `docs/network-surrogate.md`) knows what a "
+        "packet does to the delay line: between arrivals the held sample does not move, at an arrival the window "
+        "shortens and the state is re-mapped onto it. It runs beside the MuJoCo device driven by the receiver's own "
+        "knowledge (the send stamp of each applied packet and its arrival, the age through the timestamp estimator; "
+        "no true delay). The paper's, the higher-order (`hifi`) and the rate-aware (`rate`) models and the "
+        f"white-box floor are replayed beside the same runs (`{e['file']}`, {e['runs']} runs; "
+        "`python benchmarks/network_surrogates.py --device` reruns the table).", "",
+        *_figure(n, "network_surrogates.png"),
+        *_table(["model", "channel", "max error (m)", "RMS (m)", "floor (m)", "/ floor", "clamped steps"], table), "",
+        f"- The network surrogate's largest error over every channel and seed: {_g(s['max_abs_error'], 3)} m "
+        f"(target 1e-6 m: {'met' if s['max_abs_error'] <= 1e-6 else 'not met'}); at most "
+        f"{_g(s['ratio_to_floor'], 5)} times the white-box floor (target 2: "
+        f"{'met' if s['ratio_to_floor'] <= 2 else 'not met'}); the best of today's models is at least "
+        f"{_g(s['gain_over_best_today'], 3)} times worse on every channel (target 10: "
+        f"{'met' if s['gain_over_best_today'] >= 10 else 'not met'}).",
+        "- Today's models read the sawtooth of the age as a fast-moving delay: "
+        + ", ".join(f"{name} {_g(lo, 2)} to {_g(hi, 2)} m" for name, (lo, hi) in s["today"].items()) + ".", ""]
+    if c:
+        dev = c["device"]
+        out += [
+            "### The certificate under the network", "",
+            f"The shipped design's exact delayed closed loop is **{c['status']}** for every delay signal tau(t) in "
+            f"[{_g(c['tau_lo'])}, {_g(c['tau_hi'])}] s with rate at most {_g(c['rate_bound'])} (the sawtooth of a "
+            f"packet channel), with |tau_hat - tau| <= {_g(1e3 * c['epsilon'])} ms (Lyapunov-Krasovskii LMIs, "
+            f"`testbed certify`; design range [{_g(c['design_range'][0])}, {_g(c['design_range'][1])}] s"
+            + (f"; the largest tau_hi certified inside it: {_g(c['largest_tau_hi'])} s" if c["largest_tau_hi"]
+               else "") + "). Where it is conservative: `docs/control.md`. On the device under the worst packet "
+            f"channels inside that range ({_g(c['device_duration'])} s each, the age judged from the first "
+            "arrival on):", "",
+            *_table(["channel", "netem", "order", "age (ms)", "in the class", "bounded", "decay rate (1/s)"],
+                    [[r["signal"], f"`{r['netem']}`" + (f" every {_g(1e3 * r['period'])} ms" if r.get("period")
+                                                        else ""), r["order"],
+                      f"{1e3 * r['tau_min']:.3g} .. {1e3 * r['tau_max']:.3g}", _g(r["in_class"]), _g(r["bounded"]),
+                      _g(r["decay_rate"], 3)] for r in dev]), "",
+            f"- {'Every' if c['device_passed'] else 'Not every'} run stays bounded and decays inside the certified "
+            "class.", ""]
+    return out
+
+
 def render(n: N) -> str:
     """The whole ``report.md`` from the numbers of ``report.json``."""
     lines = [*_intro(n), *_summary(n), *_new_summary(n), *_experiments(n), *_fig4(n), *_transformation(n),
              *_vertices(n), *_table2(n), *_varying(n), *_new_models(n), *_conformity(n), *_control(n),
-             *_stability_maps(n), *_network(n), *_differences(n), *_reproduce(n)]
+             *_stability_maps(n), *_network(n), *_network_models(n), *_differences(n),
+             *_reproduce(n)]
     return "\n".join(lines)

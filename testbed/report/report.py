@@ -497,6 +497,38 @@ def _network_section(numbers: dict[str, Any], out: Path, fig11: RunResult, *, sa
         {"file": file, "paper": ref, "caption": caption(file, numbers)} for file, ref in network.ORDER
         if file in pngs)
     timings["network_s"] = time.perf_counter() - t0
+    pngs.update(_network_models_section(numbers, out, say=say, progress=progress, timings=timings))
+    return pngs
+
+
+def _network_models_section(numbers: dict[str, Any], out: Path, *, say: Say, progress: Progress | None,
+                            timings: dict[str, float]) -> dict[str, bytes]:
+    """The surrogates beside the device under packet channels and the network certificate (issue 17.5,
+    ``testbed.report.network_models``): ``numbers["network"]["surrogates"]`` (rows), ``["surrogates_study"]``
+    (the targets and what ran), ``["certificate"]``, the figure (returned as PNG bytes) and its caption."""
+    from testbed.report import network_models
+    from testbed.report.markdown import caption
+
+    t0 = time.perf_counter()
+    section = numbers["network"]
+    study = network_models.surrogates(out, lambda exp, folder: _run(exp, folder, progress), say)
+    section["surrogates"] = study.pop("rows")
+    section["surrogates_study"] = study
+    pngs = {network_models.FIGURE: network_models.figure(section["surrogates"])}
+    timings["network_surrogates_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    design = (numbers.get("control") or {}).get("design")
+    if design in (None, "auto"):
+        from testbed.execution.experiment import from_config
+        from testbed.report.control import experiment_config
+
+        design = str(from_config(experiment_config("tp", {"kind": "constant", "value": 0.06}, "exact"))
+                     .controller.resolve_design())
+    section["certificate"] = network_models.certificate(design, say)
+    timings["network_certificate_s"] = time.perf_counter() - t0
+    numbers.setdefault("figures", []).append(
+        {"file": network_models.FIGURE, "paper": "Under a packet network, the surrogates beside the device",
+         "caption": caption(network_models.FIGURE, numbers)})
     return pngs
 
 
