@@ -11,7 +11,8 @@ plant (the experiment's [plant]: the same nodes, grid and re-mapping), the white
 
 The rows have the keys of ``online.network_study.surrogate_rows`` (``model``, ``channel``, ``max_abs_error``,
 ``rms_error``, ``floor``, ``seeds``, ``clamped``, ``peak_abs_x``, ``mean_delay``, ``jitter``, ``loss``,
-``burst``), so ``network_study.summary`` and ``format_rows`` read them too, plus ``source = "device"``.
+``burst``), so ``network_study.summary`` and ``format_rows`` read them too, plus ``source = "device"`` and
+``ratio_to_floor``.
 """
 
 from __future__ import annotations
@@ -91,7 +92,10 @@ def device_rows(results: Sequence, models: Mapping[str, Any], floor=None, *,
             rows.append({"model": name, "channel": label, "source": "device",
                          "max_abs_error": float(np.max(np.abs(e))) if finite else None,
                          "rms_error": float(math.sqrt(np.mean(e ** 2))) if finite else None,
-                         "floor": floors[label], "seeds": [int(r.config["delay"].get("seed", 0)) for r in group],
+                         "floor": floors[label],
+                         "ratio_to_floor": (float(np.max(np.abs(e))) / floors[label]
+                                            if finite and floors[label] else None),
+                         "seeds": [int(r.config["delay"].get("seed", 0)) for r in group],
                          "clamped": clamped,
                          "peak_abs_x": float(max(np.max(np.abs(r.trace["x_device"])) for r in group)), **facts})
     return rows

@@ -1010,13 +1010,14 @@ def _network(n: N) -> list[str]:
 
 def network_models_caption(n: N) -> str:
     """The caption of the surrogates' figure under packet channels (issue 17.5)."""
-    e = n["network"]["surrogates_study"]["experiment"]
+    study = n["network"]["surrogates_study"]
+    e, target = study["experiment"], study["targets"]["max_abs_error"]
     return (f"Each surrogate's largest |device - surrogate| over the {e['runs']} runs of `{e['file']}` ("
             f"{input_text(e['input'])}, {_g(e['duration'])} s, the {e['estimator']} estimator), per channel "
             "(FIFO netem, one packet per 1 ms control step, Gilbert-Elliott bursts), against the channel's jitter "
             "(left) and mean loss (right); black bars: the white-box floor of the network structure (the true plant, "
             "the same nodes and re-mapping), labelled with the channel's mean one-way delay; dashed: the target "
-            "1e-6 m of the network model.")
+            f"{_g(target)} m of the network model.")
 
 
 def _network_models(n: N) -> list[str]:
@@ -1025,10 +1026,9 @@ def _network_models(n: N) -> list[str]:
     rows, study, c = w.get("surrogates"), w.get("surrogates_study"), w.get("certificate")
     if not rows or not study:
         return []
-    s, e = study["summary"], study["experiment"]
+    s, e, t = study["summary"], study["experiment"], study["targets"]
     table = [[r["model"], f"`{r['channel']}`", _g(r["max_abs_error"], 3), _g(r["rms_error"], 3), _g(r["floor"], 3),
-              _g(r["max_abs_error"] / r["floor"], 4) if r["floor"] and r["max_abs_error"] is not None else "",
-              _g(r["clamped"])] for r in rows]
+              _g(r["ratio_to_floor"], 4), _g(r["clamped"])] for r in rows]
     out = [
         "### The surrogates beside the device under packet channels", "",
         "The network surrogate (`experiments/network_transform.toml`, `docs/network-surrogate.md`) knows what a "
@@ -1041,11 +1041,12 @@ def _network_models(n: N) -> list[str]:
         *_figure(n, "network_surrogates.png"),
         *_table(["model", "channel", "max error (m)", "RMS (m)", "floor (m)", "/ floor", "clamped steps"], table), "",
         f"- The network surrogate's largest error over every channel and seed: {_g(s['max_abs_error'], 3)} m "
-        f"(target 1e-6 m: {'met' if s['max_abs_error'] <= 1e-6 else 'not met'}); at most "
-        f"{_g(s['ratio_to_floor'], 5)} times the white-box floor (target 2: "
-        f"{'met' if s['ratio_to_floor'] <= 2 else 'not met'}); the best of today's models is at least "
-        f"{_g(s['gain_over_best_today'], 3)} times worse on every channel (target 10: "
-        f"{'met' if s['gain_over_best_today'] >= 10 else 'not met'}).",
+        f"(target {_g(t['max_abs_error'])} m: {'met' if s['max_abs_error'] <= t['max_abs_error'] else 'not met'}); "
+        f"at most {_g(s['ratio_to_floor'], 5)} times the white-box floor (target {_g(t['ratio_to_floor'])}: "
+        f"{'met' if s['ratio_to_floor'] <= t['ratio_to_floor'] else 'not met'}); the best of today's models is at "
+        f"least {_g(s['gain_over_best_today'], 3)} times worse on every channel (target "
+        f"{_g(t['gain_over_best_today'])}: "
+        f"{'met' if s['gain_over_best_today'] >= t['gain_over_best_today'] else 'not met'}).",
         "- Today's models read the sawtooth of the age as a fast-moving delay: "
         + ", ".join(f"{name} {_g(lo, 2)} to {_g(hi, 2)} m" for name, (lo, hi) in s["today"].items()) + ".", ""]
     if c:

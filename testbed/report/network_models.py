@@ -23,6 +23,9 @@ CHECK_DURATION = 3.0
 MODELS = ("network", "paper", "hifi", "rate")
 #: the figure of the section
 FIGURE = "network_surrogates.png"
+#: the targets of issue 17.1: the network model's max error (m), its ratio to the white-box floor, and the
+#: least ratio of the best of today's models to it on any channel
+TARGETS = {"max_abs_error": 1e-6, "ratio_to_floor": 2.0, "gain_over_best_today": 10.0}
 
 Run = Callable[[Any, Path], list]
 
@@ -42,7 +45,7 @@ def surrogates(out: Path, run: Run, say: Callable[[str], None]) -> dict[str, Any
     models, floor = network_study.shipped_models(list(MODELS[1:]))
     rows = network_surrogates.device_rows(results, models, floor)
     first = exp.runs()[0]
-    return {"rows": rows, "summary": network_study.summary(rows),
+    return {"rows": rows, "summary": network_study.summary(rows), "targets": dict(TARGETS),
             "experiment": {"name": exp.name, "file": f"experiments/{network_surrogates.EXPERIMENT}",
                            "runs": len(results), "duration": exp.duration, "input": dict(first.config["input"]),
                            "estimator": first.config["estimator"]["kind"]}}
@@ -92,7 +95,8 @@ def figure(rows: list[dict[str, Any]]) -> bytes:
         for r in floors.values():
             ax.annotate(f"{r['mean_delay'] * 1e3:g} ms", (scale * r[key], r["floor"]), textcoords="offset points",
                         xytext=(6, -10), fontsize="x-small")
-        ax.axhline(1e-6, color="0.4", ls="--", lw=1.0, label="target 1e-6 m")
+        ax.axhline(TARGETS["max_abs_error"], color="0.4", ls="--", lw=1.0,
+                   label=f"target {TARGETS['max_abs_error']:g} m")
         ax.set_yscale("log")
         ax.set_xlabel(label)
         ax.grid(alpha=0.3, which="both")
