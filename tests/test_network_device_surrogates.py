@@ -98,3 +98,42 @@ def test_the_shipped_study_covers_the_issues_ranges():
         assert d.order == "fifo" and r.physics.substeps == 2 and r.experiment.estimator.kind == "timestamp"
         assert 0.02 <= facts["mean_delay"] <= 0.05 and facts["jitter"] <= 0.015 and facts["loss"] <= 0.1 + 1e-6
         assert r.experiment.surrogate.transform_path.name == "network_transform.toml"
+
+
+# ------------------------------------------------------------------ Monte Carlo over the network's seeds (18.4)
+
+
+def test_the_shipped_monte_carlo_spawns_a_channel_seed_per_replicate():
+    exp = load_experiment(shipped_experiment("network_monte_carlo.toml"))
+    runs = exp.runs()
+    assert len(runs) == 2 * 20 and all(r.delay.network and r.estimator.kind == "timestamp" for r in runs)
+    seeds = [r.delay.seed for r in runs]
+    assert len(set(seeds)) == 20  # one per replicate, shared by the two channels (common random numbers)
+    assert seeds == [r.delay.seed for r in load_experiment(shipped_experiment("network_monte_carlo.toml")).runs()]
+
+
+def test_monte_carlo_spread_over_the_channel_seeds(models, tmp_path):
+    import csv
+
+    exp = load_experiment(shipped_experiment("network_monte_carlo.toml"),
+                          [("sweep", {"delay.netem": CHANNELS[1:], "replicates": 3}), ("run.duration", 0.4),
+                           ("surrogate.model", str(models[2]))])
+    results = runner_run(exp, tmp_path)
+    assert len({r.summary["network"]["lost"] for r in results}) > 1  # the replicates' channels differ
+    table = list(csv.DictReader((tmp_path / "network_monte_carlo.csv").open()))
+    spread = {row["measure"]: row for row in csv.DictReader((tmp_path / "network_monte_carlo_spread.csv").open())}
+    for measure in ("max_abs_error", "loss_fraction", "delay_max"):
+        values = [float(row[measure]) for row in table]
+        s = spread[measure]
+        assert int(s["n"]) == 3 and float(s["mean"]) == pytest.approx(sum(values) / 3, rel=1e-5)
+        std = math.sqrt(sum((v - sum(values) / 3) ** 2 for v in values) / 2)
+        # Student's t_{0.975, 2} = 4.302652729911275 (tables): the 95 % interval of the mean
+        assert float(s["mean_hi"]) - float(s["mean"]) == pytest.approx(4.302652729911275 * std / math.sqrt(3),
+                                                                       rel=1e-4, abs=1e-12)
+    assert max(float(row["max_abs_error"]) for row in table) < 1e-6  # the floor model beside the device
+
+
+def runner_run(exp, out):
+    from testbed.sweep.engine import run
+
+    return run(exp, out, jobs=1)

@@ -238,11 +238,18 @@ def _prepare_controllers(planned: Plan) -> dict[Any, Path]:
 
 def rows(planned: Plan, results: list[RunResult]) -> list[dict[str, Any]]:
     """The sweep's table: ``runner.sweep_rows`` and, after its columns, the device's peak |x| (m), the mean delay
-    (s) and, with ``[stability]``, the measured decay rate and the exact rightmost root's real part (1/s)."""
+    (s), under a packet delay the largest age (s), the packets lost, the loss fraction and the mean one-way delay
+    (s), and with ``[stability]`` the measured decay rate and the exact rightmost root's real part (1/s)."""
     out = sweep_rows(planned.sweep_keys, results)
     for row, r in zip(out, results, strict=True):
         row["peak_abs_x"] = r.summary.get("peak_abs_x")
         row["delay_mean"] = (r.summary.get("delay") or {}).get("mean")
+        net = r.summary.get("network")
+        if net is not None:  # a packet delay (issue 16): what the channel did, for Monte Carlo over its seeds
+            row["delay_max"] = (r.summary.get("delay") or {}).get("max")
+            row["packets_lost"] = net.get("lost")
+            row["loss_fraction"] = net.get("loss_fraction")
+            row["one_way_delay_mean"] = (net.get("one_way_delay") or {}).get("mean")
         st = r.summary.get("stability")
         if st is not None:
             row["decay_rate"] = st.get("decay_rate")
