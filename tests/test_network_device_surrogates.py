@@ -137,3 +137,15 @@ def runner_run(exp, out):
     from testbed.sweep.engine import run
 
     return run(exp, out, jobs=1)
+
+
+def test_cli_refuses_a_network_transform_beside_a_continuous_delay(tmp_path, capsys):
+    from testbed.cli import main
+
+    out = tmp_path / "out"
+    argv = ["run", str(shipped_experiment("table2_constant.toml")), "--set",
+            "surrogate.transform=network_transform.toml", "--set", "estimator.kind=timestamp", "--out", str(out)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "delay.kind = 'constant'" in err[0] and "Traceback" not in err[0]
+    assert not out.exists()
