@@ -509,6 +509,12 @@ def test_network_surrogates_and_certificate(report):
         assert r["max_abs_error"] <= 1e-6 and r["max_abs_error"] <= 2 * r["floor"], r
         paper_row = next(p for p in rows if p["model"] == "paper" and p["channel"] == r["channel"])
         assert paper_row["max_abs_error"] >= 10 * r["max_abs_error"]
+    inside = w["surrogates_in_experiments"]  # beside the section's runs: netem's order and FIFO, 4 s square waves
+    assert {r["experiment"] for r in inside} == {"network_jitter", "network_loss", "network_fig11_fifo"}
+    for r in (r for r in inside if r["model"] == "network"):
+        paper_row = next(p for p in inside if p["model"] == "paper" and p["channel"] == r["channel"]
+                         and p["experiment"] == r["experiment"])
+        assert r["max_abs_error"] <= 1e-6 and paper_row["max_abs_error"] >= 10 * r["max_abs_error"], r
     c = w["certificate"]
     assert (c["tau_lo"], c["tau_hi"], c["rate_bound"], c["status"]) == (0.0, 0.07, 1.0, "certified")
     for r in c["device"]:  # every worst channel's age inside [0, 0.07] s from its first arrival, the loop decaying

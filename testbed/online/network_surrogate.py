@@ -101,7 +101,10 @@ def simulate(model: NetworkTPModel, u: np.ndarray, schedule: ReceiverSchedule, d
     n = model.states
     before, after = windows(schedule, h, window0)
     midpoint, clamped = model.clamp(after + 0.5 * h)
-    values, inverse = np.unique(midpoint, return_inverse=True)
+    # the windows are ages on the physics grid up to the round-off of t - s*: rounded to 1e-12 s (a relative change
+    # of at most 2e-9 in 1/a, far below the grid's interpolation error 4.8e-6), one exponential per distinct window
+    # instead of one per round-off variant (15x fewer under a jittered channel)
+    values, inverse = np.unique(np.round(midpoint, 12), return_inverse=True)
     W = model.weights(values)
     M = np.zeros((len(values), n + 1, n + 1))
     M[:, :n, :] = np.tensordot(W, model.vertices, axes=([-1], [0]))

@@ -1049,6 +1049,16 @@ def _network_models(n: N) -> list[str]:
         f"{'met' if s['gain_over_best_today'] >= t['gain_over_best_today'] else 'not met'}).",
         "- Today's models read the sawtooth of the age as a fast-moving delay: "
         + ", ".join(f"{name} {_g(lo, 2)} to {_g(hi, 2)} m" for name, (lo, hi) in s["today"].items()) + ".", ""]
+    inside = w.get("surrogates_in_experiments") or []
+    if inside:
+        pairs = [(r, next((p for p in inside if p["model"] == "paper" and p["channel"] == r["channel"]
+                           and p["experiment"] == r["experiment"]), None)) for r in inside if r["model"] == "network"]
+        out += ["**The network surrogate in the section's packet experiments** (the runs of the table above, 2 Hz "
+                "square wave, 4 s, netem's order and FIFO; replayed beside them; errors over the whole run):", "",
+                *_table(["experiment", "channel", "paper's model: max error (m)", "network: max error (m)",
+                         "network: RMS (m)"],
+                        [[r["experiment"], f"`{r['channel']}`", _g(p["max_abs_error"], 3) if p else "-",
+                          _g(r["max_abs_error"], 3), _g(r["rms_error"], 3)] for r, p in pairs]), ""]
     if c:
         dev = c["device"]
         out += [

@@ -51,6 +51,24 @@ def surrogates(out: Path, run: Run, say: Callable[[str], None]) -> dict[str, Any
                            "estimator": first.config["estimator"]["kind"]}}
 
 
+def in_experiments(results: dict[str, list]) -> list[dict[str, Any]]:
+    """The network surrogate replayed beside the runs of the section's shipped packet experiments
+    (``report.network.EXPERIMENTS``: netem's order and FIFO, random and bursty loss, Fig. 11's range; a 2 Hz
+    square wave), beside the paper's model those runs carry: rows as ``device_rows``, each with its
+    ``experiment``. Errors over the whole run. No floor here (it would double the replays; the study's table
+    has it)."""
+    from testbed.execution.network_surrogates import device_rows
+    from testbed.online import network_study
+    from testbed.report.network import EXPERIMENTS
+
+    models, _ = network_study.shipped_models(["network"])
+    rows = []
+    for name in EXPERIMENTS:
+        for row in device_rows(results[name], models, own="paper"):
+            rows.append({"experiment": name, **row})
+    return rows
+
+
 def certificate(design: str | Path, say: Callable[[str], None], *, duration: float = CHECK_DURATION) -> dict:
     """The network certificate of ``design`` (a design directory) on its whole design range (``certify``) and
     the device under each of ``worst_channels`` inside it (``device_check``, ``duration`` s each)."""

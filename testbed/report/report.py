@@ -497,15 +497,16 @@ def _network_section(numbers: dict[str, Any], out: Path, fig11: RunResult, *, sa
         {"file": file, "paper": ref, "caption": caption(file, numbers)} for file, ref in network.ORDER
         if file in pngs)
     timings["network_s"] = time.perf_counter() - t0
-    pngs.update(_network_models_section(numbers, out, say=say, progress=progress, timings=timings))
+    pngs.update(_network_models_section(numbers, out, results, say=say, progress=progress, timings=timings))
     return pngs
 
 
-def _network_models_section(numbers: dict[str, Any], out: Path, *, say: Say, progress: Progress | None,
-                            timings: dict[str, float]) -> dict[str, bytes]:
+def _network_models_section(numbers: dict[str, Any], out: Path, results: dict[str, list], *, say: Say,
+                            progress: Progress | None, timings: dict[str, float]) -> dict[str, bytes]:
     """The surrogates beside the device under packet channels and the network certificate (issue 17.5,
     ``testbed.report.network_models``): ``numbers["network"]["surrogates"]`` (rows), ``["surrogates_study"]``
-    (the targets and what ran), ``["certificate"]``, the figure (returned as PNG bytes) and its caption."""
+    (the targets and what ran), ``["surrogates_in_experiments"]`` (the network surrogate replayed beside the
+    section's runs ``results``), ``["certificate"]``, the figure (returned as PNG bytes) and its caption."""
     from testbed.report import network_models
     from testbed.report.markdown import caption
 
@@ -514,6 +515,8 @@ def _network_models_section(numbers: dict[str, Any], out: Path, *, say: Say, pro
     study = network_models.surrogates(out, lambda exp, folder: _run(exp, folder, progress), say)
     section["surrogates"] = study.pop("rows")
     section["surrogates_study"] = study
+    say("[network] the network surrogate and its floor replayed beside the section's packet experiments")
+    section["surrogates_in_experiments"] = network_models.in_experiments(results)
     pngs = {network_models.FIGURE: network_models.figure(section["surrogates"])}
     timings["network_surrogates_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
