@@ -1068,7 +1068,11 @@ def _network_models(n: N) -> list[str]:
             f"packet channel), with |tau_hat - tau| <= {_g(1e3 * c['epsilon'])} ms (Lyapunov-Krasovskii LMIs, "
             f"`testbed certify`; design range [{_g(c['design_range'][0])}, {_g(c['design_range'][1])}] s"
             + (f"; the largest tau_hi certified inside it: {_g(c['largest_tau_hi'])} s" if c["largest_tau_hi"]
-               else "") + "). Where it is conservative: `docs/control.md`. On the device under the worst packet "
+               else "")
+            + (f"; the same loop's largest stable constant delay, scanned to "
+               f"{_g(c['constant_delay_margin_scanned_to'])} s: {_g(c['constant_delay_margin'])} s"
+               if c.get("constant_delay_margin") is not None else "")
+            + "). Where it is conservative: `docs/control.md`. On the device under the worst packet "
             f"channels inside that range ({_g(c['device_duration'])} s each, the age judged from the first "
             "arrival on):", "",
             *_table(["channel", "netem", "order", "age (ms)", "in the class", "bounded", "decay rate (1/s)"],

@@ -528,6 +528,9 @@ def _network_models_section(numbers: dict[str, Any], out: Path, results: dict[st
         design = str(from_config(experiment_config("tp", {"kind": "constant", "value": 0.06}, "exact"))
                      .controller.resolve_design())
     section["certificate"] = network_models.certificate(design, say)
+    reach = (numbers.get("control") or {}).get("largest_stable_delay") or {}
+    section["certificate"]["constant_delay_margin"] = reach.get("tp")  # the control section's scan, if it ran
+    section["certificate"]["constant_delay_margin_scanned_to"] = reach.get("scan_hi_s")
     timings["network_certificate_s"] = time.perf_counter() - t0
     numbers.setdefault("figures", []).append(
         {"file": network_models.FIGURE, "paper": "Under a packet network, the surrogates beside the device",
