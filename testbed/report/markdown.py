@@ -1020,6 +1020,16 @@ def network_models_caption(n: N) -> str:
             f"{_g(target)} m of the network model.")
 
 
+def _constant_margin(c: Mapping[str, Any]) -> str:
+    """The certified loop's constant-delay margin beside the certificate, as the control section scanned it."""
+    margin, top = c.get("constant_delay_margin"), c.get("constant_delay_margin_scanned_to")
+    if margin is None:
+        return ""
+    if top is not None and margin >= top:
+        return f"; at constant delays the same loop is stable at every delay scanned, up to {_g(top)} s"
+    return f"; the same loop's largest stable constant delay: {_g(margin)} s"
+
+
 def _network_models(n: N) -> list[str]:
     """The surrogates beside the device under packet channels and the network certificate (issue 17, 1 and 4)."""
     w = n.get("network") or {}
@@ -1069,9 +1079,7 @@ def _network_models(n: N) -> list[str]:
             f"`testbed certify`; design range [{_g(c['design_range'][0])}, {_g(c['design_range'][1])}] s"
             + (f"; the largest tau_hi certified inside it: {_g(c['largest_tau_hi'])} s" if c["largest_tau_hi"]
                else "")
-            + (f"; the same loop's largest stable constant delay, scanned to "
-               f"{_g(c['constant_delay_margin_scanned_to'])} s: {_g(c['constant_delay_margin'])} s"
-               if c.get("constant_delay_margin") is not None else "")
+            + _constant_margin(c)
             + "). Where it is conservative: `docs/control.md`. On the device under the worst packet "
             f"channels inside that range ({_g(c['device_duration'])} s each, the age judged from the first "
             "arrival on):", "",
