@@ -896,6 +896,8 @@ def _reproduce(n: N) -> list[str]:
 def network_caption(file: str, n: N) -> str:
     """Captions of the figures of the section "Under a packet network" (issue 16)."""
     w = n["network"]
+    if file == "network_surrogates.png":
+        return network_models_caption(n)
     exps = {e["name"]: e for e in w["experiments"]}
     if file == "network_ages.png":
         a = w["ages_figure"]
@@ -1006,9 +1008,95 @@ def _network(n: N) -> list[str]:
         "channels.", ""]
 
 
+def network_models_caption(n: N) -> str:
+    """The caption of the surrogates' figure under packet channels (issue 17.5)."""
+    study = n["network"]["surrogates_study"]
+    e, target = study["experiment"], study["targets"]["max_abs_error"]
+    return (f"Each surrogate's largest |device - surrogate| over the {e['runs']} runs of `{e['file']}` ("
+            f"{input_text(e['input'])}, {_g(e['duration'])} s, the {e['estimator']} estimator), per channel "
+            "(FIFO netem, one packet per 1 ms control step, Gilbert-Elliott bursts), against the channel's jitter "
+            "(left) and mean loss (right); black bars: the white-box floor of the network structure (the true plant, "
+            "the same nodes and re-mapping), labelled with the channel's mean one-way delay; dashed: the target "
+            f"{_g(target)} m of the network model.")
+
+
+def _constant_margin(c: Mapping[str, Any]) -> str:
+    """The certified loop's constant-delay margin beside the certificate, as the control section scanned it."""
+    margin, top = c.get("constant_delay_margin"), c.get("constant_delay_margin_scanned_to")
+    if margin is None:
+        return ""
+    if top is not None and margin >= top:
+        return f"; at constant delays the same loop is stable at every delay scanned, up to {_g(top)} s"
+    return f"; the same loop's largest stable constant delay: {_g(margin)} s"
+
+
+def _network_models(n: N) -> list[str]:
+    """The surrogates beside the device under packet channels and the network certificate (issue 17, 1 and 4)."""
+    w = n.get("network") or {}
+    rows, study, c = w.get("surrogates"), w.get("surrogates_study"), w.get("certificate")
+    if not rows or not study:
+        return []
+    s, e, t = study["summary"], study["experiment"], study["targets"]
+    table = [[r["model"], f"`{r['channel']}`", _g(r["max_abs_error"], 3), _g(r["rms_error"], 3), _g(r["floor"], 3),
+              _g(r["ratio_to_floor"], 4), _g(r["clamped"])] for r in rows]
+    out = [
+        "### The surrogates beside the device under packet channels", "",
+        "The network surrogate (`experiments/network_transform.toml`, `docs/network-surrogate.md`) knows what a "
+        "packet does to the delay line: between arrivals the held sample does not move, at an arrival the window "
+        "shortens and the state is re-mapped onto it. It runs beside the MuJoCo device driven by the receiver's own "
+        "knowledge (the send stamp of each applied packet and its arrival, the age through the timestamp estimator; "
+        "no true delay). The paper's, the higher-order (`hifi`) and the rate-aware (`rate`) models and the "
+        f"white-box floor are replayed beside the same runs (`{e['file']}`, {e['runs']} runs; "
+        "`python benchmarks/network_surrogates.py --device` reruns the table).", "",
+        *_figure(n, "network_surrogates.png"),
+        *_table(["model", "channel", "max error (m)", "RMS (m)", "floor (m)", "/ floor", "clamped steps"], table), "",
+        f"- The network surrogate's largest error over every channel and seed: {_g(s['max_abs_error'], 3)} m "
+        f"(target {_g(t['max_abs_error'])} m: {'met' if s['max_abs_error'] <= t['max_abs_error'] else 'not met'}); "
+        f"at most {_g(s['ratio_to_floor'], 5)} times the white-box floor (target {_g(t['ratio_to_floor'])}: "
+        f"{'met' if s['ratio_to_floor'] <= t['ratio_to_floor'] else 'not met'}); the best of today's models is at "
+        f"least {_g(s['gain_over_best_today'], 3)} times worse on every channel (target "
+        f"{_g(t['gain_over_best_today'])}: "
+        f"{'met' if s['gain_over_best_today'] >= t['gain_over_best_today'] else 'not met'}).",
+        "- Today's models read the sawtooth of the age as a fast-moving delay: "
+        + ", ".join(f"{name} {_g(lo, 2)} to {_g(hi, 2)} m" for name, (lo, hi) in s["today"].items()) + ".", ""]
+    inside = w.get("surrogates_in_experiments") or []
+    if inside:
+        pairs = [(r, next((p for p in inside if p["model"] == "paper" and p["channel"] == r["channel"]
+                           and p["experiment"] == r["experiment"]), None)) for r in inside if r["model"] == "network"]
+        out += ["**The network surrogate in the section's packet experiments** (the runs of the table above, 2 Hz "
+                "square wave, 4 s, netem's order and FIFO; replayed beside them; errors over the whole run):", "",
+                *_table(["experiment", "channel", "paper's model: max error (m)", "network: max error (m)",
+                         "network: RMS (m)"],
+                        [[r["experiment"], f"`{r['channel']}`", _g(p["max_abs_error"], 3) if p else "-",
+                          _g(r["max_abs_error"], 3), _g(r["rms_error"], 3)] for r, p in pairs]), ""]
+    if c:
+        dev = c["device"]
+        out += [
+            "### The certificate under the network", "",
+            f"The shipped design's exact delayed closed loop is **{c['status']}** for every delay signal tau(t) in "
+            f"[{_g(c['tau_lo'])}, {_g(c['tau_hi'])}] s with rate at most {_g(c['rate_bound'])} (the sawtooth of a "
+            f"packet channel), with |tau_hat - tau| <= {_g(1e3 * c['epsilon'])} ms (Lyapunov-Krasovskii LMIs, "
+            f"`testbed certify`; design range [{_g(c['design_range'][0])}, {_g(c['design_range'][1])}] s"
+            + (f"; the largest tau_hi certified inside it: {_g(c['largest_tau_hi'])} s" if c["largest_tau_hi"]
+               else "")
+            + _constant_margin(c)
+            + "). Where it is conservative: `docs/control.md`. On the device under the worst packet "
+            f"channels inside that range ({_g(c['device_duration'])} s each, the age judged from the first "
+            "arrival on):", "",
+            *_table(["channel", "netem", "order", "age (ms)", "in the class", "bounded", "decay rate (1/s)"],
+                    [[r["signal"], f"`{r['netem']}`" + (f" every {_g(1e3 * r['period'])} ms" if r.get("period")
+                                                        else ""), r["order"],
+                      f"{1e3 * r['tau_min']:.3g} .. {1e3 * r['tau_max']:.3g}", _g(r["in_class"]), _g(r["bounded"]),
+                      _g(r["decay_rate"], 3)] for r in dev]), "",
+            f"- {'Every' if c['device_passed'] else 'Not every'} run stays bounded and decays inside the certified "
+            "class.", ""]
+    return out
+
+
 def render(n: N) -> str:
     """The whole ``report.md`` from the numbers of ``report.json``."""
     lines = [*_intro(n), *_summary(n), *_new_summary(n), *_experiments(n), *_fig4(n), *_transformation(n),
              *_vertices(n), *_table2(n), *_varying(n), *_new_models(n), *_conformity(n), *_control(n),
-             *_stability_maps(n), *_network(n), *_differences(n), *_reproduce(n)]
+             *_stability_maps(n), *_network(n), *_network_models(n), *_differences(n),
+             *_reproduce(n)]
     return "\n".join(lines)
