@@ -578,6 +578,23 @@ INPUT = Kinded("input", "The operator's force F_h(t) on the handle, sampled at t
 _DELAY = {"unit": "s", "lo": 0.0}
 
 
+DEADBAND_KINDS = ("off", "weber")
+#: the perceptual deadband of a packet stream (issue 17.2, ``testbed.network.deadband``, docs/network.md)
+DEADBAND_KEYS = (
+    Key("deadband", "str", "haptic data reduction at the sender: `weber` (the perceptual deadband of Hinterseer, "
+        "Steinbach et al.: a sample is sent only when it differs from the last one sent by more than `deadband_k` "
+        "of it, or by `deadband_floor`, or `deadband_max_interval` after the last; the receiver holds) or `off` "
+        "(every sample is sent)", "off", choices=DEADBAND_KINDS),
+    Key("deadband_k", "float", "the deadband's Weber fraction k (0.1 in the TUM studies; 0 sends every change)", 0.1,
+        lo=0.0),
+    Key("deadband_floor", "float", "the deadband's absolute threshold: a change is sent when it exceeds "
+        "max(k |F_sent|, floor)", 0.0, "N", lo=0.0),
+    Key("deadband_max_interval", "float", "the longest time between two packets of the deadband (a sample is sent "
+        "then whatever its change); at least `period`", None, "s", lo=0.0, lo_open=True,
+        default_doc="no limit (the published rule)"),
+)
+
+
 def _network_keys(seed_doc: str, seed_default: Any = 0) -> tuple[Key, ...]:
     """The keys the two packet kinds of ``[delay]`` share: the sampling period, the seed, the forward timing
     stream and the two hosts' clocks."""
@@ -593,6 +610,7 @@ def _network_keys(seed_doc: str, seed_default: Any = 0) -> tuple[Key, ...]:
         Key("remote_clock_drift", "float", "the remote side's clock rate error", 0.0, "ppm", lo=-1e5, hi=1e5),
         Key("device_clock_offset", "float", "the device's clock minus true time", 0.0, "s"),
         Key("device_clock_drift", "float", "the device's clock rate error", 0.0, "ppm", lo=-1e5, hi=1e5),
+        *DEADBAND_KEYS,
     )
 
 DELAY_KINDS = (

@@ -39,7 +39,7 @@ import numpy as np
 
 from testbed.config import schema
 from testbed.errors import ConfigError
-from testbed.physics.device import LinearControl
+from testbed.physics.device import LinearControl, ScheduledControl
 
 KINDS = ("none", "damping", "tdpa", "tp")
 
@@ -269,9 +269,11 @@ class RunController:
 
 
 def build(spec: ControllerSpec, n: int, control_dt: float, physics_dt: float,
-          tau_hat: np.ndarray | None, mass: float = 1.0) -> RunController | None:
+          tau_hat: np.ndarray | None, mass: float = 1.0, online=None) -> RunController | None:
     """The controller of one run of n + 1 control instants; tau_hat (n + 1,) s for ``tp`` (its scheduling);
-    mass (kg): the handle's, for TDPA's default damping cap m / control_dt."""
+    mass (kg): the handle's, for TDPA's default damping cap m / control_dt. online: for a delay known only as the
+    loop runs (a deadband's packets), the ``testbed.online.estimator.OnlineEstimate`` that gives tau_hat instant
+    by instant instead (``tau_hat`` None): ``tp`` then schedules its gains in the loop (``ScheduledControl``)."""
     if spec.kind == "none":
         return None
     if spec.kind == "damping":
@@ -285,11 +287,35 @@ def build(spec: ControllerSpec, n: int, control_dt: float, physics_dt: float,
 
     path = spec.resolve_design()
     controller = load(path)
+    info = {"design": str(path), "design_hash": controller.content_hash,
+            "certified_alpha": controller.metadata.get("certificate", {}).get("alpha")}
+    if tau_hat is None and online is not None:
+        law, extra = scheduled(controller, n, online)
+        return RunController(spec, law, extra, info)
     if tau_hat is None:
         raise ConfigError("controller.kind = 'tp' needs tau_hat: add an [estimator] table")
     g = controller.physical_gains_table(tau_hat)
     w = controller.weights(tau_hat)
     extra = {"control_weights": w, "control_kx": g[:, 0], "control_kv": g[:, 1]}
-    info = {"design": str(path), "design_hash": controller.content_hash,
-            "certified_alpha": controller.metadata.get("certificate", {}).get("alpha")}
     return RunController(spec, LinearControl(g[:, 0], g[:, 1], g[:, 2]), extra, info)
+
+
+def scheduled(controller, n: int, online) -> tuple[ScheduledControl, dict[str, np.ndarray]]:
+    """The designed controller scheduled in the loop: at control instant k, tau_hat = ``online.at(k, age)`` and
+    its gains there (the same ``physical_gains_table`` rows a precomputed schedule takes), kept in the series of
+    ``build`` as they are used. Gains are cached by tau_hat (the ages of held samples repeat)."""
+    weights = np.full((n + 1, controller.weights_table.shape[1]), np.nan)
+    kx, kv = np.full(n + 1, np.nan), np.full(n + 1, np.nan)
+    cache: dict[float, tuple[tuple[float, float, float], np.ndarray]] = {}
+
+    def gains(k: int, age: float) -> tuple[float, float, float]:
+        tau = online.at(k, age)
+        found = cache.get(tau)
+        if found is None:
+            g = controller.physical_gains_table(np.array([tau]))[0]
+            found = cache[tau] = ((float(g[0]), float(g[1]), float(g[2])), controller.weights(np.array([tau]))[0])
+        weights[k] = found[1]
+        kx[k], kv[k] = found[0][0], found[0][1]
+        return found[0]
+
+    return ScheduledControl(gains), {"control_weights": weights, "control_kx": kx, "control_kv": kv}

@@ -432,6 +432,7 @@ def _single(raw: dict, source: str, *, resolve: bool) -> Experiment:
         table = seeded_table(schema.ESTIMATOR, _section(raw, "estimator"), "estimator", seeds, top_seed)
         raw["estimator"] = table
         estimator = build_dataclass(Estimator, table, "estimator")
+    _check_deadband(delay, delay_forward, remote, surrogate, estimator)
     for where, seed in seeds.items():  # write the derived seeds back: the resolved config says what was drawn
         raw[where]["seed"] = seed
     if resolve:
@@ -492,6 +493,25 @@ def _remote(raw: dict, source: str, seeds: dict, top_seed: int | None, environme
     if shipped != scene:  # a user's scene: the resolved file, so that the configuration finds it again
         remote = dataclasses.replace(remote, scene=str(scene))
     return remote, forward, hand, scene
+
+
+def _check_deadband(delay, forward, remote, surrogate, estimator) -> None:
+    """What a perceptual deadband (``delay.deadband``) is not taken with yet, refused in one line: its packets are
+    decided while the loop runs, so nothing may need them before (the surrogates' schedules, NTP's round trips)
+    or read the channel as a delay function (the bilateral loop's channels)."""
+    for table, profile in (("delay", delay), ("delay_forward", forward)):
+        if getattr(profile, "deadband", "off") == "off":
+            continue
+        if remote.kind == "mujoco":
+            raise ConfigError("not taken yet with [remote] kind = 'mujoco': the bilateral loop reads its channels as "
+                              "delay functions, a deadband decides its packets as the single-channel loop runs",
+                              key=f"{table}.deadband")
+        if surrogate is not None:
+            raise ConfigError("not taken yet beside a deadband (delay.deadband): a surrogate's schedule is made from "
+                              "the packets before the run, a deadband's are decided as it runs", key="surrogate")
+        if estimator is not None and estimator.sync == "ntp":
+            raise ConfigError("'ntp' is not taken yet beside a deadband (delay.deadband): NTP's offset reads the "
+                              "round trips of packets the run has not decided yet; use 'none'", key="estimator.sync")
 
 
 def _check_run(operator: _inputs.OperatorInput, delay: _profiles.DelayProfile, environment: Environment,

@@ -10,6 +10,7 @@ an earlier run of the same name are refused unless ``overwrite``. Nothing is bui
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import math
 import time
@@ -164,6 +165,17 @@ class _SurrogateStage:
         self.exp, self.model = exp, model
         dt = exp.device.control_dt
         t = _device.control_times(exp.duration, dt)
+        self.tau_hat = self.rate_hat = self.network = self.online = None
+        self.window = 0.0
+        self.x = None
+        self.clamped = 0
+        self.stopped: str | None = None
+        self.parts: list[dict[str, np.ndarray]] = []
+        if getattr(exp.delay, "decided_by_run", False):
+            # a deadband: the ages are known only as the loop runs, tau_hat follows them instant by instant (the
+            # experiment refuses a surrogate beside it: there is no model to schedule)
+            self.online = exp.estimator.online(len(t), physics.dt, dt, link=exp.delay)
+            return
         tau = exp.delay.sample(t, dt)
         link = exp.delay if getattr(exp.delay, "network", False) else None  # packets: stamps read on the clocks
         self.tau_hat = exp.estimator.estimate(t, tau, physics.dt, dt, link=link)
@@ -173,11 +185,6 @@ class _SurrogateStage:
         # a model that follows packets (tpmodel.NetworkTPModel) is driven by the receiver's arrivals and ages
         self.network = (_network.run_schedule(exp.delay, exp.estimator, len(t), dt, physics.substeps)
                         if hasattr(model, "jump_vertices") else None)
-        self.window = 0.0
-        self.x = None
-        self.clamped = 0
-        self.stopped: str | None = None
-        self.parts: list[dict[str, np.ndarray]] = []
 
     def _advance(self, block: dict[str, np.ndarray], tau_hat: np.ndarray,
                  rate_hat: np.ndarray | None = None) -> dict[str, np.ndarray]:
@@ -211,7 +218,11 @@ class _SurrogateStage:
 
     def __call__(self, block: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         k0 = round(block["t"][0] / self.exp.device.control_dt) if len(block["t"]) else 0
-        tau_hat = self.tau_hat[k0:k0 + len(block["t"])]
+        if self.online is not None:  # the values the loop's controller used, or computed now from the ages
+            at = self.online.at
+            tau_hat = np.array([at(k0 + j, tau) for j, tau in enumerate(block["tau"].tolist())])
+        else:
+            tau_hat = self.tau_hat[k0:k0 + len(block["t"])]
         added: dict[str, np.ndarray] = {"tau_hat": tau_hat}
         rate_hat = None
         if self.rate_hat is not None:
@@ -255,21 +266,36 @@ class _PacketStage:
 
     KEYS = ("packet_stamp", "packet_arrival")
 
-    def __init__(self, exp: Experiment, physics: _device.PhysicsPlan) -> None:
-        self.exp = exp
+    def __init__(self, exp: Experiment, physics: _device.PhysicsPlan, link=None) -> None:
+        self.exp, self.physics, self.link = exp, physics, link
         self.delay: Any = cast(Any, exp.delay)  # a packet kind (``network`` or ``trace``)
-        n = round(exp.duration / exp.device.control_dt)
-        self.reception = self.delay.reception(physics.dt, n * physics.substeps)
-        sub = physics.substeps
+        self.reception: Any = None
+        if link is None:
+            self._receive(self.delay)
+
+    def _receive(self, delay) -> None:
+        n = round(self.exp.duration / self.exp.device.control_dt)
+        sub = self.physics.substeps
+        self.reception = delay.reception(self.physics.dt, n * sub)
         held = self.reception.held[::sub]
         self.stamp = np.where(held >= 0, self.reception.held_stamp()[::sub], np.nan)
         self.arrival = self.reception.held_arrival()[::sub]
+
+    def decided(self, exp: Experiment) -> None:
+        """After a deadband's run: the experiment whose delay holds the samples sent (``LiveLink.decided``); the log,
+        the fates and the counts are then its packets'."""
+        self.exp, self.delay = exp, cast(Any, exp.delay)
+        self._receive(self.delay)
 
     def __call__(self, block: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         if not len(block["t"]):
             return block
         k0 = round(block["t"][0] / self.exp.device.control_dt)
         k1 = k0 + len(block["t"])
+        if self.reception is None:  # a deadband's run in progress: what its receiver held at the instants
+            sub = self.physics.substeps
+            return {**block, "packet_stamp": self.link.stamps[k0 * sub:k1 * sub:sub],
+                    "packet_arrival": self.link.arrivals[k0 * sub:k1 * sub:sub]}
         return {**block, "packet_stamp": self.stamp[k0:k1], "packet_arrival": self.arrival[k0:k1]}
 
     def series(self, count: int) -> dict[str, np.ndarray]:
@@ -303,15 +329,27 @@ class _PacketStage:
         remote, device = delay.clocks()
         out["clocks"] = {"remote_offset": remote.offset, "remote_drift_ppm": remote.drift,
                          "device_offset": device.offset, "device_drift_ppm": device.drift}
+        rule = delay.deadband_rule()
+        if rule is not None:
+            mask = delay.sent_mask()
+            offered, sent = delay.opportunities(), int(np.count_nonzero(mask))
+            out["deadband"] = {"kind": delay.deadband, "k": rule.k, "floor": rule.floor,
+                               "max_interval": rule.max_interval, "samples": offered, "samples_sent": sent,
+                               "rate_reduction": 1.0 - sent / max(offered, 1)}
         return out
 
 
-def packet_table(run_plan: RunPlan) -> dict[str, np.ndarray] | None:
+def packet_table(run_plan: RunPlan, result: RunResult | None = None) -> dict[str, np.ndarray] | None:
     """A planned run's packet log and fates by ``trace.PACKET_SERIES`` name (what its recording stores), or None
-    when its delay is no packet stream: from the seeded channel (or the trace) alone, no physics."""
+    when its delay is no packet stream: from the seeded channel (or the trace) alone, no physics; a deadband's,
+    whose packets the run decides, from the ``result`` of that run (ValueError without one)."""
     exp = run_plan.experiment
     if not getattr(exp.delay, "network", False):
         return None
+    if getattr(exp.delay, "decided_by_run", False):
+        if result is None:
+            raise ValueError("packet_table: a deadband's packets are decided by its run: give its result")
+        exp = result.experiment
     return _PacketStage(exp, run_plan.physics).packets()
 
 
@@ -340,7 +378,7 @@ def _controller(exp: Experiment, physics: _device.PhysicsPlan, stage):
 
     n = len(_device.control_times(exp.duration, exp.device.control_dt)) - 1
     return build(exp.controller, n, exp.device.control_dt, physics.dt, stage.tau_hat if stage is not None else None,
-                 mass=exp.plant.m)
+                 mass=exp.plant.m, online=stage.online if stage is not None else None)
 
 
 def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: float, control=None,
@@ -374,8 +412,13 @@ def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: 
                                       exp.input, exp.duration, scene=exp.remote_scene, on_block=on_block)
         else:
             dev = _device.simulate(exp.plant, exp.environment, exp.device, exp.delay, exp.input, exp.duration,
-                                   on_block=on_block, controller=control.law if control is not None else None)
+                                   on_block=on_block, controller=control.law if control is not None else None,
+                                   live=packets.link if packets is not None else None)
         _check_stop()
+        if dev.link is not None:  # a deadband: from here on the experiment's delay holds the samples it sent
+            exp = dataclasses.replace(exp, delay=dev.link.decided())
+            assert packets is not None
+            packets.decided(exp)
         series = {**dev.trace, **(stage.series() if stage is not None else {})}
         if control is not None:
             series.update(control.series(len(dev.trace["t"])))
@@ -410,7 +453,7 @@ def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: 
         if writer is not None:
             writer.abort()
         raise
-    return summary, trace, rrd, vers
+    return summary, trace, rrd, vers, exp
 
 
 def run_one(run_plan: RunPlan | Experiment, out_dir: str | Path | None = None, *, model=None,
@@ -433,11 +476,18 @@ def run_one(run_plan: RunPlan | Experiment, out_dir: str | Path | None = None, *
     out = Path(out_dir) if out_dir is not None else None
     stage = _SurrogateStage(exp, model, run_plan.physics) if exp.estimator is not None else None
     control = _controller(exp, run_plan.physics, stage)
-    packets = _PacketStage(exp, run_plan.physics) if getattr(exp.delay, "network", False) else None
+    packets = None
+    if getattr(exp.delay, "network", False):
+        physics = run_plan.physics
+        delay: Any = exp.delay
+        link = (delay.live(physics.dt, round(exp.duration / exp.device.control_dt) * physics.substeps,
+                           _device.sampling_steps(delay, physics, exp.device.control_dt))
+                if delay.decided_by_run else None)  # a deadband: the packets the loop decides, as it runs
+        packets = _PacketStage(exp, physics, link)
     config = _clean(run_plan.config)
     _StopRequest.active = True  # a stop request now waits for the next block, where the recording is aborted
     try:
-        summary, trace, rrd, vers = _execute(run_plan, out, stage, config, started, control, packets)
+        summary, trace, rrd, vers, exp = _execute(run_plan, out, stage, config, started, control, packets)
     finally:
         _StopRequest.active = False
     js = None

@@ -93,21 +93,22 @@ def _largest(new: np.ndarray, old: np.ndarray, t: np.ndarray, bound: float, rtol
     return float(flat_diff[i]), float(t[i]) if len(t) > i else None, ok
 
 
-def _packet_deviations(path: Path, run_plan) -> list[Deviation]:
+def _packet_deviations(path: Path, run_plan, fresh=None) -> list[Deviation]:
     """A packet delay's log compared entry by entry (``trace.PACKET_SERIES``: each at its declared bound), as
-    ``packets.<name>``; nothing for a recording without one (a missing or extra log is a deviation)."""
+    ``packets.<name>``; nothing for a recording without one (a missing or extra log is a deviation). ``fresh``: the
+    re-run, whose packets are the log a deadband decided."""
     from testbed.execution.runner import packet_table
 
     recorded = record.load_packets(path)
-    fresh = packet_table(run_plan)
-    if recorded is None and fresh is None:
+    table = packet_table(run_plan, fresh)
+    if recorded is None and table is None:
         return []
-    if recorded is None or fresh is None:
+    if recorded is None or table is None:
         which = "the recording has no packet log" if recorded is None else "the re-run has no packet log"
         return [Deviation("packets", float("inf"), None, False, which)]
     out = []
     for series in _trace.PACKET_SERIES:
-        old, new = np.asarray(recorded[series.name], dtype=float), np.asarray(fresh[series.name], dtype=float)
+        old, new = np.asarray(recorded[series.name], dtype=float), np.asarray(table[series.name], dtype=float)
         key = f"packets.{series.name}"
         if old.shape != new.shape:
             out.append(Deviation(key, float("inf"), None, False, f"{new.shape} re-run, {old.shape} recorded"))
@@ -168,7 +169,7 @@ def verify(path: str | Path, *, rtol: float = RTOL, atol: float = ATOL) -> Verif
         bound = _trace.tolerance(series, recorded, steps=steps, substeps=substeps, model_bound=model_bound) + atol
         largest, at, ok = _largest(np.asarray(new), np.asarray(old), t, bound, rtol)
         deviations.append(Deviation(key, largest, at, ok, "", bound))
-    deviations += _packet_deviations(path, run_plan)
+    deviations += _packet_deviations(path, run_plan, fresh)
     note = ""
     recorded_hash = (meta["summary"].get("surrogate") or {}).get("model_hash")
     fresh_hash = (fresh.summary.get("surrogate") or {}).get("model_hash")

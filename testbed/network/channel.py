@@ -26,6 +26,7 @@ drawn from a table clamped to 0 before ``rate``): ``docs/network.md``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,6 +79,10 @@ class Channel:
             send = self.send_times(duration)
         return _simulate(self.netem, np.asarray(send, dtype=float), self.seed, self.order, self.packet_size)
 
+    def stream(self, capacity: int) -> ChannelStream:
+        """The channel for packets decided one at a time (``ChannelStream``), at most ``capacity`` of them."""
+        return ChannelStream(self, capacity)
+
 
 def simulate_channel(netem: str | Netem, *, period: float, duration: float, seed: int, order: str = "netem",
                      send: np.ndarray | None = None, packet_size: int = PACKET_SIZE) -> PacketLog:
@@ -114,11 +119,23 @@ def _check_send(send: np.ndarray) -> None:
         raise ConfigError("send: the send times must be finite and non-decreasing (s)")
 
 
-def _simulate(netem: Netem, send: np.ndarray, seed: int, order: str, packet_size: int) -> PacketLog:
-    _check_send(send)
-    n = len(send)
-    if n == 0:
-        return PacketLog(np.zeros(0), np.zeros(0), np.zeros(0, dtype=bool), np.zeros(0, dtype=np.int64))
+@dataclass(frozen=True)
+class _Draws:
+    """What netem decides for the first n packets of a stream before any time enters (module docstring, steps 1 to
+    4): they depend on the seed and the count of packets only, never on the send times. Per log entry (each
+    original, then its copy when one was made): ``duplicate``, ``sequence`` (the original's index); ``queued``:
+    the entries that passed the loss model, in the order they enter the queue (a copy before its original);
+    per queued entry: ``at_once`` (reorder sent it at once) and ``delay`` (s, NaN when sent at once)."""
+
+    entry_of: np.ndarray
+    duplicate: np.ndarray
+    sequence: np.ndarray
+    queued: np.ndarray
+    at_once: np.ndarray
+    delay: np.ndarray
+
+
+def _draws(netem: Netem, n: int, seed: int) -> _Draws:
     rng = _Streams(netem, seed)
     initial = rng.uniform("initial", 4)  # the recursions' starting values (the kernel draws them at random)
     orig_pass, clone_made, clone_pass = _positions(netem, n, rng, initial)
@@ -127,7 +144,6 @@ def _simulate(netem: Netem, send: np.ndarray, seed: int, order: str, packet_size
     counts = 1 + clone_made.astype(np.int64)
     entry_of = np.cumsum(counts) - counts  # the entry index of each original
     entries = int(counts.sum())
-    log_send = np.repeat(send, counts)
     duplicate = np.zeros(entries, dtype=bool)
     duplicate[entry_of[clone_made] + 1] = True
     sequence = np.repeat(np.arange(n), counts)
@@ -140,12 +156,25 @@ def _simulate(netem: Netem, send: np.ndarray, seed: int, order: str, packet_size
     queued = np.flatnonzero(passes)
     if clone_made.any():
         queued = queued[np.argsort(order_key[queued], kind="stable")]
-    now = log_send[queued]
     at_once = _reordered(netem, len(queued), rng, initial[1])
-    delayed = ~at_once
-    delay = _delays(netem, int(delayed.sum()), rng, initial[2])
+    delay = np.full(len(queued), np.nan)
+    delay[~at_once] = _delays(netem, int((~at_once).sum()), rng, initial[2])
+    return _Draws(entry_of, duplicate, sequence, queued, at_once, delay)
+
+
+def _simulate(netem: Netem, send: np.ndarray, seed: int, order: str, packet_size: int) -> PacketLog:
+    _check_send(send)
+    n = len(send)
+    if n == 0:
+        return PacketLog(np.zeros(0), np.zeros(0), np.zeros(0, dtype=bool), np.zeros(0, dtype=np.int64))
+    d = _draws(netem, n, seed)
+    log_send = send[d.sequence]
+    entries = len(d.sequence)
+    queued = d.queued
+    now = log_send[queued]
+    delayed = ~d.at_once
     time_to_send = now.copy()
-    a = now[delayed] + np.maximum(delay, 0.0)
+    a = now[delayed] + np.maximum(d.delay[delayed], 0.0)
     cost = netem.packet_time(packet_size)
     if cost > 0 and len(a):
         j = np.arange(len(a))
@@ -157,7 +186,87 @@ def _simulate(netem: Netem, send: np.ndarray, seed: int, order: str, packet_size
         departure = np.maximum.accumulate(departure)
     arrival = np.full(entries, np.nan)
     arrival[queued] = departure
-    return PacketLog(log_send, arrival, duplicate, sequence)
+    return PacketLog(log_send, arrival, d.duplicate, d.sequence)
+
+
+class ChannelStream:
+    """A channel whose packets are decided one at a time while a loop runs (e.g. by a perceptual deadband): the
+    k-th packet sent takes the k-th packet's draws of the channel (its copy, its loss, reorder and delay: what
+    netem decides per packet, in the order it sees packets), and the queue (``rate``) and the FIFO order are
+    those of the packets actually sent. ``send(t)`` puts one packet on the wire at t (s, non-decreasing) and
+    returns its entries' arrivals (s, NaN: lost; a copy, if one was made, first); ``log()`` is the log of every
+    packet sent, the very numbers ``simulate_channel(..., send=the same times)`` gives. ``capacity``: the most
+    packets the stream may send (their draws are made up front, vectorized)."""
+
+    def __init__(self, channel: Channel, capacity: int) -> None:
+        self.channel = channel
+        self.capacity = int(capacity)
+        self._d = _draws(channel.netem, self.capacity, channel.seed) if self.capacity > 0 else None
+        self._cost = channel.netem.packet_time(channel.packet_size)
+        self._fifo = channel.order == "fifo"
+        self._send: list[float] = []
+        self._arrival: list[float] = []
+        self._position = 0  # the next queued entry
+        self._delayed = 0  # delayed entries so far (the rate queue's index j)
+        self._rate_max = -np.inf  # max over the delayed entries of a_j - j cost
+        self._last_departure = -np.inf
+        self._raw: list[float] = []  # each queued entry's departure before the FIFO order (the limit's check)
+        if self._d is not None:
+            self._queued_at = np.full(len(self._d.sequence), -1, dtype=np.int64)
+            self._queued_at[self._d.queued] = np.arange(len(self._d.queued))
+            self._entries = np.append(self._d.entry_of, len(self._d.sequence)).tolist()
+            self._at_once = self._d.at_once.tolist()
+            self._delay = self._d.delay.tolist()
+            self._queue_order = self._d.queued.tolist()
+
+    @property
+    def sent(self) -> int:
+        """Packets sent so far (originals)."""
+        return len(self._send)
+
+    def send(self, t: float) -> list[float]:
+        k = len(self._send)
+        if k >= self.capacity:
+            raise ValueError(f"ChannelStream: more than its capacity of {self.capacity} packets")
+        if self._send and t < self._send[-1]:
+            raise ValueError("ChannelStream: send times must be non-decreasing")
+        t = float(t)
+        self._send.append(t)
+        first, end = self._entries[k], self._entries[k + 1]
+        arrivals = [math.nan] * (end - first)
+        cost = self._cost
+        # the entries of this packet that were queued, in queue order (a copy first): the next ones of the queue
+        while self._position < len(self._queue_order) and self._queue_order[self._position] < end:
+            entry = self._queue_order[self._position]
+            if not self._at_once[self._position]:
+                a = t + max(self._delay[self._position], 0.0)
+                if cost > 0:
+                    j = self._delayed
+                    self._rate_max = max(self._rate_max, a - j * cost)
+                    a = (j + 1) * cost + self._rate_max
+                self._delayed += 1
+                departure = max(a, t)
+            else:
+                departure = t
+            self._raw.append(departure)
+            if self._fifo:
+                departure = self._last_departure = max(departure, self._last_departure)
+            arrivals[entry - first] = departure
+            self._position += 1
+        self._arrival.extend(arrivals)
+        return arrivals
+
+    def log(self) -> PacketLog:
+        """Every packet sent so far (``PacketLog``), checked against netem's queue limit like a whole stream."""
+        n = len(self._send)
+        if n == 0 or self._d is None:
+            return PacketLog(np.zeros(0), np.zeros(0), np.zeros(0, dtype=bool), np.zeros(0, dtype=np.int64))
+        entries = self._entries[n]
+        send = np.asarray(self._send)[self._d.sequence[:entries]]
+        arrival = np.asarray(self._arrival)
+        queued = self._d.queued[:self._position]
+        _check_limit(self.channel.netem, send[queued], np.asarray(self._raw))
+        return PacketLog(send, arrival, self._d.duplicate[:entries], self._d.sequence[:entries])
 
 
 def _positions(netem: Netem, n: int, rng, initial) -> tuple[np.ndarray, ...]:

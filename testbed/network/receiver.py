@@ -18,6 +18,7 @@ starts at 0 and rises with slope 1 until the first packet lands. Pure and vector
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -116,3 +117,33 @@ def age_extremes(log: PacketLog, stamp: np.ndarray, horizon: float) -> tuple[flo
     ends = np.concatenate([times[1:] - TOLERANCE, [horizon]])  # just before the next arrival, and at the end
     high = float(np.max(ends - held))
     return max(low, 0.0), max(high, 0.0)
+
+
+class LiveReceiver:
+    """The receiver's rule applied while a loop runs, for packets decided as it goes (a deadband): ``arrive(arrival,
+    stamp)`` as each packet is put on the wire (its arrival known from the channel, NaN: lost), ``held(i)`` at the
+    start of each physics step i = 0, 1, ... in order: the stamp held (s), None before the first arrival. The same
+    held sample as ``receive`` on the finished log: a packet is applied from the first step that starts at or after
+    its arrival (within ``TOLERANCE``), and the newest stamp among those applied is held."""
+
+    def __init__(self, step: float) -> None:
+        import heapq
+
+        self.step = float(step)
+        self.stamp: float | None = None
+        self.arrival = math.nan  # the held packet's arrival (s)
+        self._pending: list[tuple[int, float, float]] = []  # (the step it is applied from, stamp, arrival), a heap
+        self._push, self._pop = heapq.heappush, heapq.heappop
+
+    def arrive(self, arrival: float, stamp: float) -> None:
+        if arrival == arrival:  # not NaN: the packet arrives
+            at = max(math.ceil((arrival - TOLERANCE) / self.step), 0)
+            self._push(self._pending, (at, stamp, arrival))
+
+    def held(self, i: int) -> float | None:
+        pending = self._pending
+        while pending and pending[0][0] <= i:
+            _, stamp, arrival = self._pop(pending)  # of equal stamps the first to arrive is the one applied
+            if self.stamp is None or stamp > self.stamp:
+                self.stamp, self.arrival = stamp, arrival
+        return self.stamp

@@ -105,6 +105,71 @@ class Estimator:
         return _low_pass(est, self.rate_filter, control_dt)
 
 
+    def online(self, count: int, physics_dt: float, control_dt: float, link=None) -> OnlineEstimate:
+        """tau_hat computed instant by instant while a loop runs (``OnlineEstimate``), for ``count`` control
+        instants; link as for ``estimate`` (its clocks; NTP's offset is not taken: ConfigError)."""
+        return OnlineEstimate(self, int(count), float(physics_dt), float(control_dt), link)
+
+
+class OnlineEstimate:
+    """``Estimator.estimate`` evaluated one control instant at a time, for a delay that is known only as the loop
+    runs (a deadband's packets): ``at(k, tau)`` at k = 0, 1, ... in order gives tau_hat there from the true delay
+    tau (s) at instant k (asked again, the value it gave); ``values`` holds them. Every step of ``estimate`` is
+    causal (the age through the clocks, bias, the k-th noise draw, quantization, the low-pass recursion), so the
+    numbers are those of ``estimate`` on the whole path (tests/test_deadband.py). NTP's offset (``sync = "ntp"``)
+    needs the round trips of packets that are not decided yet: refused."""
+
+    def __init__(self, estimator: Estimator, count: int, physics_dt: float, control_dt: float, link=None) -> None:
+        from testbed.errors import ConfigError
+
+        if link is not None and estimator.sync == "ntp":
+            raise ConfigError("ntp: NTP's offset estimate reads the round trips of packets a deadband decides as the "
+                              "run goes, not taken yet (use sync = 'none')", key="estimator.sync")
+        self.estimator, self.h = estimator, physics_dt
+        self.values = np.full(count, np.nan)
+        self.t = np.arange(count) * control_dt  # the control instants (device.control_times)
+        e = estimator
+        self.noise = (np.random.default_rng(e.seed).normal(0.0, e.noise, size=count).tolist() if e.noise > 0
+                      else None)
+        self.a = math.exp(-control_dt / e.filter) if e.filter > 0 else None
+        self.clocks = None
+        if link is not None and e.kind == "timestamp":
+            remote, device = link.clocks()
+            if not (remote.ideal and device.ideal):
+                self.clocks = (remote, device)
+        self._z = 0.0
+        self._next = 0
+
+    def at(self, k: int, tau: float) -> float:
+        if k < self._next:
+            return float(self.values[k])
+        if k != self._next:
+            raise ValueError(f"OnlineEstimate.at: instant {k} asked before {self._next}")
+        e, t = self.estimator, float(self.t[k])
+        if e.kind == "exact":
+            x = float(tau)
+        else:
+            stamp = self.h * math.floor((t - tau) / self.h + 1e-9)
+            if self.clocks is None:
+                x = t - stamp
+            else:
+                remote, device = self.clocks
+                x = float(device.read(t) - remote.read(stamp))
+        x = x + e.bias
+        if self.noise is not None:
+            x = x + self.noise[k]
+        if e.quantization > 0:
+            x = e.quantization * float(np.round(x / e.quantization))
+        if self.a is not None:  # the low-pass of ``_low_pass``, started at rest on the first value
+            if k == 0:
+                self._z = self.a * x
+            x = (1 - self.a) * x + self._z
+            self._z = self.a * x
+        self.values[k] = x
+        self._next = k + 1
+        return x
+
+
 def _low_pass(x: np.ndarray, time_constant: float, dt: float) -> np.ndarray:
     """First-order low-pass (time constant s; 0: none), exact at the step dt (s), started at rest on x[0]."""
     if time_constant > 0 and len(x):

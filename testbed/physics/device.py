@@ -149,6 +149,13 @@ def network_substeps(period: float, device: DeviceConfig) -> int:
                       "can resolve, or not a multiple of one", key="delay.period", value=period)
 
 
+def sampling_steps(profile, plan: PhysicsPlan, control_dt: float) -> int:
+    """Physics steps between two samples of the remote side under a packet delay (its ``period`` over the
+    physics step)."""
+    period = profile.period if profile.period is not None else control_dt
+    return round(period / plan.dt)
+
+
 def network_delays(reception, step: float) -> np.ndarray:
     """The wall buffer's delay at each physics step of a packet delay (s), so that every RK4 stage of the step
     reads exactly the held sample: a sample of time s* is in the buffer's slots [s*, s* + period), and the stages
@@ -172,8 +179,12 @@ def plan_network(profile, environment: Environment, device: DeviceConfig) -> Phy
     substeps = network_substeps(period, device)
     h = device.control_dt / substeps
     steps = round(horizon / device.control_dt) * substeps
-    delays = network_delays(profile.reception(h, steps), h)
-    need = float(delays.max()) + 2 * h
+    live = getattr(profile, "decided_by_run", False)
+    if live:  # a deadband: what is sent is decided by the run, and a held sample may be as old as the run
+        need = horizon + (1.5 + 2) * h  # the oldest read: before the first arrival, t + 3h/2 at the run's end
+    else:
+        delays = network_delays(profile.reception(h, steps), h)
+        need = float(delays.max()) + 2 * h
     if device.buffer_capacity is not None and need > device.buffer_capacity * (1 + 1e-12):
         raise ConfigError(f"the held samples reach {need:g} s back (the oldest read of the buffer), above "
                           f"device.buffer_capacity = {device.buffer_capacity:g} s")
@@ -181,6 +192,8 @@ def plan_network(profile, environment: Environment, device: DeviceConfig) -> Phy
     nsample = math.ceil(capacity / h * (1 - 1e-12)) + SAMPLES_PER_DELAY
     rule = (f"packets every {period:g} s: substeps = {substeps} (the period a whole number of physics steps, at "
             f"least {STEPS_PER_PERIOD}), held samples read zero-order-held")
+    if live:
+        rule += "; a deadband decides the packets as the loop runs: the buffer spans the whole run"
     return PhysicsPlan(substeps, h, True, nsample, capacity, True, rule, network=True)
 
 
@@ -291,6 +304,16 @@ class LinearControl:
     kf: np.ndarray
 
 
+@dataclass(frozen=True)
+class ScheduledControl:
+    """A linear local controller whose gains are scheduled while the loop runs, for a delay that is not known
+    before it (a deadband's packets): ``gains(k, age) -> (kx, kv, kf)`` at control instant k, given the age of the
+    held sample there (s, the device's receiver's), and u_k = -kx x_k - kv v_k + kf F_h,k (N), held over the
+    step like ``LinearControl``."""
+
+    gains: Callable[[int, float], tuple[float, float, float]]
+
+
 class StepControl(Protocol):
     """A local controller evaluated in Python every control step.
 
@@ -328,6 +351,7 @@ class DeviceRun:
     plan: PhysicsPlan
     wall_time: float
     steps: int = 0
+    link: Any = None  # a deadband's link (``profiles.LiveLink``): its ``decided()`` profile holds the run's packets
 
 
 def control_times(duration: float, control_dt: float) -> np.ndarray:
@@ -341,7 +365,7 @@ def control_times(duration: float, control_dt: float) -> np.ndarray:
 def simulate(params: ImpedanceParams, environment: Environment, device: DeviceConfig, profile: DelayProfile,
              operator: OperatorInput, duration: float, *,
              on_block: Callable[[dict[str, np.ndarray]], None] | None = None,
-             controller: LinearControl | StepControl | None = None) -> DeviceRun:
+             controller: LinearControl | ScheduledControl | StepControl | None = None, live=None) -> DeviceRun:
     """Run the device loop for ``duration`` seconds and return its trace (see ``DeviceRun``).
 
     on_block(trace_slice) is called with each block of ``BLOCK`` control steps as it completes (the same keys as
@@ -349,6 +373,8 @@ def simulate(params: ImpedanceParams, environment: Environment, device: DeviceCo
     controller: a local controller on the device side (``LinearControl`` or a ``StepControl``): the scene gets
     the ``motor`` actuator, the controller's force is computed at every control instant from what the device
     measures and held over the step, and the trace gains ``u_control`` (N). None: the loop of old, untouched.
+    live: for a packet delay with a deadband, the ``profiles.LiveLink`` the loop decides (default: a new one,
+    ``profile.live``); given, the caller reads what was sent as the loop runs (the recording's blocks).
     """
     plan = plan_physics(profile, environment, device)
     if not plan.delayed and getattr(controller, "energy", False):
@@ -362,17 +388,22 @@ def simulate(params: ImpedanceParams, environment: Environment, device: DeviceCo
     sub = plan.substeps
     fh = operator.sample(t, device.control_dt)
     every = None  # packets: the remote side samples its force every this many physics steps
+    link = None  # a deadband's link, decided as the loop runs (``profiles.LiveLink``)
     if plan.network:
         packets: Any = profile  # a packet kind (``Network`` or ``Trace``)
-        period = packets.period if packets.period is not None else device.control_dt
-        every = round(period / plan.dt)
-        taus_phys = network_delays(packets.reception(plan.dt, n * sub), plan.dt)
+        every = sampling_steps(packets, plan, device.control_dt)
+        if packets.decided_by_run:
+            link = live if live is not None else packets.live(plan.dt, n * sub, every)
+            taus_phys = np.full(1, 1.5 * plan.dt)  # set per step by the link
+        else:
+            taus_phys = network_delays(packets.reception(plan.dt, n * sub), plan.dt)
     else:
         # MuJoCo holds actuator_delay over a physics step (all its RK4 stages): set it to the profile's value at
         # the step's midpoint, which makes the hold second-order accurate for a smoothly varying delay. A delay
         # drawn per control step has the same value at the midpoint as at the start.
         taus_phys = profile.sample((np.arange(n * sub + 1) + 0.5) * plan.dt, device.control_dt)
-    tau_t = profile.sample(t, device.control_dt)  # the delay at the control instants, as recorded
+    # the delay at the control instants, as recorded (a deadband's: the link's ages, filled block by block)
+    tau_t = profile.sample(t, device.control_dt) if link is None else np.zeros(n + 1)
     control = 0 if controller is None else 2 if getattr(controller, "energy", False) else 1
     model = build_model(params, environment, plan, interp="zoh" if plan.network else device.interp,
                         tau0=float(taus_phys[0]), record_steps=min(BLOCK, n) * sub, control=control)
@@ -382,20 +413,27 @@ def simulate(params: ImpedanceParams, environment: Environment, device: DeviceCo
     u = None
     varying = None if profile.constant else taus_phys.tolist()
     if controller is None:
-        if plan.network and every is not None:
+        if link is not None:
+            steps, finish = _live_stepper(model, data, params, environment, plan, fh.tolist(), link, every)
+        elif plan.network and every is not None:
             steps, finish = _network_stepper(model, data, params, environment, plan, fh.tolist(),
                                              taus_phys.tolist(), every)
         else:
             steps, finish = _stepper(model, data, params, environment, plan, fh.tolist(), varying)
     else:
         u = np.zeros(n + 1)
-        steps, finish = _controlled_stepper(model, data, params, environment, plan, fh.tolist(), varying,
-                                            controller, u, every)
+        if isinstance(controller, ScheduledControl) and link is None:
+            raise ValueError("a ScheduledControl schedules its gains by a deadband's ages: the delay has none")
+        steps, finish = _controlled_stepper(model, data, params, environment, plan, fh.tolist(),
+                                            None if link is not None else varying, controller, u, every, link)
     bound = device.position_bound
 
     def check(k0: int, k1: int) -> tuple[str | None, int]:
         if k1 <= n:
             history.read_into(rows, k0, k1)
+        if link is not None:  # the ages the link held at the block's control instants
+            for k in range(k0, min(k1, n + 1)):
+                tau_t[k] = link.age(k * sub)
         return _check_bound(rows, k0, k1, bound, device.control_dt)
 
     def last_instant(n: int) -> None:
@@ -405,7 +443,8 @@ def simulate(params: ImpedanceParams, environment: Environment, device: DeviceCo
     stopped, last, simulated, wall_time = drive(n, steps, last_instant, check,
                                                 lambda k0, k1: _slice(t, rows, tau_t, k0, k1, u), on_block)
     trace = _slice(t, rows, tau_t, 0, last + 1, u)
-    return DeviceRun({k: v.copy() for k, v in trace.items()}, stopped, plan, wall_time, steps=simulated * sub)
+    return DeviceRun({k: v.copy() for k, v in trace.items()}, stopped, plan, wall_time, steps=simulated * sub,
+                     link=link)
 
 
 #: control steps per block: the bound is checked and a block is handed on after each
@@ -599,15 +638,60 @@ def _network_stepper(model, data, params, environment, plan, fh: list, delays: l
     return steps, finish
 
 
+def _live_stepper(model, data, params, environment, plan, fh: list, link, every: int) -> tuple[Callable, Callable]:
+    """The loop of a packet delay with a deadband (``_network_stepper``'s, decided as it runs): at each of the
+    remote side's sampling steps its sample is written as the wall command and offered to the link (the deadband
+    decides whether it goes out, the channel what becomes of it), then every physics step reads the sample the
+    receiver holds (``link.delay``)."""
+    qpos, qvel, ctrl = data.qpos, data.qvel, data.ctrl
+    delay = model.actuator_delay
+    wall_id = model.actuator("wall").id
+    step = mujoco.mj_step
+    k_spring, sub = params.k, plan.substeps
+    x_wall, c_wall = environment.x_wall, environment.damping
+    offer, read = link.offer, link.delay
+
+    if environment.kind == "wall":
+        def command(i: int) -> None:
+            x = qpos[0]
+            f = k_spring * (x - x_wall) + c_wall * qvel[0] if x > x_wall else 0.0
+            ctrl[1] = f = f if f > 0.0 else 0.0
+            offer(i, f)
+    else:
+        def command(i: int) -> None:
+            ctrl[1] = f = k_spring * qpos[0]
+            offer(i, f)
+
+    def steps(k0: int, k1: int) -> None:
+        for k in range(k0, k1):
+            ctrl[0] = fh[k]
+            for i in range(k * sub, (k + 1) * sub):
+                if i % every == 0:
+                    command(i)
+                delay[wall_id] = read(i)
+                step(model, data)
+
+    def finish(n: int) -> None:
+        ctrl[0] = fh[n]
+        if (n * sub) % every == 0:
+            command(n * sub)
+        delay[wall_id] = read(n * sub)
+        mujoco.mj_forward(model, data)
+
+    return steps, finish
+
+
 def _controlled_stepper(model, data, params, environment, plan, fh: list, taus: list | None, controller,
-                        u: np.ndarray, every: int | None = None) -> tuple[Callable, Callable]:
+                        u: np.ndarray, every: int | None = None, link=None) -> tuple[Callable, Callable]:
     """The loop with a local controller: at each control instant k the controller's force is computed from the
     measured state (and, for a ``StepControl``, the delayed force and remote value read from MuJoCo's buffers
     with ``mj_readCtrl``, exactly what the wall actuator reads), stored in u[k], written to the motor and held
     over the control step's physics steps, which are those of ``_stepper``. With packets (``every``: the remote
     side samples every this many physics steps, ``_network_stepper``) the remote side still runs every physics
     step (a TDPA remote side integrates its energy there) but its sample is written only at its sampling steps,
-    and the sample of a control instant is taken before the controller reads what has arrived."""
+    and the sample of a control instant is taken before the controller reads what has arrived. With a deadband's
+    ``link`` (``profiles.LiveLink``) each sample written is offered to it and the delays come from it, step by
+    step; a ``ScheduledControl`` reads the held sample's age from it."""
     qpos, qvel, ctrl = data.qpos, data.qvel, data.ctrl
     delay = model.actuator_delay
     wall_id, motor_id = model.actuator("wall").id, model.actuator("motor").id
@@ -642,11 +726,20 @@ def _controlled_stepper(model, data, params, environment, plan, fh: list, taus: 
         def law(k: int) -> float:
             return -kx[k] * qpos[0] - kv[k] * qvel[0] + kf[k] * fh[k]
         remote = None
+    elif isinstance(controller, ScheduledControl):
+        schedule = controller.gains
+
+        def law(k: int) -> float:
+            gx, gv, gf = schedule(k, link.age(k * sub))
+            return -gx * qpos[0] - gv * qvel[0] + gf * fh[k]
+        remote = None
     else:
         def law(k: int) -> float:
             e = delayed(energy_id, 0) if energy_id >= 0 else 0.0
             return float(controller(k, float(qpos[0]), float(qvel[0]), fh[k], delayed(wall_id, interp), e))
         remote = controller.remote if energy_id >= 0 else None
+
+    offer = link.offer if link is not None else None
 
     def command(i: int = 0) -> None:
         sampled = every is None or i % every == 0  # packets: the remote side's sample is held between its steps
@@ -654,34 +747,40 @@ def _controlled_stepper(model, data, params, environment, plan, fh: list, taus: 
             f, e = remote(float(qpos[0]), float(qvel[0]), force)
             if sampled:
                 ctrl[wall_id], ctrl[energy_id] = f, e
+                if offer is not None:  # a deadband: the force decides, the energy counter rides in its packet
+                    offer(i, float(f))
         elif plan.delayed and sampled:
-            ctrl[wall_id] = remote_force()
+            ctrl[wall_id] = f = remote_force()
+            if offer is not None:
+                offer(i, f)
 
     def set_delay(i: int) -> None:  # the delay of physics step i, on the wall's buffer and the energy's
-        if taus is not None:
-            delay[wall_id] = taus[i]
+        d = taus[i] if taus is not None else link.delay(i) if link is not None else None
+        if d is not None:
+            delay[wall_id] = d
             if energy_id >= 0:
-                delay[energy_id] = taus[i]
+                delay[energy_id] = d
 
     def steps(k0: int, k1: int) -> None:
         for k in range(k0, k1):
             ctrl[0] = fh[k]
-            set_delay(k * sub)  # the law reads the buffers with the delay of the step it acts over
             if every is None:
+                set_delay(k * sub)  # the law reads the buffers with the delay of the step it acts over
                 u[k] = ctrl[motor_id] = law(k)
             for i in range(k * sub, (k + 1) * sub):
+                command(i)  # the sample first (a deadband's packet may land within this very step)
                 set_delay(i)
-                command(i)
                 if every is not None and i == k * sub:
                     u[k] = ctrl[motor_id] = law(k)
                 step(model, data)
 
     def finish(n: int) -> None:
         ctrl[0] = fh[n]
-        set_delay(n * sub)
         if every is None:
+            set_delay(n * sub)
             u[n] = ctrl[motor_id] = law(n)
         command(n * sub)
+        set_delay(n * sub)
         if every is not None:
             u[n] = ctrl[motor_id] = law(n)
         mujoco.mj_forward(model, data)

@@ -180,11 +180,69 @@ class _Packets:
     remote_clock_drift: float
     device_clock_offset: float
     device_clock_drift: float
-    #: fields that are no key of the table: set by the experiment from its other tables
-    DERIVED_FIELDS = ("horizon",)
+    deadband: str
+    deadband_k: float
+    deadband_floor: float
+    deadband_max_interval: float | None
+    sent: bytes | None
+    #: fields that are no key of the table: set by the experiment from its other tables (``horizon``), or by the
+    #: run (``sent``: which samples a deadband sent, ``with_sent``)
+    DERIVED_FIELDS = ("horizon", "sent")
 
     def _make_packets(self) -> tuple[Any, np.ndarray]:
         raise NotImplementedError  # the kinds' own: the log over the horizon and each packet's stamp
+
+    # ---------------------------------------------------------------- the perceptual deadband (issue 17.2)
+
+    def _check_deadband(self) -> None:
+        rule = self.deadband_rule()
+        if rule is not None and self.period is not None:
+            rule.check_period(self.period)
+
+    def deadband_rule(self):
+        """The sender's deadband (``testbed.network.deadband.Deadband``), or None when every sample is sent."""
+        if self.deadband == "off":
+            return None
+        from testbed.network.deadband import Deadband
+
+        return Deadband(self.deadband_k, self.deadband_floor, self.deadband_max_interval, key="delay.deadband")
+
+    @property
+    def decided_by_run(self) -> bool:
+        """A deadband whose packets are not known yet: which samples are sent depends on the loop's own state, so
+        the log exists once a run has decided it (``live``, then ``with_sent``)."""
+        return self.deadband != "off" and self.sent is None
+
+    def _opportunities(self) -> tuple[Any, np.ndarray, np.ndarray]:
+        raise NotImplementedError  # the kinds' own: every packet the sender could send, its stamp and sample index
+
+    def opportunities(self) -> int:
+        """How many samples the sender may send over the run (one per period, or the trace's packets): the packet
+        count without a deadband, against which the deadband's reduction is counted."""
+        return int(self._opportunities()[2].max(initial=-1)) + 1
+
+    def with_sent(self, mask) -> Any:
+        """This profile with the samples the run sent (``mask``: bool per opportunity, ``opportunities``): its
+        ``packets()`` are then the log of exactly those, each with the fate the channel gives it."""
+        import dataclasses
+
+        mask = np.asarray(mask, dtype=bool)
+        if len(mask) != self.opportunities():
+            raise ValueError(f"with_sent: {len(mask)} decisions for {self.opportunities()} opportunities")
+        packets: Any = self
+        return dataclasses.replace(packets, sent=np.packbits(mask).tobytes() + len(mask).to_bytes(8, "little"))
+
+    def sent_mask(self) -> np.ndarray | None:
+        """Which opportunities were sent (bool), None before a deadband's run decided them (or without one)."""
+        if self.sent is None:
+            return None
+        count = int.from_bytes(self.sent[-8:], "little")
+        return np.unpackbits(np.frombuffer(self.sent[:-8], dtype=np.uint8), count=count).astype(bool)
+
+    def live(self, step: float, steps: int, every: int) -> LiveLink:
+        """The link decided while the loop runs (``LiveLink``): physics step ``step`` (s), ``steps`` of them, the
+        remote side sampling every ``every`` physics steps."""
+        return LiveLink(self, float(step), int(steps), int(every))
 
     def _forward_log(self) -> Any:
         raise NotImplementedError  # the kinds' own: the device's timing stream over the horizon
@@ -215,6 +273,9 @@ class _Packets:
 
     def packets(self):
         """The run's packet log (``testbed.network.PacketLog``) and the stamp each packet carries (s)."""
+        if self.decided_by_run:
+            raise ValueError("a deadband's packets are decided by the run (the loop's own force): run it, then "
+                             "with_sent(...)")
         return _packets_of(self)
 
     def reception(self, step: float, steps: int):
@@ -223,11 +284,12 @@ class _Packets:
 
     @property
     def lo(self) -> float:
-        return _extremes_of(self)[0]
+        return 0.0 if self.decided_by_run else _extremes_of(self)[0]
 
     @property
     def hi(self) -> float:
-        return _extremes_of(self)[1]
+        # a deadband before its run: the held sample may be as old as the run (nothing sent after the first)
+        return self._horizon() if self.decided_by_run else _extremes_of(self)[1]
 
     def sample(self, t: np.ndarray, control_dt: float) -> np.ndarray:
         """The age t - s*(t) of the sample held at the times t (s), 0 s old at t = 0 (the state at rest)."""
@@ -311,9 +373,15 @@ class Network(_Packets):
     order: str = "netem"
     packet_size: int = 74
     horizon: float | None = None
+    deadband: str = "off"
+    deadband_k: float = 0.1
+    deadband_floor: float = 0.0
+    deadband_max_interval: float | None = None
+    sent: bytes | None = None
 
     def __post_init__(self) -> None:
         schema.check_fields(self, _SPEC["network"])
+        self._check_deadband()
         self.channel()  # the description checked now (its words, its table file), with its key
         if self.forward:
             self.forward_channel()
@@ -330,8 +398,14 @@ class Network(_Packets):
                         forward_seed, "delay.forward" if self.forward else "delay.netem")
 
     def _make_packets(self):
-        log = self.channel().log(self._horizon())
+        send = self.channel().send_times(self._horizon())
+        mask = self.sent_mask()
+        log = self.channel().log(send=send if mask is None else send[mask])
         return log, log.send  # netem's packets leave at the sample instants: the stamp is the send time
+
+    def _opportunities(self):
+        send = self.channel().send_times(self._horizon())
+        return send, send, np.arange(len(send))
 
     def _forward_log(self):
         return self.forward_channel().log(self._horizon())
@@ -343,7 +417,7 @@ class Network(_Packets):
                  "order": self.order, "packet_size": self.packet_size}
         if self.period is not None:
             table["period"] = self.period
-        return table
+        return {**table, **_deadband_table(self)}
 
 
 @functools.lru_cache(maxsize=32)
@@ -378,9 +452,15 @@ class Trace(_Packets):
     device_clock_offset: float = 0.0
     device_clock_drift: float = 0.0
     horizon: float | None = None
+    deadband: str = "off"
+    deadband_k: float = 0.1
+    deadband_floor: float = 0.0
+    deadband_max_interval: float | None = None
+    sent: bytes | None = None
 
     def __post_init__(self) -> None:
         schema.check_fields(self, _SPEC["trace"])
+        self._check_deadband()
         measured = self.measured()
         if self.file_hash is not None and measured.content_hash != self.file_hash:
             from testbed.errors import ConfigError
@@ -402,10 +482,22 @@ class Trace(_Packets):
         return _read_trace(self.file, version)
 
     def _make_packets(self):
-        from testbed.network.measured import replay, sample_stamps
+        from testbed.network.packets import PacketLog
 
-        log = replay(self.measured(), horizon=self._horizon(), offset=self.offset, loop=self.loop)
-        return log, sample_stamps(log.send, self.period or 1.0)
+        log, stamp, index = self._opportunities()
+        mask = self.sent_mask()
+        if mask is None:
+            return log, stamp
+        keep = mask[index]
+        _, rank = np.unique(index[keep], return_inverse=True)  # the packets sent, numbered in sending order
+        return PacketLog(log.send[keep], log.arrival[keep], log.duplicate[keep], rank), stamp[keep]
+
+    def _opportunities(self):
+        from testbed.network.measured import sample_stamps
+
+        log = _replay_of(self)
+        _, index = np.unique(log.sequence, return_inverse=True)  # each packet's sample, numbered from 0
+        return log, sample_stamps(log.send, self.period or 1.0), index
 
     def _forward_log(self):
         if not self.forward:
@@ -421,7 +513,25 @@ class Trace(_Packets):
         for key in ("file_hash", "offset", "period"):
             if getattr(self, key) is not None:
                 table[key] = getattr(self, key)
-        return table
+        return {**table, **_deadband_table(self)}
+
+
+@functools.lru_cache(maxsize=8)
+def _replay_of(profile: Trace):
+    from testbed.network.measured import replay
+
+    return replay(profile.measured(), horizon=profile._horizon(), offset=profile.offset, loop=profile.loop)
+
+
+def _deadband_table(profile: _Packets) -> dict:
+    """The deadband's keys of a resolved table, only when it is on: a run without one resolves to the table it
+    always did (recordings and resumed sweeps of before compare equal)."""
+    if profile.deadband == "off":
+        return {}
+    table = {"deadband": profile.deadband, "deadband_k": profile.deadband_k, "deadband_floor": profile.deadband_floor}
+    if profile.deadband_max_interval is not None:
+        table["deadband_max_interval"] = profile.deadband_max_interval
+    return table
 
 
 @functools.lru_cache(maxsize=8)
@@ -429,6 +539,101 @@ def _read_trace(path: str, version):
     from testbed.network.measured import read_trace
 
     return read_trace(path)
+
+
+class LiveLink:
+    """A packet delay with a deadband, decided while the loop runs (``_Packets.live``): at each of the remote
+    side's sampling steps the loop ``offer``s the sample it writes (N); the deadband (``testbed.network.deadband``)
+    says whether it goes out; a packet that does gets its fate from the channel (the k-th packet sent takes the
+    channel's k-th draws, ``testbed.network.channel.ChannelStream``; a trace's packet sent keeps its row's delay:
+    a measured network's state is that of the time a packet is sent); the receiver (``LiveReceiver``) holds the
+    newest. ``delay(i)`` is the wall buffer's delay at physics step i that reads the held sample (the rule of
+    ``testbed.physics.device.network_delays``), called once per step in order, after the step's ``offer``.
+
+    ``stamps``, ``arrivals``: the held packet's stamp and arrival per physics step (s, NaN before the first);
+    ``decided()``: the profile with the samples sent (``with_sent``), whose ``packets()`` and ``reception`` are
+    those of the run."""
+
+    def __init__(self, profile: _Packets, step: float, steps: int, every: int) -> None:
+        from testbed.network.deadband import DeadbandSender
+        from testbed.network.receiver import LiveReceiver
+
+        rule = profile.deadband_rule()
+        if rule is None:
+            raise ValueError("LiveLink: the profile has no deadband (its packets are known before the run)")
+        self.profile, self.step, self.every = profile, step, every
+        self.sender = DeadbandSender(rule)
+        self.receiver = LiveReceiver(step)
+        self.stamps = np.full(steps + 1, np.nan)
+        self.arrivals = np.full(steps + 1, np.nan)
+        log, stamp, index = profile._opportunities()
+        self.mask = np.zeros(int(index.max(initial=-1)) + 1, dtype=bool)
+        period = float(profile.period if profile.period is not None else step * every)
+        if isinstance(profile, Network):
+            self._stream = profile.channel().stream(len(self.mask))
+            self._ticks = None
+            self._period = period
+        else:  # a trace: its packets at each tick (those carrying that tick's sample), their rows' fates
+            self._stream = None
+            tick = np.rint(stamp / period).astype(np.int64)
+            self._bounds = np.searchsorted(tick, np.arange(steps // every + 2)).tolist()
+            self._send, self._arrival = log.send.tolist(), log.arrival.tolist()
+            self._stamp, self._index = stamp.tolist(), index.tolist()
+            self._ticks = True
+        self._last, self._delay = -1, 0.0
+
+    def offer(self, i: int, value: float) -> None:
+        """The remote side's sample of physics step i (a sampling step: i a multiple of ``every``), value in N."""
+        j = i // self.every
+        if self._ticks is None:
+            t = j * self._period
+            if j < len(self.mask) and self.sender.offer(t, value):
+                self.mask[j] = True
+                for arrival in self._stream.send(t):
+                    self.receiver.arrive(arrival, t)
+            return
+        if j + 1 >= len(self._bounds):
+            return
+        decided = -1
+        for e in range(self._bounds[j], self._bounds[j + 1]):
+            index = self._index[e]
+            if index != decided:  # an original: the rule decides (its copies, the rows repeating it, follow)
+                decided = index
+                if not self.mask[index]:
+                    self.mask[index] = self.sender.offer(self._send[e], value)
+            if self.mask[index]:
+                self.receiver.arrive(self._arrival[e], self._stamp[e])
+
+    def delay(self, i: int) -> float:
+        """The wall buffer's delay at physics step i (s): the held sample read at its age minus half a step (0 for
+        a sample of age below that), before the first arrival the buffer's initial zeros."""
+        if i == self._last:
+            return self._delay
+        h = self.step
+        stamp = self.receiver.held(i)
+        if stamp is None:
+            d = i * h + 1.5 * h
+        else:
+            self.stamps[i], self.arrivals[i] = stamp, self.receiver.arrival
+            age = i * h - stamp
+            d = 0.0 if age < h / 2 else age - h / 2
+        self._last, self._delay = i, d
+        return d
+
+    def age(self, i: int) -> float:
+        """The age of the sample held at physics step i (s), counted from t = 0 before the first arrival; after
+        ``delay(i)``."""
+        stamp = self.stamps[i]
+        return i * self.step - (0.0 if stamp != stamp else float(stamp))
+
+    @property
+    def sent(self) -> int:
+        """Samples sent so far."""
+        return self.sender.sent
+
+    def decided(self) -> _Packets:
+        """The profile with the samples this run sent: its packets are the run's."""
+        return self.profile.with_sent(self.mask)
 
 
 DelayProfile = Constant | Sine | Uniform | Table | Trapezoid | Network | Trace
