@@ -199,7 +199,12 @@ def _run(args) -> int:
         print(planned.summary_csv)
         if "replicate" in planned.sweep_keys:
             print(spread_path(planned))
-        print(sweep_table(rows(planned, results)), file=sys.stderr)
+        table = rows(planned, results)
+        print(sweep_table(table), file=sys.stderr)
+        if any("rate_reduction" in row for row in table):  # a deadband's sweep: the literature beside it
+            from testbed.network.deadband import PUBLISHED
+
+            print(PUBLISHED, file=sys.stderr)
     if exp.stability is not None and planned.summary_csv is not None and results:
         from testbed.report.stability import write_maps
 

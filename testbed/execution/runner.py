@@ -339,6 +339,42 @@ class _PacketStage:
         return out
 
 
+def felt_force(trace) -> np.ndarray:
+    """The force the operator feels at the control instants (N): the delayed remote force minus the local
+    controller's (``control_measures``' F_felt = F_d - u)."""
+    u = trace.get("u_control") if hasattr(trace, "get") else None
+    return np.asarray(trace["f_wall"]) - (np.asarray(u) if u is not None else 0.0)
+
+
+def deadband_reference(run_plan: RunPlan, trace, network: dict[str, Any]) -> dict[str, Any]:
+    """A deadband's run against the same run without it (``delay.deadband = "off"``: the same channel, seed,
+    controller and input, every sample sent; simulated here, nothing recorded): the reference's packets sent and
+    applied, the packet-rate reduction against them, and the felt-force error ``force_rel_rms`` =
+    RMS(F_felt - F_felt,ref) / RMS(F_felt,ref) (and its largest size, N) over the control instants both ran."""
+    exp = run_plan.experiment
+    delay: Any = exp.delay
+    off = dataclasses.replace(exp, delay=dataclasses.replace(delay, deadband="off", sent=None))
+    physics = _device.plan_physics(off.delay, off.environment, off.device)
+    stage = _SurrogateStage(off, None, physics) if off.estimator is not None else None
+    control = _controller(off, physics, stage)
+    dev = _device.simulate(off.plant, off.environment, off.device, off.delay, off.input, off.duration,
+                           controller=control.law if control is not None else None)
+    ref = dict(dev.trace)
+    if control is not None:
+        ref.update(control.series(len(ref["t"])))
+    counts = off.delay.reception(physics.dt, round(off.duration / off.device.control_dt) * physics.substeps).counts()
+    n = min(len(ref["t"]), len(trace["t"]))
+    felt, felt_ref = felt_force(trace)[:n], felt_force(ref)[:n]
+    rms_ref = float(np.sqrt(np.mean(felt_ref ** 2))) if n else 0.0
+    diff = felt - felt_ref
+    sent = int(network["sent"])
+    return {"reference_sent": int(counts["sent"]), "reference_applied": int(counts["applied"]),
+            "packet_reduction": 1.0 - sent / max(int(counts["sent"]), 1),
+            "force_rel_rms": float(np.sqrt(np.mean(diff ** 2))) / rms_ref if rms_ref > 0 else None,
+            "force_max_abs_diff": float(np.max(np.abs(diff))) if n else None,
+            "reference_stopped": dev.stopped}
+
+
 def packet_table(run_plan: RunPlan, result: RunResult | None = None) -> dict[str, np.ndarray] | None:
     """A planned run's packet log and fates by ``trace.PACKET_SERIES`` name (what its recording stores), or None
     when its delay is no packet stream: from the seeded channel (or the trace) alone, no physics; a deadband's,
@@ -438,6 +474,8 @@ def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: 
             summary["stability"] = stability_measures(exp, trace["t"], trace["x_device"])
         if packets is not None:
             summary["network"] = packets.summary()
+            if "deadband" in summary["network"]:  # the felt force against the same run without the deadband
+                summary["network"]["deadband"].update(deadband_reference(run_plan, trace, summary["network"]))
         summary["timings"] = {
             "device_loop_s": dev.wall_time,
             "per_physics_step_us": dev.wall_time / max(dev.steps, 1) * 1e6,

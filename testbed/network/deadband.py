@@ -26,6 +26,10 @@ import numpy as np
 
 from testbed.errors import ConfigError
 
+#: the published range, printed beside a sweep over k as a reference (not a target the testbed is tuned to)
+PUBLISHED = ("reference (not a target): perceptual deadbands of k = 5 to 20 % reduce the packet rate by up to about "
+             "90 % in 1-DoF studies without a noticeable difference (Hinterseer et al., IEEE Trans. Signal "
+             "Processing 56(2), 2008; Steinbach et al., Proc. IEEE 100(4), 2012)")
 #: an elapsed time this close below ``max_interval`` counts as reaching it (s): the round-off of tick times
 TIME_TOLERANCE = 1e-9
 

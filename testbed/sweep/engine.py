@@ -247,6 +247,30 @@ def rows(planned: Plan, results: list[RunResult]) -> list[dict[str, Any]]:
         if st is not None:
             row["decay_rate"] = st.get("decay_rate")
             row["exact_rate"] = st["exact_root"][0] if st.get("exact_root") else None
+        row.update(network_columns(r.summary))
+    columns = dict.fromkeys(key for row in out for key in row)  # points that add different columns: one header
+    return [{key: row.get(key) for key in columns} for row in out]
+
+
+#: a local controller's measures in a sweep's table (``control_measures``), in column order
+CONTROL_COLUMNS = ("bounded", "decay_rate", "settling_time", "transparency_force_rel_rms", "energy_generated")
+
+
+def network_columns(summary: dict[str, Any]) -> dict[str, Any]:
+    """The columns a run under packets adds (issue 17): the packets sent and applied; with a deadband its
+    packet-rate reduction and the felt-force error against the same run without it (``runner.deadband_reference``);
+    with a controller its measures (``CONTROL_COLUMNS``). Empty for a run without packets."""
+    net = summary.get("network")
+    if not net:
+        return {}
+    out: dict[str, Any] = {"packets_sent": net.get("sent"), "packets_applied": net.get("applied")}
+    band = net.get("deadband")
+    if band is not None:
+        out["rate_reduction"] = band.get("packet_reduction")
+        out["force_rel_rms"] = band.get("force_rel_rms")
+    control = summary.get("control")
+    if control is not None:
+        out.update({key: control.get(key) for key in CONTROL_COLUMNS})
     return out
 
 
