@@ -182,6 +182,7 @@ class TDPA:
         self.damping = np.zeros(n)
         self.observed_remote = np.zeros(n)
         self.drifts = np.zeros(n)
+        self.received = np.zeros(n)  # two-port: the remote input energy the device holds at each instant, J
 
     def remote(self, x: float, v: float, force) -> tuple[float, float]:
         """The remote side, every physics step: the environment's force at the contact point x_r = x - drift,
@@ -215,6 +216,7 @@ class TDPA:
             # device keeps the largest energy received so far (Artigas et al.: the newest packet's counter)
             if e_delayed > self.e_received:
                 self.e_received = e_delayed
+            self.received[k] = self.e_received
             w = self.e_received - self.e_out_left
             self.observed_remote[k] = self.e_in_left - self.e_out_remote
             self.drifts[k] = self.drift
