@@ -895,6 +895,11 @@ def _reproduce(n: N) -> list[str]:
 
 def network_caption(file: str, n: N) -> str:
     """Captions of the figures of the section "Under a packet network" (issue 16)."""
+    from testbed.report import network_control
+
+    own = network_control.caption(file, n)
+    if own is not None:
+        return own
     w = n["network"]
     exps = {e["name"]: e for e in w["experiments"]}
     if file == "network_ages.png":
@@ -1006,9 +1011,16 @@ def _network(n: N) -> list[str]:
         "channels.", ""]
 
 
+def _network_control(n: N) -> list[str]:
+    """The deadband's trade-off and the controllers under the channel (issue 17.2, 17.3)."""
+    from testbed.report import network_control
+
+    return network_control.markdown(n)
+
+
 def render(n: N) -> str:
     """The whole ``report.md`` from the numbers of ``report.json``."""
     lines = [*_intro(n), *_summary(n), *_new_summary(n), *_experiments(n), *_fig4(n), *_transformation(n),
              *_vertices(n), *_table2(n), *_varying(n), *_new_models(n), *_conformity(n), *_control(n),
-             *_stability_maps(n), *_network(n), *_differences(n), *_reproduce(n)]
+             *_stability_maps(n), *_network(n), *_network_control(n), *_differences(n), *_reproduce(n)]
     return "\n".join(lines)

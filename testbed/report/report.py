@@ -496,6 +496,13 @@ def _network_section(numbers: dict[str, Any], out: Path, fig11: RunResult, *, sa
     numbers.setdefault("figures", []).extend(
         {"file": file, "paper": ref, "caption": caption(file, numbers)} for file, ref in network.ORDER
         if file in pngs)
+    from testbed.report import network_control  # the deadband's trade-off and the controllers (issue 17.2, 17.3)
+
+    section.update(network_control.section(out, lambda exp, folder: _run(exp, folder, progress), say))
+    control_pngs = network_control.figures(section)
+    pngs.update(control_pngs)
+    numbers["figures"].extend({"file": file, "paper": ref, "caption": caption(file, numbers)}
+                              for file, ref in network_control.ORDER if file in control_pngs)
     timings["network_s"] = time.perf_counter() - t0
     return pngs
 
