@@ -491,3 +491,42 @@ def test_network_section_clocks(report):
     assert abs(symmetric["mean"]) < 5e-4 and symmetric["max_abs"] < 0.005
     assert asymmetric["half_asymmetry"] == pytest.approx(-0.01, abs=1e-15)
     assert abs(asymmetric["mean"] - asymmetric["half_asymmetry"]) < 0.002 / 2 + 1e-12
+
+
+# ------------------------------------------------- the deadband and the controllers under packets (issue 17)
+
+
+def test_network_deadband_rows(report):
+    out, numbers, _, _ = report
+    rows = numbers["network"]["deadband"]
+    samples = 4001  # a sample every 1 ms over 4 s, both ends included: by hand
+    assert [r["k"] for r in rows] == [0.0, 0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3]
+    for r in rows:
+        assert r["reference_sent"] == samples
+        assert r["rate_reduction"] == pytest.approx(1 - r["packets_sent"] / samples, abs=1e-12)
+        assert r["packets_applied"] <= r["packets_sent"]
+    # a wider deadband sends fewer packets and distorts the felt force more
+    sent = [r["packets_sent"] for r in rows]
+    assert sent == sorted(sent, reverse=True) and sent[-1] < sent[0] / 4
+    assert rows[-1]["force_rel_rms"] > 2 * rows[0]["force_rel_rms"]
+    assert (out / "network_deadband.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    text = (out / "report.md").read_text()
+    assert "### The perceptual deadband" in text and "](network_deadband.png)" in text
+
+
+def test_network_controllers_table(report):
+    out, numbers, _, _ = report
+    rows = numbers["network"]["controllers"]
+    keys = {"controller", "channel", "bounded", "decay_rate", "force_rel_rms", "energy_generated", "packets_sent"}
+    assert all(keys <= set(r) for r in rows)
+    assert {r["controller"] for r in rows} == {"none", "damping", "tp", "tdpa two-port", "tdpa one-port"}
+    at = {(r["controller"], r["channel"]): r for r in rows}
+    far = "delay 100ms 20ms loss gemodel 2.777778% 25% (fifo)"
+    # past the margin (70 ms) the loop without a controller grows; both TDPA observers hold it, with or without
+    # the deadband; a 1 ms stream over the report's run is one packet per ms, both ends included
+    assert not at[("none", far)]["bounded"]
+    for observer in ("tdpa two-port", "tdpa one-port"):
+        for channel in (far, far + " + deadband k = 0.1"):
+            assert at[(observer, channel)]["bounded"] and at[(observer, channel)]["decay_rate"] < 0, (observer, channel)
+    assert at[("tp", far)]["packets_sent"] == round(numbers["network"]["controllers_setup"]["duration"] * 1e3) + 1
+    assert "### Controllers under the channel" in (out / "report.md").read_text()
