@@ -895,9 +895,7 @@ def _reproduce(n: N) -> list[str]:
 
 def network_caption(file: str, n: N) -> str:
     """Captions of the figures of the section "Under a packet network" (issue 16)."""
-    from testbed.report import network_control
-
-    own = network_control.caption(file, n)
+    own = network_control_caption(file, n)
     if own is not None:
         return own
     w = n["network"]
@@ -1011,11 +1009,54 @@ def _network(n: N) -> list[str]:
         "channels.", ""]
 
 
-def _network_control(n: N) -> list[str]:
-    """The deadband's trade-off and the controllers under the channel (issue 17.2, 17.3)."""
-    from testbed.report import network_control
+def network_control_caption(file: str, n: N) -> str | None:
+    """The caption of the deadband's figure (issue 17.2, ``testbed.report.network_control``), None for another
+    file."""
+    if file != "network_deadband.png":
+        return None
 
-    return network_control.markdown(n)
+    s = n["network"]["deadband_setup"]
+    return (f"The perceptual deadband's trade-off (`{s['file']}`): one point per Weber fraction k, the packets "
+            f"sent as a share of the {s['samples']} samples of the full stream against the felt-force error "
+            "RMS(F - F_ref) / RMS(F_ref), F_ref the same run without the deadband (the same channel and seed); "
+            f"`{s['channel']}` in {s['order']} order, {input_text(s['input'])}, {s['duration']:g} s. The dashed "
+            "line is the published reduction of 1-DoF studies (Hinterseer et al. 2008), a reference and not a "
+            "target. At k = 0 the error is that of the channel alone: the packets sent take the channel's draws "
+            "in sending order (as netem does), so a different set of packets meets different delays and losses.")
+
+
+def _network_control(n: N) -> list[str]:
+    """The deadband's trade-off and the controllers under the channel (issue 17.2, 17.3,
+    ``testbed.report.network_control``), after the network section; empty when the numbers lack them."""
+    w = n.get("network") or {}
+    if "deadband" not in w or "controllers" not in w:
+        return []
+    band = [[_g(r["k"]), _g(r["packets_sent"]), _g(r["packets_applied"]), _pct(r["rate_reduction"]),
+             _pct(r["force_rel_rms"]), _g(r["force_max_abs_diff"], 3)] for r in w["deadband"]]
+    control = [[r["controller"], f"`{r['channel']}`", _g(r["bounded"]), _g(r["decay_rate"], 3),
+                _g(r["settling_time"], 3), _pct(r["force_rel_rms"]), _g(None if r["energy_generated"] is None
+                                                                          else 1e3 * r["energy_generated"], 3),
+                _g(r["packets_sent"]), _g(None if r["max_drift"] is None else 1e3 * r["max_drift"], 3)]
+               for r in w["controllers"]]
+    s = w["controllers_setup"]
+    return [
+        "### The perceptual deadband", "",
+        "The sender sends a force sample only when it differs from the last one sent by more than the Weber "
+        "fraction k of it (Hinterseer, Steinbach et al.; the data reduction of IEEE 1918.1.1's haptic codecs), with "
+        "an absolute floor and a longest interval between packets; the receiver holds (`docs/network.md`).", "",
+        *_figure(n, "network_deadband.png"),
+        *_table(["k", "packets sent", "applied", "rate reduction", "felt-force error (RMS)", "max |F - F_ref| (N)"],
+                band), "",
+        f"Published (a reference, not a target): up to about {100 * w['deadband_setup']['published_reduction']:g} % "
+        "fewer packets in 1-DoF studies at k of 5 to 20 %.", "",
+        "### Controllers under the channel", "",
+        f"Every shipped controller on a 1 N step at 0.1 s under packets ({', '.join(f'`{f}`' for f in s['files'])}, "
+        f"here {_g(s['duration'])} s each to keep the report short; the files run {_g(s['shipped_duration'])} s). "
+        "TDPA's energy counters travel inside the force packets; the TP controller is scheduled by the age of the "
+        "held sample. *felt-force error*: RMS(F_felt - k x) / RMS(k x); *energy generated*: the most the channel "
+        "gave out beyond what was put in; *drift*: the two-port scheme's lag of the remote contact point.", "",
+        *_table(["controller", "channel", "bounded", "decay rate (1/s)", "settling 2 % (s)", "felt-force error",
+                 "channel energy generated (mJ)", "packets sent", "max drift (mm)"], control), ""]
 
 
 def render(n: N) -> str:

@@ -4,7 +4,8 @@ sent against the felt-force error beside the same run without the deadband, the 
 the network comparison table of the local controllers (``experiments/network_tdpa.toml`` and
 ``experiments/network_control.toml``: controller x channel, with bounded, decay rate, settling, felt-force RMS
 error, channel energy generated, packets sent). ``report.json["network"]`` gets ``"deadband"`` and
-``"controllers"``; the figure ``network_deadband.png``; the markdown lines ``markdown(n)``.
+``"controllers"``; the figure ``network_deadband.png`` (its caption and the section's lines are
+``markdown.network_control_caption`` and ``markdown._network_control``).
 
 Time: the report runs the deadband sweep as shipped (8 points of 4 s) and the controller experiments shortened to
 ``REPORT_DURATION`` s (20 points); their 20 s targets are those of the shipped files (``testbed run
@@ -21,7 +22,7 @@ from typing import Any
 DEADBAND_EXPERIMENT = "network_deadband"
 CONTROL_EXPERIMENTS = ("network_tdpa", "network_control")
 #: the controller experiments' duration in the report (s; the shipped files run 20 s): the report's added time
-REPORT_DURATION = 5.0
+REPORT_DURATION = 3.0
 #: the published reduction printed beside the curve (a reference, not a target): up to about 90 % fewer packets
 PUBLISHED_REDUCTION = 0.9
 
@@ -128,54 +129,3 @@ def figures(numbers: Mapping[str, Any]) -> dict[str, bytes]:
     ax.grid(alpha=0.3)
     ax.legend(fontsize="x-small", loc="upper right")
     return {"network_deadband.png": _png(fig)}
-
-
-def caption(file: str, n: Mapping[str, Any]) -> str | None:
-    """The caption of this part's figure, None for another file."""
-    if file != "network_deadband.png":
-        return None
-    from testbed.report.markdown import input_text
-
-    s = n["network"]["deadband_setup"]
-    return (f"The perceptual deadband's trade-off (`{s['file']}`): one point per Weber fraction k, the packets "
-            f"sent as a share of the {s['samples']} samples of the full stream against the felt-force error "
-            "RMS(F - F_ref) / RMS(F_ref), F_ref the same run without the deadband (the same channel and seed); "
-            f"`{s['channel']}` in {s['order']} order, {input_text(s['input'])}, {s['duration']:g} s. The dashed "
-            "line is the published reduction of 1-DoF studies (Hinterseer et al. 2008), a reference and not a "
-            "target. At k = 0 the error is that of the channel alone: the packets sent take the channel's draws "
-            "in sending order (as netem does), so a different set of packets meets different delays and losses.")
-
-
-def markdown(n: Mapping[str, Any]) -> list[str]:
-    """The report's lines of this part (after the network section's), empty when the numbers lack it."""
-    from testbed.report.markdown import _figure, _g, _pct, _table
-
-    w = n.get("network") or {}
-    if "deadband" not in w or "controllers" not in w:
-        return []
-    band = [[_g(r["k"]), _g(r["packets_sent"]), _g(r["packets_applied"]), _pct(r["rate_reduction"]),
-             _pct(r["force_rel_rms"]), _g(r["force_max_abs_diff"], 3)] for r in w["deadband"]]
-    control = [[r["controller"], f"`{r['channel']}`", _g(r["bounded"]), _g(r["decay_rate"], 3),
-                _g(r["settling_time"], 3), _pct(r["force_rel_rms"]), _g(None if r["energy_generated"] is None
-                                                                          else 1e3 * r["energy_generated"], 3),
-                _g(r["packets_sent"]), _g(None if r["max_drift"] is None else 1e3 * r["max_drift"], 3)]
-               for r in w["controllers"]]
-    s = w["controllers_setup"]
-    return [
-        "### The perceptual deadband", "",
-        "The sender sends a force sample only when it differs from the last one sent by more than the Weber "
-        "fraction k of it (Hinterseer, Steinbach et al.; the data reduction of IEEE 1918.1.1's haptic codecs), with "
-        "an absolute floor and a longest interval between packets; the receiver holds (`docs/network.md`).", "",
-        *_figure(n, "network_deadband.png"),
-        *_table(["k", "packets sent", "applied", "rate reduction", "felt-force error (RMS)", "max |F - F_ref| (N)"],
-                band), "",
-        f"Published (a reference, not a target): up to about {100 * w['deadband_setup']['published_reduction']:g} % "
-        "fewer packets in 1-DoF studies at k of 5 to 20 %.", "",
-        "### Controllers under the channel", "",
-        f"Every shipped controller on a 1 N step at 0.1 s under packets ({', '.join(f'`{f}`' for f in s['files'])}, "
-        f"here {_g(s['duration'])} s each to keep the report short; the files run {_g(s['shipped_duration'])} s). "
-        "TDPA's energy counters travel inside the force packets; the TP controller is scheduled by the age of the "
-        "held sample. *felt-force error*: RMS(F_felt - k x) / RMS(k x); *energy generated*: the most the channel "
-        "gave out beyond what was put in; *drift*: the two-port scheme's lag of the remote contact point.", "",
-        *_table(["controller", "channel", "bounded", "decay rate (1/s)", "settling 2 % (s)", "felt-force error",
-                 "channel energy generated (mJ)", "packets sent", "max drift (mm)"], control), ""]
