@@ -120,6 +120,46 @@ def _bilateral_roots(args) -> int:
     return 0
 
 
+def _zwidth(args) -> int:
+    import signal
+    from pathlib import Path
+
+    from testbed.execution import zwidth
+    from testbed.execution.experiment import load_experiment
+    from testbed.execution.plan import check_destination
+    from testbed.execution.runner import Terminated
+
+    _refuse_other_kind(args.experiment, expected="experiment")
+    exp = load_experiment(args.experiment, args.set)
+    zwidth.check_map_experiment(exp)
+    out = Path(args.out)
+    check_destination(out, "--out")
+    if args.runs is not None:
+        maps = zwidth.maps_from_folder(exp, Path(args.runs))
+    else:
+        runs = out / "runs"
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+        try:
+            print(f"running {exp.name}: {len(exp.runs())} pressing run(s) -> {runs}", file=sys.stderr, flush=True)
+            maps = zwidth.run_maps(exp, runs, overwrite=args.overwrite,
+                                   progress=lambda i, n, r: print(_run_line(i, n, r), file=sys.stderr, flush=True))
+        except Terminated:
+            print("testbed zwidth: terminated (SIGTERM): the run in progress was dropped, finished runs are kept in "
+                  f"{runs} (testbed zwidth {args.experiment} --runs {runs} --out DIR maps them once complete)",
+                  file=sys.stderr)
+            return 143
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+    from testbed.report.zwidth import write_maps
+
+    out.mkdir(parents=True, exist_ok=True)
+    for path in write_maps(maps, out, exp.name):
+        print(path)
+    for line in zwidth.map_lines(maps):
+        print(line, file=sys.stderr)
+    return 0
+
+
 def _on_sigterm(signum, frame):
     """SIGTERM (what ``timeout`` and schedulers send): the run in progress stops at its next block and is
     dropped, like Ctrl-C."""
@@ -415,6 +455,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--count", type=int, default=6, help=f"number of roots, 1 to {MAX_ROOTS} (default 6)")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(handler=_bilateral_roots)
+
+    p = sub.add_parser("zwidth", help="Z-width maps of a bilateral sweep: measured on the device, beside the exact",
+                       description="Run a sweep of pressing runs over remote.wall_k x remote.wall_b (e.g. the shipped "
+                                   "experiments/zwidth_position_force.toml), classify each by the decay of its "
+                                   "contact force, compute the exact class of each cell from the characteristic "
+                                   "roots, and write DIR/<name>_zwidth.json and one PNG per architecture; prints the "
+                                   "agreement away from the boundary (docs/bilateral.md, \"Z-width maps\").")
+    p.add_argument("experiment", help="a Z-width experiment TOML file ([remote] kind = 'mujoco', a sweep over "
+                                      "remote.wall_k and remote.wall_b, constant delays)")
+    p.add_argument("--out", required=True, help="output directory: the maps, and the runs under DIR/runs")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a key, e.g. --set 'sweep.delay.value=[0.015]'")
+    p.add_argument("--runs", metavar="DIR", help="map a sweep already run into DIR (testbed run EXP --out DIR) instead "
+                                                "of running it")
+    p.add_argument("--overwrite", action="store_true", help="replace the files of earlier runs of the same names")
+    p.set_defaults(handler=_zwidth)
 
     p = sub.add_parser("transform", help="extended TP model transformation of the device's delayed loop")
     p.add_argument("config", nargs="?", help="transform TOML file (default: the shipped paper_transform.toml)")

@@ -843,7 +843,53 @@ STRUCTURED_SETTINGS = Table("transform", "The structured TP model (`testbed.tp.s
                lambda v: v["nodes"] is None or len(v["nodes"]) <= 65)),
     kind="structured")
 
-TRANSFORM_KIND_TABLES = (TRANSFORM_SETTINGS, STRUCTURED_SETTINGS)
+BILATERAL_SETTINGS = Table("transform", "The TP model of the bilateral loop scheduled by both delays "
+                           "(`testbed.tp.bilateral_kind`, docs/bilateral.md): the plant parts (master, slave, "
+                           "coupling, wall) identified from bilateral device runs, the two delays collocated "
+                           "transports, one HOSVD and one hull per delay (the keys of "
+                           "`testbed.tp.bilateral_kind.BilateralSettings`). An experiment's `auto` surrogate sets "
+                           "`architecture`, `mass` ... `wall_b` from its `[remote]` and `contact` from its "
+                           "`remote.wall_x` (0: pressed against the wall from the start).", (
+    Key("lo", "float", "smallest backward delay tau_b of the grid (> 0: the transport is scheduled by 1/tau)", 0.002,
+        "s", lo=0.0, lo_open=True),
+    Key("hi", "float", "largest backward delay of the grid", 0.05, "s", lo=0.0, lo_open=True),
+    Key("points", "int", "backward delays of the grid", 101, lo=2, hi=10_000),
+    Key("forward_lo", "float", "smallest forward delay tau_f of the grid", 0.002, "s", lo=0.0, lo_open=True),
+    Key("forward_hi", "float", "largest forward delay of the grid", 0.05, "s", lo=0.0, lo_open=True),
+    Key("forward_points", "int", "forward delays of the grid", 101, lo=2, hi=10_000),
+    Key("spacing", "str", "`geometric` or `uniform` grids (both delays)", "geometric", choices=SPACINGS),
+    Key("collocation", "int", "delay states N of each channel (Chebyshev nodes) unless `nodes` is given", 6, lo=1,
+        hi=64),
+    Key("nodes", "floats", "all N + 1 collocation nodes of each channel, increasing from 0 to 1", None, lo=0.0,
+        hi=1.0, default_doc="Chebyshev"),
+    Key("hull", "str", "hull per delay (closed two-vertex form for rank 2)", "cno", choices=HULL_KINDS),
+    Key("hull_seed", "seed", "random starts of CNO", 1, hi=2**63 - 1),
+    Key("architecture", "str", "the loop's architecture (as `remote.architecture`)", "position-force",
+        choices=ARCHITECTURES),
+    Key("contact", "bool", "the loop in permanent contact with the wall (else in free space)", False),
+    Key("mass", "float", "slave mass of the identification runs", 1.0, "kg", lo=0.0, lo_open=True),
+    Key("damping", "float", "slave damping of the identification runs", 10.0, "N s/m", lo=0.0),
+    Key("coupling_k", "float", "coupling stiffness of the identification runs", 2000.0, "N/m", lo=0.0, lo_open=True),
+    Key("coupling_b", "float", "coupling damping of the identification runs", 50.0, "N s/m", lo=0.0),
+    Key("wall_k", "float", "wall stiffness of the identification runs (contact)", 1e4, "N/m", lo=0.0, lo_open=True,
+        hi=1e7),
+    Key("wall_b", "float", "wall damping of the identification runs (contact)", 10.0, "N s/m", lo=0.0),
+    Key("ident_forward", "floats", "forward delays of the identification runs (paired with `ident_backward`)",
+        (0.01, 0.03), "s", lo=0.0, lo_open=True),
+    Key("ident_backward", "floats", "backward delays of the identification runs", (0.03, 0.01), "s", lo=0.0,
+        lo_open=True),
+    Key("ident_duration", "float", "excitation per identification run", 2.0, "s", lo=0.0, lo_open=True),
+    Key("ident_nodes", "int", "Chebyshev nodes of each channel in the identification's simulator", 24, lo=2, hi=64),
+), rules=(Rule("hi", "must be > lo = {lo!r} (s)", lambda v: v["hi"] > v["lo"]),
+          Rule("forward_hi", "must be > forward_lo = {forward_lo!r} (s)", lambda v: v["forward_hi"] > v["forward_lo"]),
+          Rule("ident_backward", "must pair with ident_forward: as many delays ({ident_forward!r})",
+               lambda v: len(v["ident_backward"]) == len(v["ident_forward"])),
+          Rule("nodes", "must increase strictly from 0 to 1", lambda v: _nodes_increase(v["nodes"])),
+          Rule("nodes", "at most 65 nodes (64 delay states, as `collocation`)",
+               lambda v: v["nodes"] is None or len(v["nodes"]) <= 65)),
+    kind="bilateral")
+
+TRANSFORM_KIND_TABLES = (TRANSFORM_SETTINGS, STRUCTURED_SETTINGS, BILATERAL_SETTINGS)
 """The ``[transform]`` table of each kind of transformation (``kind`` picks one; none: ``grid``). A new kind adds
 its table here and its entry to ``testbed.tp.kinds.KINDS`` (docs/transformation.md, "Adding a kind")."""
 
@@ -859,6 +905,10 @@ EXCITATION_DEFAULT = {"kind": "prbs", "amplitude": 1.0, "hold": 0.05, "seed": 1}
 
 STRUCTURED_EXCITATION_DEFAULT = {"kind": "prbs", "amplitude": 1.0, "hold": 0.15, "seed": 1}
 """The excitation of the identification runs when a transform file of kind ``structured`` has none."""
+
+BILATERAL_EXCITATION_DEFAULT = {"kind": "prbs", "amplitude": 0.5, "offset": 1.0, "hold": 0.15, "seed": 1}
+"""The excitation of the identification runs of kind ``bilateral`` without one: a push between 0.5 and 1.5 N, so
+that a slave pressed against the wall stays in contact."""
 
 TRANSFORM_TOP = Table("", "Top-level keys.", (
     Key("name", "name", NAME_DOC, None, hi=MAX_NAME_LENGTH, default_doc="the file name without `.toml`"),

@@ -116,3 +116,20 @@ def run_measures(exp, trace: dict[str, np.ndarray]) -> dict[str, Any]:
         out["settling_time"] = own.get("settling_time")
         out["static_gain_ratio"] = x_end * p.k / exp.input.amplitude if exp.input.amplitude else None
     return {k: (None if isinstance(val, float) and not math.isfinite(val) else val) for k, val in out.items()}
+
+
+def bilateral_measures(exp, trace: dict[str, np.ndarray]) -> dict[str, Any]:
+    """The measures of a bilateral run with a controller (``[remote] kind = "mujoco"``; the spring's transparency
+    and static gain are not this loop's), JSON-able: bounded (the run completed), max_abs_u and rms_u (N), the
+    port energy E(t) = integral (F_fb - u) v dt at the master (J, left-point sums at the control step: what the
+    handle put into the channel, the remote side and the controller; ``port_energy_min``, negative when they gave
+    the handle energy), and energy_generated = max(0, -min integral F_fb v dt), the energy the channel and the
+    remote side gave the handle without the controller's share (J)."""
+    v, fd = trace["v_device"], trace["f_wall"]
+    u = trace.get("u_control", np.zeros_like(v))
+    dt = exp.device.control_dt
+    port = np.concatenate([[0.0], np.cumsum((fd - u)[:-1] * v[:-1] * dt)])
+    channel = np.concatenate([[0.0], np.cumsum(fd[:-1] * v[:-1] * dt)])
+    return {"bounded": bool(len(v) == int(round(exp.duration / dt)) + 1),
+            "max_abs_u": float(np.max(np.abs(u))), "rms_u": float(np.sqrt(np.mean(u ** 2))),
+            "port_energy_min": float(np.min(port)), "energy_generated": float(max(0.0, -np.min(channel)))}

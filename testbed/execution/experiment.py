@@ -334,15 +334,18 @@ def _single(raw: dict, source: str, *, resolve: bool) -> Experiment:
         surrogate_config = build_dataclass(SurrogateConfig, table, "surrogate", skip=("model_hash",))
         surrogate = _surrogate(raw["surrogate"], source, delay)
     controller = None
-    if remote.kind == "mujoco":
-        for table in ("surrogate", "controller"):
-            if table in raw and (table != "controller" or _section(raw, table).get("kind", "none") != "none"):
-                raise ConfigError("not taken yet with [remote] kind = 'mujoco' (the bilateral loop runs without "
-                                  "a surrogate or a local controller)", key=table)
+    if remote.kind == "mujoco" and "surrogate" in raw:
+        raise ConfigError("not taken yet with [remote] kind = 'mujoco' (the bilateral loop runs without a "
+                          "surrogate)", key="surrogate")
     if "controller" in raw:
         from testbed.control.laws import controller_spec
 
-        controller = controller_spec(schema.check_table(schema.CONTROLLER, raw["controller"]), source)
+        table = raw["controller"]
+        if remote.kind == "mujoco" and isinstance(table, dict) and "observer" not in table:
+            table = {**table, "observer": "one-port"}  # the only TDPA observer the bilateral loop takes
+        controller = controller_spec(schema.check_table(schema.CONTROLLER, table), source)
+        if remote.kind == "mujoco":
+            _bilateral_controller(controller)
     estimator = None
     if "estimator" in raw or surrogate is not None or (controller is not None and controller.kind == "tp"):
         table = seeded_table(schema.ESTIMATOR, _section(raw, "estimator"), "estimator", seeds, top_seed)
@@ -376,6 +379,21 @@ def _single(raw: dict, source: str, *, resolve: bool) -> Experiment:
         estimator=estimator, controller=controller, remote=remote, delay_forward=delay_forward, operator=hand,
         remote_scene=scene, config=resolved, source=source, surrogate_config=surrogate_config,
     )
+
+
+def _bilateral_controller(controller) -> None:
+    """The local controllers the bilateral loop takes (docs/bilateral.md, "Controllers"): none, damping and TDPA's
+    one-port observer at the master; the tp design is of the spring loop's TP model, and TDPA's two-port needs a
+    passivity controller on the slave side that the forward channel inside MuJoCo's coupling actuator has no
+    place for."""
+    if controller.kind == "tp":
+        raise ConfigError("the tp controller is designed on the spring loop's TP model, not the bilateral loop's: "
+                          "use none, damping or tdpa with [remote] kind = 'mujoco'", key="controller.kind",
+                          value="tp")
+    if controller.kind == "tdpa" and controller.observer != "one-port":
+        raise ConfigError("the bilateral loop takes TDPA's one-port observer at the master (observer = 'one-port'); "
+                          "the two-port needs a passivity controller on the slave side (docs/bilateral.md, "
+                          "\"Controllers\")", key="controller.observer", value=controller.observer)
 
 
 def _remote(raw: dict, source: str, seeds: dict, top_seed: int | None, environment: Environment):

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from testbed.execution import metrics as _metrics
+from testbed.execution.decay import contact_stability
 from testbed.execution.experiment import Experiment
 from testbed.execution.plan import Plan, RunPlan, plan, prepare
 from testbed.online import surrogate as _surrogate
@@ -115,6 +116,8 @@ def summarize(exp: Experiment, dev: _device.DeviceRun, trace: _trace.Trace) -> d
         channels = _bilateral.plan_channels(exp.delay, exp.delay_forward, exp.remote, exp.device)
         summary["bilateral"] = _bilateral.summary(trace, exp.remote, exp.operator, exp.plant, channels, exp.delay,
                                                   exp.delay_forward, dev.stopped)
+        # the measured class of a Z-width map's cell (docs/bilateral.md, "Z-width maps")
+        summary["bilateral"]["contact_stability"] = contact_stability(t, trace["f_contact"], dev.stopped)
         summary["physics"]["forward_buffer_nsample"] = channels.forward_nsample
         del summary["margin"]  # the margin of the spring loop m s^2 + b s + k e^{-s tau}: not this loop's
     elif isinstance(exp.input, Step) and exp.environment.kind == "spring" and exp.plant.k > 0:
@@ -279,7 +282,8 @@ def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: 
 
         if exp.bilateral:
             dev = _bilateral.simulate(exp.plant, exp.remote, exp.operator, exp.device, exp.delay, exp.delay_forward,
-                                      exp.input, exp.duration, scene=exp.remote_scene, on_block=on_block)
+                                      exp.input, exp.duration, scene=exp.remote_scene, on_block=on_block,
+                                      controller=control.law if control is not None else None)
         else:
             dev = _device.simulate(exp.plant, exp.environment, exp.device, exp.delay, exp.input, exp.duration,
                                    on_block=on_block, controller=control.law if control is not None else None)
@@ -292,9 +296,10 @@ def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: 
         if stage is not None:
             summary.update(stage.summary(trace, run_plan.model))
         if control is not None:
-            from testbed.execution.control_measures import run_measures
+            from testbed.execution.control_measures import bilateral_measures, run_measures
 
-            summary["control"] = {"kind": exp.controller.kind, **control.info, **run_measures(exp, trace)}
+            measures = bilateral_measures(exp, trace) if exp.bilateral else run_measures(exp, trace)
+            summary["control"] = {"kind": exp.controller.kind, **control.info, **measures}
         summary["timings"] = {
             "device_loop_s": dev.wall_time,
             "per_physics_step_us": dev.wall_time / max(dev.steps, 1) * 1e6,

@@ -266,8 +266,8 @@ def contact_solref(remote: Remote) -> tuple[float, float]:
 
 @lru_cache(maxsize=32)
 def _compiled(params: ImpedanceParams, remote: Remote, operator: Operator, plan: ChannelPlan, interp: str,
-              scene: str) -> mujoco.MjModel:
-    spec = _device.device_spec(params, _device.Environment(), plan.physics, interp)
+              scene: str, control: int = 0) -> mujoco.MjModel:
+    spec = _device.device_spec(params, _device.Environment(), plan.physics, interp, control=control)
     handle = spec.body("handle")
     handle.mass = params.m + (operator.mass if operator.impedance else 0.0)
     if operator.impedance:  # F_h = k_h (x_d - x) - b_h x': ctrl = x_d, the bias acts inside every RK4 stage
@@ -344,13 +344,14 @@ def _check_placement(model: mujoco.MjModel, remote: Remote, scene: str) -> None:
 
 def build_model(params: ImpedanceParams, remote: Remote, operator: Operator, plan: ChannelPlan, *,
                 interp: str = "cubic", scene: Path | str | None = None, tau_b0: float = 0.0,
-                tau_f0: float = 0.0) -> mujoco.MjModel:
+                tau_f0: float = 0.0, control: int = 0) -> mujoco.MjModel:
     """The device scene with the remote scene attached, compiled with the experiment's parameters (a fresh copy),
     its two delays set to tau_b0 and tau_f0 (s). scene: the remote MJCF file (default: ``remote.scene`` as a
-    shipped scene or a path, ``resolve_scene``)."""
+    shipped scene or a path, ``resolve_scene``); control: 1 adds the device's ``motor`` actuator (a local
+    controller's force on the handle, ``device.CONTROL_ACTUATORS``), 0 none."""
     if scene is None:
         scene = resolve_scene(remote.scene, None)
-    model = copy.copy(_compiled(params, remote, operator, plan, interp, str(scene)))
+    model = copy.copy(_compiled(params, remote, operator, plan, interp, str(scene), int(control)))
     model.actuator_delay[model.actuator("wall").id] = tau_b0
     if plan.forward_delayed:
         model.actuator_delay[model.actuator(PREFIX + "coupling").id] = tau_f0
@@ -363,7 +364,8 @@ def build_model(params: ImpedanceParams, remote: Remote, operator: Operator, pla
 def simulate(params: ImpedanceParams, remote: Remote, operator: Operator, device: _device.DeviceConfig,
              backward: DelayProfile, forward: DelayProfile | None, operator_input: OperatorInput, duration: float, *,
              scene: Path | str | None = None,
-             on_block: Callable[[dict[str, np.ndarray]], None] | None = None) -> _device.DeviceRun:
+             on_block: Callable[[dict[str, np.ndarray]], None] | None = None,
+             controller: _device.LinearControl | _device.StepControl | None = None) -> _device.DeviceRun:
     """Run the bilateral loop for ``duration`` seconds (see the module docstring).
 
     The trace has the device's series (``f_operator`` is F_h, the hand's force for an impedance operator;
@@ -371,7 +373,17 @@ def simulate(params: ImpedanceParams, remote: Remote, operator: Operator, device
     ``v_remote`` (m/s), ``f_contact`` (N, MuJoCo's contact force), ``f_coupling`` (N, F_c) and ``tau_forward``
     (s), at the control instants. scene: as in ``build_model``; on_block: as in ``device.simulate``. The run stops
     cleanly when |x| or |x_s| passes ``device.position_bound``.
+
+    controller: a local controller at the master, as in ``device.simulate``: a ``LinearControl`` (damping
+    injection, u = -kv v ...) or a ``StepControl`` without a remote side (TDPA's one-port observer: ``energy``
+    false), evaluated at every control instant from the handle's measured state, the operator's force and the
+    delayed backward force acting then (``actuator_force`` of the ``wall`` actuator after ``mj_forward``), its
+    force u held over the control step on the ``motor`` actuator; the trace gains ``u_control`` (N).
     """
+    if getattr(controller, "energy", False):
+        raise ConfigError("a controller with a remote side (TDPA's two-port observer) is not taken by the bilateral "
+                          "loop: use observer = 'one-port' (docs/bilateral.md, \"Controllers\")",
+                          key="controller.observer", value="two-port")
     plan = plan_channels(backward, forward, remote, device)
     phys = plan.physics
     t = _device.control_times(duration, device.control_dt)
@@ -386,18 +398,20 @@ def simulate(params: ImpedanceParams, remote: Remote, operator: Operator, device
     tau_t = backward.sample(t, device.control_dt)
     tau_ft = forward_profile.sample(t, device.control_dt)
     model = build_model(params, remote, operator, plan, interp=device.interp, scene=scene,
-                        tau_b0=float(taus_b[0]), tau_f0=float(taus_f[0]) if plan.forward_delayed else 0.0)
+                        tau_b0=float(taus_b[0]), tau_f0=float(taus_f[0]) if plan.forward_delayed else 0.0,
+                        control=0 if controller is None else 1)
     data = mujoco.MjData(model)
     rows = np.zeros((n + 1, 8))
+    u_control = None if controller is None else np.zeros(n + 1)
     steps, finish = _stepper(model, data, remote, plan, u.tolist(),
                              None if backward.constant else taus_b.tolist(),
                              None if forward_profile.constant or not plan.forward_delayed else taus_f.tolist(),
-                             float(backward.hi) == 0.0, rows)
+                             float(backward.hi) == 0.0, rows, controller, u_control)
     bound = device.position_bound
     stopped, last, simulated, wall_time = _device.drive(
         n, steps, finish, lambda k0, k1: _check_bounds(rows, k0, k1, bound, device.control_dt),
-        lambda k0, k1: _slice(t, rows, tau_t, tau_ft, k0, k1), on_block)
-    trace = _slice(t, rows, tau_t, tau_ft, 0, last + 1)
+        lambda k0, k1: _slice(t, rows, tau_t, tau_ft, k0, k1, u_control), on_block)
+    trace = _slice(t, rows, tau_t, tau_ft, 0, last + 1, u_control)
     return _device.DeviceRun({k: v.copy() for k, v in trace.items()}, stopped, phys, wall_time,
                              steps=simulated * sub)
 
@@ -406,9 +420,11 @@ def simulate(params: ImpedanceParams, remote: Remote, operator: Operator, device
 _COLUMNS = ("x_device", "v_device", "f_operator", "f_wall", "x_remote", "v_remote", "f_contact", "f_coupling")
 
 
-def _slice(t, rows, tau_t, tau_ft, k0: int, k1: int) -> dict[str, np.ndarray]:
+def _slice(t, rows, tau_t, tau_ft, k0: int, k1: int, u_control=None) -> dict[str, np.ndarray]:
     out = {"t": t[k0:k1], **{name: rows[k0:k1, i] for i, name in enumerate(_COLUMNS)}, "tau": tau_t[k0:k1],
            "tau_forward": tau_ft[k0:k1]}
+    if u_control is not None:
+        out["u_control"] = u_control[k0:k1]
     return out
 
 
@@ -427,11 +443,17 @@ def _check_bounds(rows, k0: int, k1: int, bound: float, control_dt: float) -> tu
 
 
 def _stepper(model, data, remote: Remote, plan: ChannelPlan, u: list, taus_b: list | None, taus_f: list | None,
-             back_now: bool, rows: np.ndarray) -> tuple[Callable, Callable]:
+             back_now: bool, rows: np.ndarray, controller=None,
+             u_control: np.ndarray | None = None) -> tuple[Callable, Callable]:
     """The hot loop: ``(steps, finish)`` as in ``device._stepper``. Per physics step: the delays (if they vary),
     the forward command k_c x + b_c v, ``mj_forward``, the backward command read from MuJoCo (the contact force,
     or the coupling actuator's force), then ``mj_RungeKutta`` (``mj_step`` when the backward delay is 0: its
-    command is then read now, so the forward pass is redone with it)."""
+    command is then read now, so the forward pass is redone with it).
+
+    With a controller, at each control instant k: a ``LinearControl``'s force from the measured state is written
+    to the motor before the forward pass; a ``StepControl`` (TDPA) reads the delayed force that acts now from
+    that forward pass (``actuator_force`` of ``wall``), and the pass is repeated with its force on the motor (a
+    forward pass writes no history: only advancing the state does)."""
     qpos, qvel, ctrl, frc, sensordata = data.qpos, data.qvel, data.ctrl, data.actuator_force, data.sensordata
     delay = model.actuator_delay
     op, back = model.actuator("operator").id, model.actuator("wall").id
@@ -467,12 +489,13 @@ def _stepper(model, data, remote: Remote, plan: ChannelPlan, u: list, taus_b: li
         row[4], row[5], row[6], row[7] = qpos[qs], qvel[vs], f, frc[couple]
 
     advance = (lambda: step(model, data)) if back_now else (lambda: runge_kutta(model, data, 4))
+    first = _control_instant(model, data, controller, u, u_control, prepare, forward_pass)
 
     def steps(k0: int, k1: int) -> None:
         for k in range(k0, k1):
             ctrl[op] = u[k]
             i = k * sub
-            record(k, prepare(i))
+            record(k, first(k, i))
             advance()
             for i in range(k * sub + 1, (k + 1) * sub):
                 prepare(i)
@@ -480,9 +503,34 @@ def _stepper(model, data, remote: Remote, plan: ChannelPlan, u: list, taus_b: li
 
     def finish(n: int) -> None:
         ctrl[op] = u[n]
-        record(n, prepare(n * sub))
+        record(n, first(n, n * sub))
 
     return steps, finish
+
+
+def _control_instant(model, data, controller, fh: list, u_control: np.ndarray | None, prepare: Callable[[int], float],
+                     forward_pass: Callable) -> Callable[[int, int], float]:
+    """The first physics step of control instant k (physics step i): ``prepare(i)``, with the controller's force
+    written to the ``motor`` actuator (see ``_stepper``); returns the contact force, as ``prepare``."""
+    if controller is None:
+        return lambda k, i: prepare(i)
+    qpos, qvel, ctrl, frc = data.qpos, data.qvel, data.ctrl, data.actuator_force
+    motor, back = model.actuator("motor").id, model.actuator("wall").id
+    if isinstance(controller, _device.LinearControl):
+        kx, kv, kf = (np.asarray(a, dtype=float).tolist() for a in (controller.kx, controller.kv, controller.kf))
+
+        def linear(k: int, i: int) -> float:
+            u_control[k] = ctrl[motor] = -kx[k] * qpos[0] - kv[k] * qvel[0] + kf[k] * fh[k]
+            return prepare(i)
+        return linear
+
+    def stepped(k: int, i: int) -> float:
+        f = prepare(i)
+        u_control[k] = ctrl[motor] = float(controller(k, float(qpos[0]), float(qvel[0]), fh[k], float(frc[back]),
+                                                      0.0))
+        forward_pass(model, data)  # the accelerations with the motor's force (the contact's is unchanged)
+        return f
+    return stepped
 
 
 # ------------------------------------------------------------------------------------------------ the linear DDE

@@ -17,12 +17,13 @@ from pathlib import Path
 from typing import Any
 
 from testbed.config.load import apply_overrides, read_toml, shipped_experiment
-from testbed.tp import grid_kind, structured
+from testbed.tp import bilateral_kind, grid_kind, structured
 from testbed.tp.settings import TransformConfig, TransformKind, parse
 
 KINDS: dict[str, TransformKind] = {kind.name: kind for kind in (
     grid_kind.KIND,   # the paper's: grid identification, HOSVD, hull (the default)
     structured.KIND,  # the structured (transport) models, scheduled by tau or by (tau, tau')
+    bilateral_kind.KIND,  # the bilateral loop's model, scheduled by its two delays
 )}
 """Every kind of transformation, by its ``[transform] kind``."""
 

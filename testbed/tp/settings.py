@@ -123,7 +123,10 @@ class TransformKind:
     the delay domain (lo, hi) s of the model; outline(config): what the build will do, one line;
     describe(result): what it did, one line (empty: nothing to say); figures: ``"module:function"`` of the report
     stage drawing the PNGs of a result ({file name: bytes}; imported only by ``testbed transform --figures``, so
-    that this stage imports nothing of the report's), or None.
+    that this stage imports nothing of the report's), or None; loop: the loop the kind models, "spring" (the
+    paper's, one channel) or "bilateral" (``[remote] kind = "mujoco"``: an experiment's surrogate needs a kind of
+    its loop); experiment_keys(experiment): the ``(key, value)`` overrides an experiment's ``auto`` surrogate
+    applies beyond its plant and device (e.g. its remote side), or None.
     """
 
     name: str
@@ -137,6 +140,8 @@ class TransformKind:
     outline: Callable[[TransformConfig], str] = field(default=lambda config: "")
     describe: Callable[[Any], str] = field(default=lambda result: "")
     figures: str | None = None
+    loop: str = "spring"
+    experiment_keys: Callable[[Any], list[tuple[str, Any]]] | None = None
 
 
 @dataclass(frozen=True)

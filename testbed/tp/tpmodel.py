@@ -209,20 +209,25 @@ def save(model: TPModel, path: str | Path) -> tuple[Path, Path]:
     """Write ``<stem>.npz`` and ``<stem>.json`` (a directory gets ``tpmodel.*``); atomically, json last."""
     if isinstance(model, RateTPModel):
         return save_rate(model, path)
+    if isinstance(model, BilateralTPModel):
+        return save_bilateral(model, path)
     npz, js = _paths(path)
     return write_pair(npz, js, _arrays(model), {**_header(model), "content_hash": model.content_hash})
 
 
-def load(path: str | Path) -> TPModel | RateTPModel:
+def load(path: str | Path) -> TPModel | RateTPModel | BilateralTPModel:
     """Read a TP model written by ``save`` (format version 1: scheduled by tau, ``TPModel``; version 2: by tau
-    and its rate, ``RateTPModel``); a missing, corrupt, foreign or mismatched pair is a ModelFileError."""
+    and its rate, ``RateTPModel``; version 3: by the bilateral loop's two delays, ``BilateralTPModel``); a
+    missing, corrupt, foreign or mismatched pair is a ModelFileError."""
     npz, js = _paths(path, reading=True)
     header = read_header(npz, js, format=FORMAT, label="TP model")
     if header.get("format_version") == FORMAT_VERSION_RATE:
         return _load_rate(npz, js, header)
+    if header.get("format_version") == FORMAT_VERSION_BILATERAL:
+        return _load_bilateral(npz, js, header)
     if header.get("format_version") != FORMAT_VERSION:
         raise ModelFileError(f"{js}: TP model format version {header.get('format_version')!r}, this testbed "
-                             f"reads versions {FORMAT_VERSION} and {FORMAT_VERSION_RATE}")
+                             f"reads versions {FORMAT_VERSION}, {FORMAT_VERSION_RATE} and {FORMAT_VERSION_BILATERAL}")
     arrays = read_arrays(npz, js, ARRAYS, header, label="TP model", unhashed=UNHASHED)
     expected = header["content_hash"]
     try:
@@ -248,6 +253,10 @@ def frozen_abscissa(model: TPModel | RateTPModel) -> np.ndarray:
     the model's grid (M,): for a rate model at rate 0, the constant delays. The vertices themselves need not be
     stable (a hull's vertices lie outside the identified systems: the paper's model has a vertex at +6.5 1/s),
     only the systems the weights schedule."""
+    if isinstance(model, BilateralTPModel):  # every pair of grid delays: (M1, M2) -> the worst over tau_f per tau_b
+        b, f = np.meshgrid(model.grid, model.forward_grid, indexing="ij")
+        A = model.system(b.ravel(), f.ravel())[0]
+        return np.linalg.eigvals(A).real.max(axis=-1).reshape(b.shape).max(axis=1)
     A = model.system(model.grid, 0.0)[0] if isinstance(model, RateTPModel) else model.system(model.grid)[0]
     return np.linalg.eigvals(A).real.max(axis=-1)
 
@@ -410,4 +419,144 @@ def _load_rate(npz: Path, js: Path, header: dict) -> RateTPModel:
     except ModelFileError as err:
         raise ModelFileError(f"{js}: {err}") from None
     model.__dict__["content_hash"] = expected
+    return model
+
+
+# --------------------------------------------------------------------- two delays: the bilateral loop's channels
+
+#: the file format of a model scheduled by the two delays of the bilateral loop (tau_b backward, tau_f forward)
+FORMAT_VERSION_BILATERAL = 3
+BILATERAL_ARRAYS = ("grid", "forward_grid", "weights", "forward_weights", "vertices", "C", "D", "singular_values",
+                    "forward_singular_values")
+
+
+@dataclass(frozen=True)
+class BilateralTPModel(_Polytope):
+    """A TP model of the bilateral loop scheduled by its two delays, the backward tau_b (s, the ``[delay]``
+    channel's) and the forward tau_f (s, ``[delay_forward]``'s): S(tau_b, tau_f) = sum_i sum_j w_i(tau_b) v_j(tau_f)
+    S_ij (TPtool's structure for several parameters, one HOSVD and one hull per delay).
+
+    grid (M1,) and weights_table (M1, R1): the backward mode; forward_grid (M2,) and forward_weights_table
+    (M2, R2): the forward mode; vertices (R1 R2, n, n+1), vertex (i, j) at index i R2 + j; C (1, n) the master's
+    position, D (1, 1); hull, singular values, rank and kept per mode. Each mode's weights are >= 0 and sum to one,
+    so their products are too. Between grid points each mode is linear; outside, clamped and flagged.
+    """
+
+    grid: np.ndarray
+    weights_table: np.ndarray
+    forward_grid: np.ndarray
+    forward_weights_table: np.ndarray
+    vertices: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    hull: str
+    singular_values: np.ndarray
+    forward_singular_values: np.ndarray
+    rank: tuple[int, int]
+    kept: tuple[int, int]
+    metadata: Mapping[str, Any] = field(default_factory=dict, compare=False)
+
+    parameters = ("tau_b", "tau_f")
+
+    def __post_init__(self) -> None:
+        for name in ("grid", "weights_table", "forward_grid", "forward_weights_table", "vertices", "C", "D",
+                     "singular_values", "forward_singular_values"):
+            a = np.array(getattr(self, name), dtype=float, copy=True)
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+        object.__setattr__(self, "rank", tuple(int(r) for r in self.rank))
+        object.__setattr__(self, "kept", tuple(int(r) for r in self.kept))
+        shapes = (f"grids {self.grid.shape} {self.forward_grid.shape}, weights {self.weights_table.shape} "
+                  f"{self.forward_weights_table.shape}, vertices {self.vertices.shape}, C {self.C.shape}, "
+                  f"D {self.D.shape}")
+        if self.weights_table.ndim != 2 or self.forward_weights_table.ndim != 2 or self.vertices.ndim != 3:
+            raise ModelFileError(f"inconsistent bilateral TP model: {shapes}")
+        (M1, R1), (M2, R2) = self.weights_table.shape, self.forward_weights_table.shape
+        n = self.vertices.shape[1]
+        if (self.grid.shape != (M1,) or self.forward_grid.shape != (M2,)
+                or self.vertices.shape != (R1 * R2, n, n + 1) or self.C.shape != (1, n) or self.D.shape != (1, 1)
+                or min(M1, M2) < 2 or np.any(np.diff(self.grid) <= 0) or np.any(np.diff(self.forward_grid) <= 0)):
+            raise ModelFileError(f"inconsistent bilateral TP model: {shapes}")
+        _check_polytope(self, {"grid": self.grid, "forward_grid": self.forward_grid, "weights": self.weights_table,
+                               "forward_weights": self.forward_weights_table, "vertices": self.vertices,
+                               "C": self.C, "D": self.D})
+
+    @property
+    def forward_domain(self) -> tuple[float, float]:
+        """(lo, hi) of the forward delay's grid, s."""
+        return float(self.forward_grid[0]), float(self.forward_grid[-1])
+
+    def clamp(self, tau_b, tau_f) -> tuple[np.ndarray, np.ndarray, int]:
+        """Both delays (s) clamped into their domains, and how many points had either clamped."""
+        tau_b, tau_f = np.broadcast_arrays(np.asarray(tau_b, dtype=float), np.asarray(tau_f, dtype=float))
+        (lo, hi), (flo, fhi) = self.domain, self.forward_domain
+        outside = (tau_b < lo) | (tau_b > hi) | (tau_f < flo) | (tau_f > fhi)
+        return np.clip(tau_b, lo, hi), np.clip(tau_f, flo, fhi), int(np.count_nonzero(outside))
+
+    def weights(self, tau_b, tau_f) -> np.ndarray:
+        """Product weights w_i(tau_b) v_j(tau_f) at index i R2 + j: (R1 R2,) for scalars, (K, R1 R2) for K points;
+        points outside the domain are clamped with a ``DomainWarning``."""
+        scalar = np.ndim(tau_b) == 0 and np.ndim(tau_f) == 0
+        b, f, count = self.clamp(np.atleast_1d(tau_b), np.atleast_1d(tau_f))
+        if count:
+            warnings.warn(f"{count} delay pair(s) outside the TP model's domain tau_b in {self.domain} s, tau_f in "
+                          f"{self.forward_domain} s were clamped", DomainWarning, stacklevel=2)
+        W1 = _interp_rows(b.ravel(), self.grid, self.weights_table)
+        W2 = _interp_rows(f.ravel(), self.forward_grid, self.forward_weights_table)
+        w = (W1[:, :, None] * W2[:, None, :]).reshape(len(W1), -1)
+        return w[0] if scalar else w
+
+    def system(self, tau_b, tau_f) -> tuple[np.ndarray, np.ndarray]:
+        """(A, B) at the delays tau_b, tau_f (s): (n, n), (n, 1); for K pairs (K, n, n), (K, n, 1)."""
+        S = np.tensordot(self.weights(tau_b, tau_f), self.vertices, axes=([-1], [0]))
+        n = self.states
+        return S[..., :, :n], S[..., :, n:]
+
+    def state_space(self, tau_b: float, tau_f: float) -> control.StateSpace:
+        """The frozen model at the delays (s) as a continuous-time ``control.StateSpace`` (input F_h, output x)."""
+        A, B = self.system(float(tau_b), float(tau_f))
+        return control.ss(A, B, self.C, self.D)
+
+    @functools.cached_property
+    def content_hash(self) -> str:
+        return pair_hash(_bilateral_arrays(self), BILATERAL_ARRAYS, _bilateral_header(self), UNHASHED)
+
+
+def _bilateral_arrays(model: BilateralTPModel) -> dict[str, np.ndarray]:
+    return {"grid": model.grid, "forward_grid": model.forward_grid, "weights": model.weights_table,
+            "forward_weights": model.forward_weights_table, "vertices": model.vertices, "C": model.C, "D": model.D,
+            "singular_values": model.singular_values, "forward_singular_values": model.forward_singular_values}
+
+
+def _bilateral_header(model: BilateralTPModel) -> dict[str, Any]:
+    return {**dict(model.metadata), "format": FORMAT, "format_version": FORMAT_VERSION_BILATERAL,
+            "parameters": list(model.parameters), "hull": model.hull, "rank": list(model.rank),
+            "kept": list(model.kept), "vertices": model.n_vertices, "states": model.states,
+            "domain": list(model.domain), "forward_domain": list(model.forward_domain)}
+
+
+def save_bilateral(model: BilateralTPModel, path: str | Path) -> tuple[Path, Path]:
+    """Write a bilateral model as ``<stem>.npz`` / ``<stem>.json`` (format version 3), atomically, json last."""
+    npz, js = _paths(path)
+    return write_pair(npz, js, _bilateral_arrays(model), {**_bilateral_header(model),
+                                                          "content_hash": model.content_hash})
+
+
+def _load_bilateral(npz: Path, js: Path, header: dict) -> BilateralTPModel:
+    arrays = read_arrays(npz, js, BILATERAL_ARRAYS, header, label="TP model", unhashed=UNHASHED)
+    fixed = ("format", "format_version", "parameters", "hull", "rank", "kept", "vertices", "states", "domain",
+             "forward_domain")
+    try:
+        model = BilateralTPModel(grid=arrays["grid"], weights_table=arrays["weights"],
+                                 forward_grid=arrays["forward_grid"], forward_weights_table=arrays["forward_weights"],
+                                 vertices=arrays["vertices"], C=arrays["C"], D=arrays["D"], hull=str(header["hull"]),
+                                 singular_values=arrays["singular_values"],
+                                 forward_singular_values=arrays["forward_singular_values"],
+                                 rank=tuple(header["rank"]), kept=tuple(header["kept"]),
+                                 metadata={k: v for k, v in header.items() if k not in fixed})
+    except (KeyError, TypeError, ValueError) as err:
+        raise ModelFileError(f"{js}: incomplete TP model header ({err})") from None
+    except ModelFileError as err:
+        raise ModelFileError(f"{js}: {err}") from None
+    model.__dict__["content_hash"] = header["content_hash"]
     return model

@@ -1,0 +1,401 @@
+"""Z-width maps of the bilateral loop (docs/bilateral.md, "Z-width maps"): which wall stiffness x wall damping the
+loop renders stably, exact (the rightmost characteristic root of the loop in permanent contact) and measured (each
+cell a pressing run on the device, classified by the decay of its contact force), the cells next to the exact
+boundary, and the agreement of the two.
+
+Everything here is a pure function of numbers, a trace or the (configuration, summary) pairs of runs: a map comes
+out the same whichever engine ran the sweep (one process, a pool, Ray), and can be rebuilt from the runs' JSON
+files (``maps_of``). Pieces the single device's stability maps share (issue 18): ``window_decay_rate`` (the decay
+rate of a trace's envelope), ``boundary_adjacent`` (the cells next to the boundary) and ``agreement``.
+
+The measured class of a run: ``execution.decay.contact_stability`` (its docstring lists the classifier's rules).
+
+Failure modes (where a measured class can differ from the exact one): a rightmost root with |Re s| below the dead
+zone (undecided; only next to the boundary, where Re s crosses 0); a stable loop still bouncing in the late part
+after a large first impact (unstable: near the boundary, where the decay is slow); an oscillation slower than a
+window (its peak-to-peak depends on the phase: the slope jitters); two modes of nearly equal real part beating (the
+envelope is not one exponential); a nonlinear limit cycle of the unilateral contact around a stable linear loop
+(lost contact: the exact map of the permanent contact cannot see it).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from testbed.physics import bilateral as _bilateral
+from testbed.physics.plant import ImpedanceParams
+
+# ------------------------------------------------------------------------------------------------ exact
+
+
+def exact_stability(params: ImpedanceParams, remote: _bilateral.Remote, operator: _bilateral.Operator,
+                    tau_f: float, tau_b: float, damping: float = 0.0) -> dict[str, Any]:
+    """The exact class of a cell: the loop in permanent contact (``bilateral.loop_stability``, its drift mode
+    left out) with a damping injection ``damping`` (N s/m) at the master, u = -damping v, taken as continuous
+    (the device holds it over the control step: a lag of half a step, felt only next to the boundary).
+    ``stable`` and ``rightmost`` (the rightmost root's real part, 1/s)."""
+    plant = ImpedanceParams(m=params.m, b=params.b + damping, k=params.k)
+    facts = _bilateral.loop_stability(plant, remote, operator, tau_f, tau_b, contact=True, count=1)
+    return {"stable": facts["stable"], "rightmost": facts["rightmost"][0] if facts["rightmost"] else None}
+
+
+def boundary_adjacent(stable: np.ndarray) -> np.ndarray:
+    """The cells next to the boundary: those with an edge neighbour (up, down, left, right in the grid) of the other
+    exact class. stable: (rows, columns) bool; returns the same shape, bool."""
+    s = np.asarray(stable, dtype=bool)
+    out = np.zeros_like(s)
+    out[1:, :] |= s[1:, :] != s[:-1, :]
+    out[:-1, :] |= s[:-1, :] != s[1:, :]
+    out[:, 1:] |= s[:, 1:] != s[:, :-1]
+    out[:, :-1] |= s[:, :-1] != s[:, 1:]
+    return out
+
+
+def agreement(measured: np.ndarray, stable: np.ndarray) -> dict[str, Any]:
+    """How the measured classes (array of CLASSES strings) agree with the exact ones (bool, stable): over all cells
+    and over the cells not next to the boundary (``boundary_adjacent``); an undecided cell agrees with neither.
+    ``cells``, ``agree``, ``away`` (cells not next to the boundary), ``agree_away``, ``fraction_away``."""
+    m, s = np.asarray(measured), np.asarray(stable, dtype=bool)
+    agree = m == np.where(s, "stable", "unstable")
+    away = ~boundary_adjacent(s)
+    count = int(away.sum())
+    return {"cells": int(m.size), "agree": int(agree.sum()), "away": count, "agree_away": int((agree & away).sum()),
+            "fraction_away": float((agree & away).sum() / count) if count else None}
+
+
+# ------------------------------------------------------------------------------------------------ maps
+
+
+@dataclass(frozen=True, eq=False)
+class ZWidthMap:
+    """One Z-width map: an architecture, a controller, a delay pair, and the grid wall_k (N/m) x wall_b (N s/m).
+
+    Arrays are (len(wall_b), len(wall_k)): ``measured`` (CLASSES strings), ``decay_rate`` (1/s, NaN where
+    undefined), ``reasons``; ``exact`` (bool, stable) and ``rightmost`` (1/s) of the loop with the map's
+    controller, or for TDPA (nonlinear: no exact map) those of the loop without a controller, the reference of
+    what it adds (``exact_of``: "controller" or "no controller")."""
+
+    architecture: str
+    controller: str
+    damping: float
+    tau_f: float
+    tau_b: float
+    wall_k: tuple[float, ...]
+    wall_b: tuple[float, ...]
+    measured: np.ndarray
+    decay_rate: np.ndarray
+    reasons: np.ndarray
+    exact: np.ndarray
+    rightmost: np.ndarray
+    exact_of: str = "controller"
+    runs: np.ndarray = field(default_factory=lambda: np.empty(0), compare=False, repr=False)
+
+    @property
+    def round_trip(self) -> float:
+        """tau_f + tau_b (s): the loop's roots depend on it alone (every loop through the channels crosses both)."""
+        return self.tau_f + self.tau_b
+
+    def agreement(self) -> dict[str, Any] | None:
+        """``agreement`` of the measured and exact classes (None for TDPA: it has no exact map)."""
+        return agreement(self.measured, self.exact) if self.exact_of == "controller" else None
+
+    def largest_stable(self, which: str = "measured") -> list[float | None]:
+        """Per wall_b row: the largest wall_k of the grid up to which every cell (from the smallest) is stable
+        (N/m; None: not even the first), ``which`` = "measured" or "exact"."""
+        ok = self.measured == "stable" if which == "measured" else self.exact
+        out: list[float | None] = []
+        for row in ok:
+            bad = np.flatnonzero(~row)
+            last = (bad[0] if bad.size else len(row)) - 1
+            out.append(float(self.wall_k[last]) if last >= 0 else None)
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        agree = self.agreement()
+        return {"architecture": self.architecture, "controller": self.controller, "damping": self.damping,
+                "tau_f": self.tau_f, "tau_b": self.tau_b, "round_trip": self.round_trip,
+                "wall_k": list(self.wall_k), "wall_b": list(self.wall_b), "measured": self.measured.tolist(),
+                "reasons": self.reasons.tolist(),
+                "decay_rate": [[None if not math.isfinite(v) else float(v) for v in row] for row in self.decay_rate],
+                "exact": self.exact.tolist(), "rightmost": self.rightmost.tolist(), "exact_of": self.exact_of,
+                "next_to_boundary": boundary_adjacent(self.exact).tolist(), "agreement": agree,
+                "largest_stable_measured": self.largest_stable("measured"),
+                "largest_stable_exact": self.largest_stable("exact")}
+
+
+def _controller_of(config: Mapping[str, Any]) -> tuple[str, float]:
+    """(label, damping N s/m) of a run's controller: none, damping or tdpa."""
+    table = config.get("controller") or {}
+    kind = table.get("kind", "none")
+    return kind, float(table.get("damping") or 0.0) if kind == "damping" else 0.0
+
+
+def _delays(config: Mapping[str, Any]) -> tuple[float, float]:
+    """(tau_f, tau_b) of a run (s); constant delays only."""
+    for table in ("delay", "delay_forward"):
+        if table in config and config[table].get("kind") != "constant":
+            raise ValueError(f"a Z-width map needs constant delays ({table}.kind = {config[table].get('kind')!r})")
+    tau_f = float(config["delay_forward"]["value"]) if "delay_forward" in config else 0.0
+    return tau_f, float(config["delay"]["value"])
+
+
+def maps_of(runs: Iterable[tuple[Mapping[str, Any], Mapping[str, Any]]], *, exact: bool = True) -> list[ZWidthMap]:
+    """The Z-width maps of a sweep's runs, given as (resolved configuration, summary) pairs (a ``RunResult``'s
+    ``config`` and ``summary``, or a run's JSON file): grouped by architecture, controller and delay pair, each
+    group's cells on its grid of (wall_k, wall_b); the measured class from each summary's
+    ``bilateral.contact_stability``; with ``exact``, the exact class of every cell (``exact_stability``; without,
+    the exact arrays are all False and NaN)."""
+    from testbed.execution.experiment import from_config
+
+    groups: dict[tuple, dict[tuple[float, float], tuple[Mapping, Mapping]]] = {}
+    for config, summary in runs:
+        remote = config["remote"]
+        kind, damping = _controller_of(config)
+        key = (remote["architecture"], kind, damping, *_delays(config))
+        cell = (float(remote["wall_k"]), float(remote["wall_b"]))
+        groups.setdefault(key, {})[cell] = (config, summary)
+    maps = []
+    for (arch, kind, damping, tau_f, tau_b), cells in groups.items():
+        ks = tuple(sorted({k for k, _ in cells}))
+        bs = tuple(sorted({b for _, b in cells}))
+        shape = (len(bs), len(ks))
+        measured = np.full(shape, "undecided", dtype=object)
+        reasons = np.full(shape, "missing", dtype=object)
+        rate = np.full(shape, np.nan)
+        stable = np.zeros(shape, dtype=bool)
+        rightmost = np.full(shape, np.nan)
+        names = np.full(shape, "", dtype=object)
+        for (k, b), (config, summary) in cells.items():
+            i, j = bs.index(b), ks.index(k)
+            facts = (summary.get("bilateral") or {}).get("contact_stability") or {}
+            measured[i, j] = facts.get("class", "undecided")
+            reasons[i, j] = facts.get("reason") or ""
+            rate[i, j] = facts["decay_rate"] if facts.get("decay_rate") is not None else np.nan
+            names[i, j] = config.get("name", "")
+            if exact:
+                exp = from_config(config)
+                facts = exact_stability(exp.plant, exp.remote, exp.operator, tau_f, tau_b,
+                                        damping if kind == "damping" else 0.0)
+                stable[i, j], rightmost[i, j] = facts["stable"], facts["rightmost"]
+        maps.append(ZWidthMap(arch, kind, damping, tau_f, tau_b, ks, bs, measured.astype(str), rate,
+                              reasons.astype(str), stable, rightmost,
+                              "no controller" if kind == "tdpa" else "controller", names.astype(str)))
+    order = {"none": 0, "damping": 1, "tdpa": 2}
+    return sorted(maps, key=lambda m: (m.architecture, order.get(m.controller, 3), m.round_trip))
+
+
+def largest_stable_stiffness(params: ImpedanceParams, remote: _bilateral.Remote, operator: _bilateral.Operator,
+                             tau_f: float, tau_b: float, *, damping: float = 0.0, lo: float = 1e2, hi: float = 1e5,
+                             points: int = 24, rtol: float = 1e-3) -> float | None:
+    """The largest wall stiffness (N/m) up to which the loop in permanent contact is stable from ``lo`` on, at
+    ``remote``'s wall_b and the delays (s), exact: the first stable-to-unstable change of a geometric scan of
+    ``points`` stiffnesses in [lo, hi], bisected (in log) to ``rtol``. ``hi`` if stable over the whole scan, None
+    if unstable at ``lo``."""
+    import dataclasses
+
+    def stable(k: float) -> bool:
+        return exact_stability(params, dataclasses.replace(remote, wall_k=float(k)), operator, tau_f, tau_b,
+                               damping)["stable"]
+
+    scan = np.geomspace(lo, hi, points)
+    if not stable(scan[0]):
+        return None
+    for a, b in zip(scan[:-1], scan[1:], strict=True):
+        if not stable(b):
+            while b / a > 1 + rtol:
+                mid = math.sqrt(a * b)
+                a, b = (mid, b) if stable(mid) else (a, mid)
+            return float(a)
+    return float(hi)
+
+
+def wall_impedance_on_axis(params: ImpedanceParams, remote: _bilateral.Remote, operator: _bilateral.Operator,
+                           round_trip: float, omega: np.ndarray, *, damping: float = 0.0) -> np.ndarray:
+    """Z(j omega) = wall_k + j omega wall_b (N/m) that puts a root of the loop in permanent contact at s = j omega
+    (D-subdivision), from the loop's transfer functions (written here from the equations of docs/bilateral.md,
+    independently of ``bilateral.loop_matrices``). With the master P_m = m s^2 + (b + damping) s (+ the hand:
+    its mass on m, its damping on b, its stiffness k_h), the slave P_s = mass s^2 + damping_s s, the coupling
+    C = coupling_k + coupling_b s, the wall Z and E = e^{-s T} (T the round trip: every loop through the channels
+    crosses both, so the roots depend on tau_f + tau_b alone):
+
+        position-force:     P_m (P_s + C + Z) + E C Z = 0         ->  Z = -P_m (P_s + C) / (P_m + E C)
+        position-position:  P_m (P_s + C + Z) + E C (P_s + Z) = 0 ->  Z = -(P_m (P_s + C) + E C P_s) / (P_m + E C)
+    """
+    s = 1j * np.asarray(omega, dtype=float)
+    hand = operator.impedance
+    m = params.m + (operator.mass if hand else 0.0)
+    b = params.b + damping + (operator.damping if hand else 0.0)
+    pm = m * s * s + b * s + (operator.stiffness if hand else 0.0)
+    ps = remote.mass * s * s + remote.damping * s
+    c = remote.coupling_k + remote.coupling_b * s
+    e = np.exp(-s * round_trip)
+    if remote.position_force:
+        return -pm * (ps + c) / (pm + e * c)
+    return -(pm * (ps + c) + e * c * ps) / (pm + e * c)
+
+
+def boundary_curve(params: ImpedanceParams, remote: _bilateral.Remote, operator: _bilateral.Operator,
+                   round_trip: float, *, damping: float = 0.0, k_hi: float = 1e5,
+                   points: int = 200_000) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The exact boundary (D-subdivision curve) in the (wall_k, wall_b) plane: (omega rad/s, wall_k N/m, wall_b
+    N s/m) where a root of the loop in permanent contact sits at s = j omega (``wall_impedance_on_axis``), for
+    omega in (0, omega_max], omega_max = 4 sqrt((k_hi + coupling_k) / mass) (above it the wall needed exceeds
+    k_hi: Z ~ -mass s^2 there), sampled at ``points`` frequencies (fine enough to resolve e^{-j omega T}: about
+    2 pi / (T omega_max / points), thousands of samples per turn). Stiffness and damping change only where this
+    curve is crossed."""
+    top = 4.0 * math.sqrt((k_hi + remote.coupling_k) / remote.mass)
+    omega = np.linspace(top / points, top, points)
+    z = wall_impedance_on_axis(params, remote, operator, round_trip, omega, damping=damping)
+    return omega, z.real, z.imag / omega
+
+
+def stable_edge(params: ImpedanceParams, remote: _bilateral.Remote, operator: _bilateral.Operator,
+                round_trip: float, wall_b: Sequence[float], *, damping: float = 0.0, lo: float = 1e2,
+                hi: float = 1e5) -> list[float | None]:
+    """The Z-width's stiffness edge: for each wall damping of ``wall_b`` (N s/m), the largest wall stiffness (N/m)
+    up to which the loop in permanent contact is stable from ``lo`` on, from one boundary curve: the smallest
+    wall_k > lo where ``boundary_curve`` crosses that damping (refined on omega to rounding), provided the loop is
+    stable at ``lo`` (its roots, ``exact_stability``, computed again only where the curve crosses wall_k = lo
+    between two dampings; None if not); ``hi`` if the curve does not cross below it.
+    Along a line of constant damping the roots move continuously with the stiffness, so stability is lost where
+    the curve is first crossed. Agrees with ``largest_stable_stiffness`` to its bisection (tests)."""
+    import dataclasses
+
+    from scipy.optimize import brentq
+
+    omega, k, b = boundary_curve(params, remote, operator, round_trip, damping=damping, k_hi=hi)
+
+    def at(w: float) -> complex:
+        return complex(wall_impedance_on_axis(params, remote, operator, round_trip, np.array([w]),
+                                              damping=damping)[0])
+
+    def crosses(b0: float, b1: float) -> bool:  # does the curve cross the segment wall_k = lo, b in [b0, b1]?
+        side = np.sign(k - lo)
+        change = np.flatnonzero(side[:-1] != side[1:])
+        at_lo = b[change] + (b[change + 1] - b[change]) * (lo - k[change]) / (k[change + 1] - k[change])
+        return bool(np.any((at_lo >= min(b0, b1) - 1e-9) & (at_lo <= max(b0, b1) + 1e-9)))
+
+    out: list[float | None] = []
+    known: tuple[float, bool] | None = None  # (wall_b, stable at lo): roots only where the curve separates them
+    for level in wall_b:
+        if known is None or crosses(known[0], float(level)):
+            start = dataclasses.replace(remote, wall_k=lo, wall_b=float(level))
+            known = (float(level), exact_stability(params, start, operator, round_trip / 2, round_trip / 2,
+                                                   damping)["stable"])
+        if not known[1]:
+            out.append(None)
+            continue
+        d = b - level
+        best = hi
+        for i in np.flatnonzero((np.sign(d[:-1]) != np.sign(d[1:])) & (np.minimum(k[:-1], k[1:]) < hi)):
+            w = brentq(lambda x, level=level: at(x).imag / x - level, omega[i], omega[i + 1], xtol=1e-14,
+                       rtol=4 * np.finfo(float).eps)
+            kw = at(w).real
+            if lo < kw < best:
+                best = kw
+        out.append(float(best))
+    return out
+
+
+def summary_rows(maps: Sequence[ZWidthMap]) -> list[dict[str, Any]]:
+    """One row per map: architecture, controller, round trip (s), cells, the agreement away from the boundary, the
+    stable fractions measured and exact."""
+    rows = []
+    for m in maps:
+        agree = m.agreement()
+        rows.append({"architecture": m.architecture, "controller": m.controller, "round_trip": m.round_trip,
+                     "cells": int(m.measured.size),
+                     "measured_stable": int(np.sum(m.measured == "stable")),
+                     "exact_stable": int(np.sum(m.exact)), "exact_of": m.exact_of,
+                     "undecided": int(np.sum(m.measured == "undecided")),
+                     "away": agree["away"] if agree else None, "agree_away": agree["agree_away"] if agree else None,
+                     "fraction_away": agree["fraction_away"] if agree else None})
+    return rows
+
+
+# ------------------------------------------------------------------------------------------------ sweeps
+
+
+def check_map_experiment(exp) -> None:
+    """ConfigError (one line, naming the file) unless ``exp`` is a Z-width sweep: a bilateral loop
+    (``[remote] kind = "mujoco"``) with constant delays, sweeping ``remote.wall_k`` and ``remote.wall_b``."""
+    from testbed.errors import ConfigError
+
+    where = exp.source or exp.name
+    keys = {key for key, _ in exp.sweep}
+    if not exp.bilateral:
+        raise ConfigError(f"{where}: a Z-width map is of the bilateral loop: set [remote] kind = 'mujoco'")
+    missing = [key for key in ("remote.wall_k", "remote.wall_b") if key not in keys]
+    if missing:
+        raise ConfigError(f"{where}: a Z-width map sweeps {' and '.join(missing)} ([sweep] lists of values)")
+    for run in exp.runs():
+        for name, profile in (("delay", run.delay), ("delay_forward", run.delay_forward)):
+            if profile is not None and not profile.constant:
+                raise ConfigError(f"{where}: a Z-width map needs constant delays ({name}.kind = 'constant'): its "
+                                  "exact map is that of the loop's roots")
+
+
+def run_maps(exp, out_dir=None, *, overwrite: bool = False, progress=None) -> list[ZWidthMap]:
+    """Run a Z-width sweep (``testbed.run``: every point planned and checked first; into ``out_dir`` if given) and
+    return its maps (``maps_of``). progress(i, n, result) after each run."""
+    from testbed.execution.runner import run
+
+    check_map_experiment(exp)
+    results = run(exp, out_dir, overwrite=overwrite, progress=progress)
+    return maps_of([(r.config, r.summary) for r in results])
+
+
+def maps_from_folder(exp, folder) -> list[ZWidthMap]:
+    """The maps of a Z-width sweep already run into ``folder`` (``testbed run EXP --out folder``, by any engine):
+    every point's ``<run>.json``, read bounded; ConfigError naming the first missing ones."""
+    import json
+    from pathlib import Path
+
+    from testbed.config.schema import MAX_FILE_BYTES
+    from testbed.errors import ConfigError
+    from testbed.store.files import read_bounded
+
+    check_map_experiment(exp)
+    folder = Path(folder)
+    pairs, missing = [], []
+    for point in exp.runs():
+        path = folder / f"{point.name}.json"
+        if not path.is_file():
+            missing.append(path.name)
+            continue
+        try:
+            data = json.loads(read_bounded(path, MAX_FILE_BYTES, lambda why, p=path: ConfigError(f"{p}: {why}")))
+            pairs.append((data["config"], data["summary"]))
+        except (ValueError, KeyError, TypeError) as err:
+            raise ConfigError(f"{path}: not a run's JSON ({type(err).__name__}: {err})") from None
+    if missing:
+        raise ConfigError(f"{folder}: {len(missing)} of the {len(exp.runs())} runs of {exp.name} are missing "
+                          f"(first: {', '.join(missing[:3])}): run the sweep there first")
+    return maps_of(pairs)
+
+
+def map_lines(maps: Sequence[ZWidthMap]) -> list[str]:
+    """One line per map and a last one with the agreement over every map that has an exact counterpart."""
+    lines, away, agree = [], 0, 0
+    for m in maps:
+        a = m.agreement()
+        head = (f"{m.architecture}, {m.controller}{f' {m.damping:g} N s/m' if m.controller == 'damping' else ''}, "
+                f"round trip {1e3 * m.round_trip:g} ms: {m.measured.size} cells, measured stable "
+                f"{int(np.sum(m.measured == 'stable'))}, undecided {int(np.sum(m.measured == 'undecided'))}")
+        if a is None:
+            lines.append(f"{head}; exact stable without the controller {int(np.sum(m.exact))} (no exact map: TDPA "
+                         "is nonlinear)")
+            continue
+        away, agree = away + a["away"], agree + a["agree_away"]
+        share = f" ({100 * a['fraction_away']:.1f} %)" if a["fraction_away"] is not None else ""
+        lines.append(f"{head}, exact stable {int(np.sum(m.exact))}; agreement away from the boundary "
+                     f"{a['agree_away']}/{a['away']}{share}")
+    if away:
+        lines.append(f"agreement of measured and exact classes on the cells not next to the boundary: {agree}/{away} "
+                     f"({100 * agree / away:.1f} %; target 98 %)")
+    return lines

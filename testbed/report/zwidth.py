@@ -1,0 +1,216 @@
+"""The Z-width of the bilateral loop in the report and its figures: the exact stiffness edge of every architecture,
+controller and round trip (the boundary curve, ``execution.zwidth.stable_edge``), a measured cut through the maps
+(the shipped ``experiments/zwidth_*.toml`` at one round trip and one wall damping, run on the device) with its
+agreement, and the figures: the maps of ``testbed zwidth`` (measured classes under the exact boundary) and the
+report's edge figure.
+
+Why a cut and not the maps in the main job: a full map is 990 pressing runs of 2 s per architecture (about 7 min
+each on one core); the cut is 33 runs per architecture, and ``testbed zwidth experiments/zwidth_*.toml`` draws the
+whole maps (docs/bilateral.md, "Z-width maps").
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.colors import ListedColormap  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
+
+from testbed.execution import decay as _decay  # noqa: E402
+from testbed.execution import zwidth as _zw  # noqa: E402
+
+#: the shipped maps, by architecture
+EXPERIMENTS = {"position-force": "zwidth_position_force.toml", "position-position": "zwidth_position_position.toml"}
+#: the measured cut of the report: one round trip's backward delay (the forward one is the experiments' 5 ms) and
+#: one wall damping, every stiffness and controller of the maps
+CUT = {"delay.value": 0.015, "remote.wall_b": 20.0}
+#: the wall dampings (N s/m) of the exact edges
+EDGE_DAMPING = tuple(float(b) for b in np.linspace(0.0, 300.0, 16))
+#: the wall dampings of the table of the largest stable stiffness
+TABLE_DAMPING = (0.0, 100.0)
+#: the colours of the measured classes: stable, unstable, undecided
+COLOURS = {"stable": "#9fd89a", "unstable": "#f2a38f", "undecided": "#c8c8c8"}
+LABELS = {"none": "no controller", "damping": "damping injection", "tdpa": "TDPA (one-port)"}
+
+
+def _png(fig) -> bytes:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=100)
+    plt.close(fig)
+    return buffer.getvalue()
+
+
+def _edges(values: Sequence[float], log: bool) -> np.ndarray:
+    """Cell edges around grid values: midpoints (geometric for a log axis), the ends extended by half a step."""
+    v = np.log10(values) if log else np.asarray(values, dtype=float)
+    mid = 0.5 * (v[1:] + v[:-1])
+    e = np.concatenate([[v[0] - (mid[0] - v[0])], mid, [v[-1] + (v[-1] - mid[-1])]])
+    return 10 ** e if log else e
+
+
+def _panel(ax, m: _zw.ZWidthMap) -> None:
+    """One map: the measured classes as cells, the exact boundary (the 0 level of the rightmost root's real part,
+    interpolated between cell centres) over them, a cross on each cell that disagrees away from the boundary."""
+    codes = np.vectorize(lambda c: _decay.CLASSES.index(c))(m.measured)
+    cmap = ListedColormap([COLOURS[c] for c in _decay.CLASSES])
+    ax.pcolormesh(_edges(m.wall_k, True), _edges(m.wall_b, False), codes, cmap=cmap, vmin=-0.5, vmax=2.5,
+                  edgecolors="w", linewidth=0.3)
+    if np.isfinite(m.rightmost).all() and m.rightmost.min() < 0 < m.rightmost.max():
+        ax.contour(m.wall_k, m.wall_b, m.rightmost, levels=[0.0], colors="k",
+                   linewidths=1.6, linestyles="--" if m.exact_of != "controller" else "-")
+    if m.exact_of == "controller":
+        wrong = (m.measured != np.where(m.exact, "stable", "unstable")) & ~_zw.boundary_adjacent(m.exact)
+        kk, bb = np.meshgrid(m.wall_k, m.wall_b)
+        ax.plot(kk[wrong], bb[wrong], "kx", ms=7)
+    ax.set_xscale("log")
+    ax.set_title(f"{LABELS.get(m.controller, m.controller)}, T = {1e3 * m.round_trip:g} ms", fontsize="medium")
+
+
+def map_figure(maps: Sequence[_zw.ZWidthMap], title: str) -> bytes:
+    """The Z-width maps of one architecture: a row per controller, a column per round trip; measured classes
+    (cells), the exact boundary (solid; for TDPA, dashed: the boundary of the loop without a controller)."""
+    controllers = list(dict.fromkeys(m.controller for m in maps))
+    trips = sorted({round(m.round_trip, 12) for m in maps})
+    fig, axes = plt.subplots(len(controllers), len(trips), figsize=(max(4.2 * len(trips), 10.0),
+                                                                     3.4 * len(controllers) + 0.8),
+                             layout="constrained", squeeze=False, sharex=True, sharey=True)
+    for m in maps:
+        ax = axes[controllers.index(m.controller), trips.index(round(m.round_trip, 12))]
+        _panel(ax, m)
+    for ax in axes[-1]:
+        ax.set_xlabel("wall stiffness wall_k (N/m)")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("wall damping wall_b (N s/m)")
+    handles = [Patch(color=COLOURS[c], label=f"measured {c}") for c in _decay.CLASSES]
+    handles += [Line2D([], [], color="k", lw=1.6, label="exact boundary (rightmost root, Re s = 0)"),
+                Line2D([], [], color="k", lw=1.6, ls="--", label="exact boundary without the controller"),
+                Line2D([], [], color="k", marker="x", ls="none", label="disagreement away from the boundary")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize="small")
+    fig.suptitle(title)
+    return _png(fig)
+
+
+def edge_figure(section: Mapping[str, Any]) -> bytes:
+    """The report's figure: per architecture, the exact stiffness edge (largest stable wall stiffness from 1 kN/m
+    on) against the wall damping, one colour per round trip, solid without a controller and dashed with damping
+    injection; the measured cut's cells as markers at its wall damping."""
+    archs = list(dict.fromkeys(e["architecture"] for e in section["edges"]))
+    fig, axes = plt.subplots(1, len(archs), figsize=(6.0 * len(archs), 4.6), layout="constrained", squeeze=False,
+                             sharey=True)
+    trips = sorted({e["round_trip"] for e in section["edges"]})
+    colour = {t: f"C{i}" for i, t in enumerate(trips)}
+    for ax, arch in zip(axes[0], archs, strict=True):
+        for e in (e for e in section["edges"] if e["architecture"] == arch):
+            k = np.array([np.nan if v is None else v for v in e["wall_k"]], dtype=float)
+            ax.plot(e["wall_b"], k, color=colour[e["round_trip"]], ls="-" if e["controller"] == "none" else "--",
+                    lw=1.6)
+        cut = section["cut"]
+        for row in (r for r in cut["rows"] if r["architecture"] == arch and r["controller"] in ("none", "damping")):
+            if row["round_trip"] not in colour:
+                continue
+            offset = -4.0 if row["controller"] == "none" else 4.0
+            ax.plot(cut["wall_b"] + offset, row["wall_k"], "o" if row["measured"] == "stable" else "x",
+                    color=colour[row["round_trip"]], mfc="none" if row["controller"] == "damping" else None, ms=6)
+        ax.set_yscale("log")
+        ax.set_xlabel("wall damping wall_b (N s/m)")
+        ax.set_title(arch)
+        ax.grid(alpha=0.3, which="both")
+    axes[0, 0].set_ylabel("largest stable wall stiffness (N/m)")
+    handles = [Line2D([], [], color=colour[t], lw=1.6, label=f"T = {1e3 * t:g} ms") for t in trips]
+    handles += [Line2D([], [], color="k", lw=1.6, label="exact, no controller"),
+                Line2D([], [], color="k", lw=1.6, ls="--", label="exact, damping injection"),
+                Line2D([], [], color="k", marker="o", ls="none", label="measured stable (filled: none, open: damping)"),
+                Line2D([], [], color="k", marker="x", ls="none", label="measured unstable")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize="small")
+    return _png(fig)
+
+
+# ------------------------------------------------------------------------------------------------ the section
+
+
+def _finite(value: float | None) -> float | None:
+    return None if value is None or not math.isfinite(value) else float(value)
+
+
+def zwidth_section(*, progress: Callable[[str, int, int], None] | None = None) -> dict[str, Any]:
+    """The Z-width numbers of the report: the setup of the shipped maps, the exact stiffness edges (every
+    architecture x controller without TDPA x round trip, at ``EDGE_DAMPING``), the table of the largest stable
+    stiffness at ``TABLE_DAMPING``, and the measured cut (``CUT``: every controller and stiffness at one round trip
+    and wall damping) with the exact class of each cell and its agreement."""
+    from testbed.config.load import shipped_experiment
+    from testbed.execution.experiment import load_experiment
+    from testbed.execution.runner import run
+
+    edges, table, rows, setup = [], [], [], {}
+    for arch, file in EXPERIMENTS.items():
+        exp = load_experiment(shipped_experiment(file))
+        base = exp.runs()[0]
+        sweep = dict(exp.sweep)
+        forward = float(base.delay_forward.hi)
+        trips = [forward + float(tau) for tau in sweep["delay.value"]]
+        damping = float(exp.config["controller"]["damping"])
+        setup[arch] = {"file": f"experiments/{file}", "runs": len(exp.runs()), "forward_delay": forward,
+                       "round_trips": trips, "wall_k": list(sweep["remote.wall_k"]),
+                       "wall_b": list(sweep["remote.wall_b"]), "controllers": list(sweep["controller.kind"]),
+                       "damping": damping, "duration": base.duration, "input": dict(base.config["input"]),
+                       "plant": dict(base.config["plant"]), "remote": dict(base.config["remote"])}
+        lo = float(min(sweep["remote.wall_k"]))
+        for kind in ("none", "damping"):
+            for trip in trips:
+                d = damping if kind == "damping" else 0.0
+                ks = _zw.stable_edge(base.plant, base.remote, base.operator, trip, EDGE_DAMPING, damping=d, lo=lo)
+                edges.append({"architecture": arch, "controller": kind, "round_trip": trip,
+                              "wall_b": list(EDGE_DAMPING), "wall_k": ks})
+                at = dict(zip(EDGE_DAMPING, ks, strict=True))
+                for b in TABLE_DAMPING:
+                    table.append({"architecture": arch, "controller": kind, "round_trip": trip, "wall_b": b,
+                                  "largest_stable_wall_k": at[b], "range": [lo, 1e5]})
+        cut = load_experiment(shipped_experiment(file), [f"{k}={v}" for k, v in CUT.items()])
+
+        def step(done: int, total: int, _result, name: str = arch) -> None:
+            if progress is not None:
+                progress(f"Z-width cut, {name}", done, total)
+
+        results = run(cut, progress=step)
+        for m in _zw.maps_of([(r.config, r.summary) for r in results]):
+            for j, k in enumerate(m.wall_k):
+                rows.append({"architecture": arch, "controller": m.controller, "round_trip": m.round_trip,
+                             "wall_k": k, "measured": str(m.measured[0, j]), "reason": str(m.reasons[0, j]),
+                             "decay_rate": _finite(float(m.decay_rate[0, j])), "exact_stable": bool(m.exact[0, j]),
+                             "exact_of": m.exact_of, "rightmost": _finite(float(m.rightmost[0, j]))})
+    cut_rows = [r for r in rows if r["exact_of"] == "controller"]
+    agree = [r for r in cut_rows if (r["measured"] == "stable") == r["exact_stable"] and r["measured"] != "undecided"]
+    return {"setup": setup, "edges": edges, "table": table, "edge_damping": list(EDGE_DAMPING),
+            "cut": {"wall_b": CUT["remote.wall_b"], "round_trip": rows[0]["round_trip"] if rows else None,
+                    "rows": rows,
+                    "cells_with_exact": len(cut_rows), "agree": len(agree)},
+            "classifier": {"late": _decay.CLASSIFIER.late, "window": _decay.CLASSIFIER.window,
+                           "dead_zone": _decay.CLASSIFIER.dead_zone, "floor": _decay.CLASSIFIER.floor}}
+
+
+def write_maps(maps: Sequence[_zw.ZWidthMap], out_dir, name: str) -> list:
+    """``<name>_zwidth.json`` (every map, its agreement, ``execution.zwidth.ZWidthMap.to_json``) and one PNG per
+    architecture, ``<name>_zwidth_<architecture>.png`` (``map_figure``), into ``out_dir``, atomically; returns the
+    paths written."""
+    from pathlib import Path
+
+    from testbed.store.provenance import write_atomic, write_json
+
+    out = Path(out_dir)
+    written = [write_json(out / f"{name}_zwidth.json", {"maps": [m.to_json() for m in maps],
+                                                        "summary": _zw.summary_rows(maps),
+                                                        "lines": _zw.map_lines(maps)})]
+    for arch in dict.fromkeys(m.architecture for m in maps):
+        mine = [m for m in maps if m.architecture == arch]
+        png = map_figure(mine, f"Z-width of the {arch} loop: measured classes, exact boundary")
+        written.append(write_atomic(out / f"{name}_zwidth_{arch}.png", png))
+    return written
