@@ -334,9 +334,6 @@ def _single(raw: dict, source: str, *, resolve: bool) -> Experiment:
         surrogate_config = build_dataclass(SurrogateConfig, table, "surrogate", skip=("model_hash",))
         surrogate = _surrogate(raw["surrogate"], source, delay)
     controller = None
-    if remote.kind == "mujoco" and "surrogate" in raw:
-        raise ConfigError("not taken yet with [remote] kind = 'mujoco' (the bilateral loop runs without a "
-                          "surrogate)", key="surrogate")
     if "controller" in raw:
         from testbed.control.laws import controller_spec
 

@@ -43,7 +43,8 @@ class ModelPlan:
     source: "auto" (the transform for the experiment's own plant and device) or "file"; path: the model file
     (``tpmodel.npz``; for "auto" in its cache entry); cached: the file is there and was built with these
     settings ("auto"), or is the given file; content_hash: of the file (None while it is still to be built);
-    domain: (lo, hi) s; linearized_for: what a model beside a nonlinear environment stands for, else None;
+    domain: (lo, hi) s (forward_domain: the forward delay's, for a model of the bilateral loop scheduled by
+    both delays; None otherwise); linearized_for: what a model beside a nonlinear environment stands for, else None;
     mismatches: the differences from the experiment that ``surrogate.allow_mismatch`` let through; table: the
     resolved ``[surrogate]`` table the run records (the transform table inline: the recording rebuilds it);
     unstable: (lo s, hi s, max Re lambda 1/s) of the grid delays where the model's frozen constant-delay system is
@@ -62,6 +63,7 @@ class ModelPlan:
     unstable: tuple[float, float, float] | None = None
     table: dict[str, Any] = field(default_factory=dict, compare=False, hash=False, repr=False)
     transform: Any = field(default=None, compare=False, hash=False, repr=False)
+    forward_domain: tuple[float, float] | None = None
 
     def describe(self) -> str:
         if self.source == "file":
@@ -188,7 +190,55 @@ def _transform_for(exp: Experiment):
         raw, source = spec.transform_table or {}, f"{exp.source} [surrogate.transform]"
     for key, value in own:
         apply_override(raw, key, value)
+    _check_loop(exp, raw, source)
+    first = transform.config_from_mapping(raw, source)
+    keys = first.transformation.experiment_keys
+    if keys is None:
+        return first
+    for key, value in keys(exp):  # the kind's own keys of the experiment (the bilateral loop's remote side)
+        apply_override(raw, key, value)
     return transform.config_from_mapping(raw, source)
+
+
+def _check_loop(exp: Experiment, raw: dict, source: str) -> None:
+    """A transform of the experiment's loop: a kind of the bilateral loop (``loop = "bilateral"``) for
+    ``[remote] kind = "mujoco"``, a kind of the spring loop otherwise; else one line naming the transform."""
+    from testbed.tp.kinds import KINDS
+
+    table = raw.get("transform") if isinstance(raw.get("transform"), dict) else {}
+    kind = table.get("kind", "grid")
+    if kind not in KINDS:
+        return  # the transform's own loader names the unknown kind
+    mine, theirs = ("bilateral" if exp.bilateral else "spring"), KINDS[kind].loop
+    if mine != theirs:
+        what = ("the bilateral loop ([remote] kind = 'mujoco') needs a transform of kind 'bilateral' (e.g. the "
+                "shipped bilateral_transform.toml)" if exp.bilateral else
+                "a transform of kind 'bilateral' models the bilateral loop: set [remote] kind = 'mujoco'")
+        raise ConfigError(f"{exp.source}: surrogate.transform {source}: kind {kind!r}: {what}")
+
+
+def _bilateral_file_mismatches(exp: Experiment, model) -> tuple[str, ...]:
+    """A model file against the experiment's loop: a bilateral model (scheduled by both delays) for the bilateral
+    loop only, and its remote side (architecture, the slave, the coupling, the wall, contact) as the experiment's."""
+    from testbed.tp.tpmodel import BilateralTPModel
+
+    bilateral = isinstance(model, BilateralTPModel)
+    if bilateral != exp.bilateral:
+        what = ("the bilateral loop ([remote] kind = 'mujoco') needs a model scheduled by both delays (a transform "
+                "of kind 'bilateral')" if exp.bilateral else
+                "a model scheduled by both delays of the bilateral loop needs [remote] kind = 'mujoco'")
+        raise ConfigError(f"{exp.source}: surrogate.model = {str(exp.surrogate.model_path)!r}: {what}")
+    if not bilateral:
+        return ()
+    from testbed.tp.bilateral_kind import experiment_keys
+
+    table = (model.metadata.get("config") or {}).get("transform") or {}
+    out = []
+    for key, mine in experiment_keys(exp):
+        theirs = table.get(key.split(".", 1)[1])
+        if theirs != mine:
+            out.append(f"{key}: model {theirs!r}, experiment {mine!r}")
+    return tuple(out)
 
 
 def _linearized_for(exp: Experiment, k: float) -> tuple[str | None, tuple[str, ...]]:
@@ -255,8 +305,10 @@ def _model_plan(exp: Experiment) -> ModelPlan:
         table = {"model": "auto", "transform": copy.deepcopy(dict(tcfg.config)), "clamp": spec.clamp,
                  "allow_mismatch": spec.allow_mismatch}
         unstable = tpmodel.unstable_delays(found.model) if found.model is not None else None
+        forward = ((float(tcfg.settings.forward_lo), float(tcfg.settings.forward_hi))
+                   if hasattr(tcfg.settings, "forward_lo") else None)
         return ModelPlan("auto", path, cached, digest, tcfg.domain, entry,
-                         tcfg.settings_hash, linearized, env_mismatch, unstable, table, tcfg)
+                         tcfg.settings_hash, linearized, env_mismatch, unstable, table, tcfg, forward)
     model = tpmodel.load(spec.model_path)  # missing, corrupt or foreign: ModelFileError naming the file
     if spec.model_hash is not None and spec.model_hash != model.content_hash:
         raise ConfigError(f"{where}surrogate.model = {str(spec.model_path)!r}: content hash "
@@ -265,14 +317,15 @@ def _model_plan(exp: Experiment) -> ModelPlan:
     k = _recorded(model.metadata, "plant", "k")
     k = exp.plant.k if k is None else k
     linearized, env_mismatch = _linearized_for(exp, k)
-    mismatches = _file_mismatches(exp, dict(model.metadata)) + env_mismatch
+    mismatches = _file_mismatches(exp, dict(model.metadata)) + env_mismatch + _bilateral_file_mismatches(exp, model)
     if mismatches and not spec.allow_mismatch:
         raise ConfigError(f"{where}surrogate.model = {str(spec.model_path)!r} was built for another experiment: "
                           f"{'; '.join(mismatches)}; set surrogate.allow_mismatch = true to run it anyway")
     table = {"model": str(spec.model_path), "model_hash": model.content_hash, "clamp": spec.clamp,
              "allow_mismatch": spec.allow_mismatch}
     return ModelPlan("file", spec.model_path, True, model.content_hash, model.domain, None, None, linearized,
-                     mismatches, tpmodel.unstable_delays(model), table)
+                     mismatches, tpmodel.unstable_delays(model), table,
+                     forward_domain=getattr(model, "forward_domain", None))
 
 
 def _check_domain(exp: Experiment, model: ModelPlan) -> None:
@@ -283,6 +336,15 @@ def _check_domain(exp: Experiment, model: ModelPlan) -> None:
         raise ConfigError(f"{where}surrogate: the delay profile spans [{delay.lo:g}, {delay.hi:g}] s, outside the "
                           f"TP model's delay domain [{lo:g}, {hi:g}] s; set surrogate.clamp = true to clamp tau_hat "
                           "into it (counted)")
+    if model.forward_domain is not None and not exp.surrogate.clamp:
+        lo, hi = model.forward_domain
+        forward = exp.delay_forward
+        flo, fhi = (0.0, 0.0) if forward is None else (float(forward.lo), float(forward.hi))
+        if flo < lo or fhi > hi:
+            where = f"{exp.source}: " if exp.source else ""
+            raise ConfigError(f"{where}surrogate: the forward delay ([delay_forward]) spans [{flo:g}, {fhi:g}] s, "
+                              f"outside the TP model's forward domain [{lo:g}, {hi:g}] s; set surrogate.clamp = true "
+                              "to clamp it (counted)")
 
 
 # -------------------------------------------------------------------------------------------- destination

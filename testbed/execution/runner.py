@@ -166,20 +166,26 @@ class _SurrogateStage:
         # a model scheduled by the delay and its rate (tpmodel.RateTPModel) is fed the estimated rate too
         self.rate_hat = (exp.estimator.estimate_rate(t, tau, physics.dt, dt) if hasattr(model, "rate_grid")
                          else None)
+        # a model of the bilateral loop (tpmodel.BilateralTPModel) is scheduled by the forward delay too, estimated
+        # by the same estimator from the forward stream (docs/bilateral.md, "The TP model of the bilateral loop")
+        self.tau_f_hat = None
+        if hasattr(model, "forward_grid"):
+            forward = exp.delay_forward.sample(t, dt) if exp.delay_forward is not None else np.zeros_like(t)
+            self.tau_f_hat = exp.estimator.estimate(t, forward, physics.dt, dt)
         self.x = None
         self.clamped = 0
         self.stopped: str | None = None
         self.parts: list[dict[str, np.ndarray]] = []
 
-    def _advance(self, block: dict[str, np.ndarray], tau_hat: np.ndarray,
-                 rate_hat: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    def _advance(self, block: dict[str, np.ndarray], tau_hat: np.ndarray, rate_hat: np.ndarray | None = None,
+                 tau_f_hat: np.ndarray | None = None) -> dict[str, np.ndarray]:
         n, R = len(block["t"]), self.model.n_vertices
         if self.stopped is not None:
             return {"x_surrogate": np.full(n, np.nan), "error_x": np.full(n, np.nan),
                     "weights": np.full((n, R), np.nan)}
         with np.errstate(over="ignore", invalid="ignore"):
             sim = _surrogate.simulate(self.model, block["f_operator"], tau_hat, self.exp.device.control_dt, self.x,
-                                      rate_hat)
+                                      rate_hat, tau_f_hat)
         y, weights = np.array(sim.y), np.array(sim.weights)
         bound = self.exp.device.position_bound
         bad = ~(np.abs(y) < bound)
@@ -200,8 +206,11 @@ class _SurrogateStage:
         rate_hat = None
         if self.rate_hat is not None:
             rate_hat = added["rate_hat"] = self.rate_hat[k0:k0 + len(block["t"])]
+        tau_f_hat = None
+        if self.tau_f_hat is not None:
+            tau_f_hat = added["tau_forward_hat"] = self.tau_f_hat[k0:k0 + len(block["t"])]
         if self.model is not None:
-            added.update(self._advance(block, tau_hat, rate_hat))
+            added.update(self._advance(block, tau_hat, rate_hat, tau_f_hat))
         self.parts.append({k: np.array(v) for k, v in added.items()})
         return {**block, **added}
 
@@ -223,6 +232,7 @@ class _SurrogateStage:
                 "model_hash": m.content_hash, "model_source": model_plan.source, "model_path": str(model_plan.path),
                 "hull": m.hull, "vertices": m.n_vertices, "kept": m.kept,
                 "domain": list(m.domain), "clamped": self.clamped,
+                **({"forward_domain": list(m.forward_domain)} if hasattr(m, "forward_domain") else {}),
                 "clamped_fraction": self.clamped / max(len(trace["t"]), 1),
                 "linearized_for": model_plan.linearized_for, "mismatches": list(model_plan.mismatches),
                 "unstable_frozen": (dict(zip(("tau_lo", "tau_hi", "max_abscissa"), model_plan.unstable, strict=True))
@@ -236,6 +246,8 @@ def _keys(run_plan: RunPlan, stage: _SurrogateStage | None, control=None) -> set
     keys = set(_trace.DEVICE)
     if stage is not None:
         keys.add("tau_hat")
+        if stage.tau_f_hat is not None:
+            keys.add("tau_forward_hat")
         if stage.rate_hat is not None:
             keys.add("rate_hat")
         if stage.model is not None:

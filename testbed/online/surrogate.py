@@ -1,6 +1,8 @@
 """The TP surrogate: the qLPV model x' = A(tau_hat) x + B(tau_hat) u, y = C x of a TP model file, stepped at the
 control rate beside the device, fed the same operator force (N) and the estimated delay tau_hat (s); a model
-scheduled by the delay and its rate (``tpmodel.RateTPModel``) is fed the estimated rate rate_hat (s/s) too.
+scheduled by the delay and its rate (``tpmodel.RateTPModel``) is fed the estimated rate rate_hat (s/s) too; a
+model of the bilateral loop scheduled by its two delays (``tpmodel.BilateralTPModel``) is fed the backward delay
+as tau_hat and the forward one as tau_f_hat (s).
 
 Discretization: over each control step the scheduling delay and the force are held (as the device holds its
 force and the estimator updates once per step), so the step is the exact zero-order-hold transition
@@ -17,11 +19,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from testbed.tp.lti import affine_scan, expm_batch
-from testbed.tp.tpmodel import RateTPModel, TPModel
+from testbed.tp.tpmodel import BilateralTPModel, RateTPModel, TPModel
 
 
-def _clamp(model: TPModel | RateTPModel, tau_hat, rate_hat) -> tuple[np.ndarray, np.ndarray | None, int]:
-    """Scheduling parameters clamped into the model's domain, and how many points were clamped."""
+def _clamp(model: TPModel | RateTPModel | BilateralTPModel, tau_hat,
+           rate_hat) -> tuple[np.ndarray, np.ndarray | None, int]:
+    """Scheduling parameters clamped into the model's domain, and how many points were clamped (for a bilateral
+    model the second parameter is the forward delay, s, default the backward one's)."""
+    if isinstance(model, BilateralTPModel):
+        tau_hat = np.asarray(tau_hat, dtype=float)
+        forward = tau_hat if rate_hat is None else np.asarray(rate_hat, dtype=float)
+        return model.clamp(tau_hat, forward)
     if isinstance(model, RateTPModel):
         rate = np.zeros(np.shape(tau_hat)) if rate_hat is None else np.asarray(rate_hat, dtype=float)
         return model.clamp(np.asarray(tau_hat, dtype=float), rate)
@@ -42,7 +50,8 @@ def midpoint_delay(model: TPModel | RateTPModel, tau_hat, rate_hat, dt: float) -
 def transitions(model: TPModel | RateTPModel, tau_hat: np.ndarray, dt: float,
                 rate_hat: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """ZOH transitions (Phi (K, n, n), Gamma (K, n)) of the frozen model at each delay of tau_hat (and rate of
-    rate_hat for a rate model; default 0) (clamped), and the weights there (K, R). Each distinct scheduling
+    rate_hat for a rate model, default 0; of the forward delay for a bilateral model) (clamped), and the weights
+    there (K, R). Each distinct scheduling
     point is evaluated once: a constant delay costs one exponential."""
     n = model.states
     tau_hat, rate_hat, _ = _clamp(model, tau_hat, rate_hat)
@@ -71,12 +80,18 @@ class SurrogateTrace:
     x_end: np.ndarray
 
 
-def simulate(model: TPModel | RateTPModel, u: np.ndarray, tau_hat: np.ndarray, dt: float,
-             x0: np.ndarray | None = None, rate_hat: np.ndarray | None = None) -> SurrogateTrace:
+def simulate(model: TPModel | RateTPModel | BilateralTPModel, u: np.ndarray, tau_hat: np.ndarray, dt: float,
+             x0: np.ndarray | None = None, rate_hat: np.ndarray | None = None,
+             tau_f_hat: np.ndarray | None = None) -> SurrogateTrace:
     """Whole-trace simulation from state x0 (default 0): y_k = C x_k + D u_k at the K control instants of u and
-    tau_hat (and rate_hat, s/s, for a rate model; default 0). Sample k of u, tau_hat and rate_hat acts over
-    [t_k, t_k+1); y_k is the output at t_k, as the device's x_k is.
+    tau_hat (and rate_hat, s/s, for a rate model; default 0; for a bilateral model tau_hat is the backward delay
+    and tau_f_hat the forward one, s). Sample k of u, tau_hat and rate_hat acts over [t_k, t_k+1); y_k is the
+    output at t_k, as the device's x_k is.
     """
+    if isinstance(model, BilateralTPModel):
+        if tau_f_hat is None:
+            raise ValueError("a bilateral TP model is scheduled by both delays: give tau_f_hat")
+        rate_hat = np.asarray(tau_f_hat, dtype=float)
     u, tau_hat = np.asarray(u, dtype=float), np.asarray(tau_hat, dtype=float)
     tau, rate, count = _clamp(model, midpoint_delay(model, tau_hat, rate_hat, dt), rate_hat)
     Phi, Gamma, W = transitions(model, tau, dt, rate)
@@ -97,7 +112,8 @@ class Surrogate:
     Delays outside the model's domain are clamped and counted in ``clamped``.
     """
 
-    def __init__(self, model: TPModel, dt: float, x0: np.ndarray | None = None) -> None:
+    def __init__(self, model: TPModel | RateTPModel | BilateralTPModel, dt: float,
+                 x0: np.ndarray | None = None) -> None:
         self.model, self.dt = model, float(dt)
         self.x = np.zeros(model.states) if x0 is None else np.asarray(x0, dtype=float).copy()
         self.clamped = 0
@@ -107,8 +123,13 @@ class Surrogate:
     def output(self) -> float:
         return float(self.model.C[0] @ self.x)
 
-    def step(self, u: float, tau_hat: float, rate_hat: float = 0.0) -> float:
-        """One control step with force u (N), delay tau_hat (s) and, for a rate model, rate rate_hat (s/s)."""
+    def step(self, u: float, tau_hat: float, rate_hat: float = 0.0, tau_f_hat: float | None = None) -> float:
+        """One control step with force u (N), delay tau_hat (s) and, for a rate model, rate rate_hat (s/s); for a
+        bilateral model tau_hat is the backward delay and tau_f_hat the forward one (s)."""
+        if isinstance(self.model, BilateralTPModel):
+            if tau_f_hat is None:
+                raise ValueError("a bilateral TP model is scheduled by both delays: give tau_f_hat")
+            rate_hat = tau_f_hat
         rate_hat = np.array([float(rate_hat)])
         tau, rate, count = _clamp(self.model, midpoint_delay(self.model, np.array([float(tau_hat)]), rate_hat,
                                                              self.dt), rate_hat)

@@ -117,6 +117,9 @@ SERIES: tuple[Series, ...] = (
            "integration", _DEVICE_WHY),
     Series("tau_forward", "s", "/delay/tau_forward", "forward delay applied at each control instant",
            "elementwise", "a closed-form or seeded profile evaluated elementwise (4 ulp of its peak)"),
+    Series("tau_forward_hat", "s", "/delay/tau_forward_hat", "estimated forward delay that schedules a bilateral "
+           "surrogate", "elementwise", "a function of the delay schedule and a seeded noise, elementwise (4 ulp of "
+           "its peak)"),
 )
 
 BY_NAME: dict[str, Series] = {s.name: s for s in SERIES}

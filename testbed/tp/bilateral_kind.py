@@ -45,6 +45,8 @@ TRANSFORM_KIND = "bilateral"
 #: the wall's face in the identification runs of a free-space model (m): out of the slave's reach
 FREE_WALL_X = 0.5
 #: the keys of ``[transform]`` an experiment's ``auto`` surrogate takes from its ``[remote]`` table
+#: the output-error fit's evaluations per (parameter + 1): about five Levenberg-Marquardt iterations
+MAX_EVALUATIONS_PER_PARAMETER = 5
 REMOTE_KEYS = ("architecture", "mass", "damping", "coupling_k", "coupling_b", "wall_k", "wall_b")
 
 
@@ -277,8 +279,11 @@ def identify_plant(runs: list[dict], dt: float, architecture: str, contact: bool
                                for r, y in zip(runs, outputs, strict=True)])
 
     theta0 = np.log(np.maximum(start.vector(contact), 1e-9))
+    # from the regression start (within ~5e-7 m of the runs) a few iterations reach the device's own deviation from
+    # the structure (~1e-7 m); past that the residual is flat and LM would use its 100 (p + 1) evaluations for
+    # nothing (measured: 1.279e-7 m after 30 evaluations, 1.291e-7 after 100, 1.310e-7 after 600)
     sol = scipy.optimize.least_squares(residual, theta0, method="lm", xtol=1e-12, ftol=1e-14, gtol=1e-14,
-                                       diff_step=1e-7)
+                                       diff_step=1e-7, max_nfev=MAX_EVALUATIONS_PER_PARAMETER * (len(theta0) + 1))
     res = (sol.fun.reshape(-1, 2) * scale).ravel()
     return BilateralFit(BilateralPlant.of(np.exp(sol.x)), start, float(np.max(np.abs(res))),
                         float(math.sqrt(np.mean(res ** 2))), int(sol.nfev),
