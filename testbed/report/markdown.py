@@ -102,6 +102,10 @@ def caption(file: str, n: N) -> str:
     """The caption of a figure of the report: what is plotted, the experiment behind it, sign conventions."""
     if file.startswith("control_"):
         return control_caption(file, n)
+    if file.startswith("zwidth_"):
+        from testbed.report import zwidth
+
+        return zwidth.caption(file, n)
     exps = {e["name"]: e for e in n["experiments"]}
     m = n["model"]
     if file == "fig4_step_delays.png":
@@ -871,9 +875,15 @@ def _reproduce(n: N) -> list[str]:
         "Versions: " + ", ".join(f"{k} {v}" for k, v in n["versions"].items()) + ".", ""]
 
 
+def _zwidth(n: N) -> list[str]:
+    from testbed.report import zwidth
+
+    return zwidth.markdown(n)
+
+
 def render(n: N) -> str:
     """The whole ``report.md`` from the numbers of ``report.json``."""
     lines = [*_intro(n), *_summary(n), *_new_summary(n), *_experiments(n), *_fig4(n), *_transformation(n),
              *_vertices(n), *_table2(n), *_varying(n), *_new_models(n), *_conformity(n), *_control(n),
-             *_differences(n), *_reproduce(n)]
+             *_zwidth(n), *_differences(n), *_reproduce(n)]
     return "\n".join(lines)

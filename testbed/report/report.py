@@ -117,6 +117,7 @@ def build(out_dir: str | Path, *, say: Say = _stderr, progress: Progress | None 
     numbers["figures"] = _captions(numbers, pngs)
     timings["figures_s"] = time.perf_counter() - t0
     pngs.update(_control_section(numbers, say=say, progress=progress, timings=timings))
+    pngs.update(_zwidth_section(numbers, say=say, timings=timings))
     timings["total_s"] = time.perf_counter() - started
     numbers["timings"] = timings
     numbers["versions"] = versions()
@@ -476,6 +477,22 @@ def _control_section(numbers: dict[str, Any], *, say: Say, progress: Progress | 
         {"file": file, "paper": ref, "caption": caption(file, numbers)} for file, ref in CONTROL_ORDER
         if file in pngs)
     timings["control_s"] = time.perf_counter() - t0
+    return pngs
+
+
+def _zwidth_section(numbers: dict[str, Any], *, say: Say, timings: dict[str, float]) -> dict[str, bytes]:
+    """The Z-width of the bilateral loop (issue 19.4, ``testbed.report.zwidth``): the exact stiffness edges into
+    ``numbers["zwidth"]`` and their figure; the measured maps are the shipped experiments/zwidth_*.toml."""
+    from testbed.report import zwidth
+
+    t0 = time.perf_counter()
+    say("[zwidth] exact Z-width edges of the bilateral loop (the measured maps: testbed zwidth "
+        "experiments/zwidth_*.toml)")
+    numbers["zwidth"] = zwidth.zwidth_section()
+    pngs = {"zwidth_edges.png": zwidth.edge_figure(numbers["zwidth"])}
+    numbers.setdefault("figures", []).append({"file": "zwidth_edges.png", "paper": "Z-width (new)",
+                                              "caption": zwidth.caption("zwidth_edges.png", numbers)})
+    timings["zwidth_s"] = time.perf_counter() - t0
     return pngs
 
 

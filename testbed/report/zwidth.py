@@ -4,9 +4,10 @@ controller and round trip (the boundary curve, ``execution.zwidth.stable_edge``)
 agreement, and the figures: the maps of ``testbed zwidth`` (measured classes under the exact boundary) and the
 report's edge figure.
 
-Why a cut and not the maps in the main job: a full map is 990 pressing runs of 2 s per architecture (about 7 min
-each on one core); the cut is 33 runs per architecture, and ``testbed zwidth experiments/zwidth_*.toml`` draws the
-whole maps (docs/bilateral.md, "Z-width maps").
+Why the main job (``testbed report``) has the exact edges only, and points to the shipped maps for the measured
+ones: a full map is 990 pressing runs of 2 s per architecture (about 20 min of one core each), more than the whole
+main job; ``testbed zwidth experiments/zwidth_*.toml`` runs and draws them (docs/bilateral.md, "Z-width maps").
+``zwidth_section(measured=True)`` adds a measured cut (33 runs per architecture) for a notebook user.
 """
 
 from __future__ import annotations
@@ -113,7 +114,7 @@ def edge_figure(section: Mapping[str, Any]) -> bytes:
             k = np.array([np.nan if v is None else v for v in e["wall_k"]], dtype=float)
             ax.plot(e["wall_b"], k, color=colour[e["round_trip"]], ls="-" if e["controller"] == "none" else "--",
                     lw=1.6)
-        cut = section["cut"]
+        cut = section["cut"] or {"rows": [], "wall_b": 0.0}
         for row in (r for r in cut["rows"] if r["architecture"] == arch and r["controller"] in ("none", "damping")):
             if row["round_trip"] not in colour:
                 continue
@@ -127,9 +128,11 @@ def edge_figure(section: Mapping[str, Any]) -> bytes:
     axes[0, 0].set_ylabel("largest stable wall stiffness (N/m)")
     handles = [Line2D([], [], color=colour[t], lw=1.6, label=f"T = {1e3 * t:g} ms") for t in trips]
     handles += [Line2D([], [], color="k", lw=1.6, label="exact, no controller"),
-                Line2D([], [], color="k", lw=1.6, ls="--", label="exact, damping injection"),
-                Line2D([], [], color="k", marker="o", ls="none", label="measured stable (filled: none, open: damping)"),
-                Line2D([], [], color="k", marker="x", ls="none", label="measured unstable")]
+                Line2D([], [], color="k", lw=1.6, ls="--", label="exact, damping injection")]
+    if section["cut"]:
+        handles += [Line2D([], [], color="k", marker="o", ls="none",
+                           label="measured stable (filled: none, open: damping)"),
+                    Line2D([], [], color="k", marker="x", ls="none", label="measured unstable")]
     fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize="small")
     return _png(fig)
 
@@ -141,11 +144,12 @@ def _finite(value: float | None) -> float | None:
     return None if value is None or not math.isfinite(value) else float(value)
 
 
-def zwidth_section(*, progress: Callable[[str, int, int], None] | None = None) -> dict[str, Any]:
+def zwidth_section(*, measured: bool = False,
+                   progress: Callable[[str, int, int], None] | None = None) -> dict[str, Any]:
     """The Z-width numbers of the report: the setup of the shipped maps, the exact stiffness edges (every
     architecture x controller without TDPA x round trip, at ``EDGE_DAMPING``), the table of the largest stable
-    stiffness at ``TABLE_DAMPING``, and the measured cut (``CUT``: every controller and stiffness at one round trip
-    and wall damping) with the exact class of each cell and its agreement."""
+    stiffness at ``TABLE_DAMPING``, and with ``measured`` the measured cut (``CUT``: every controller and stiffness
+    at one round trip and wall damping, run on the device) with the exact class of each cell and its agreement."""
     from testbed.config.load import shipped_experiment
     from testbed.execution.experiment import load_experiment
     from testbed.execution.runner import run
@@ -174,6 +178,8 @@ def zwidth_section(*, progress: Callable[[str, int, int], None] | None = None) -
                 for b in TABLE_DAMPING:
                     table.append({"architecture": arch, "controller": kind, "round_trip": trip, "wall_b": b,
                                   "largest_stable_wall_k": at[b], "range": [lo, 1e5]})
+        if not measured:
+            continue
         cut = load_experiment(shipped_experiment(file), [f"{k}={v}" for k, v in CUT.items()])
 
         def step(done: int, total: int, _result, name: str = arch) -> None:
@@ -187,6 +193,10 @@ def zwidth_section(*, progress: Callable[[str, int, int], None] | None = None) -
                              "wall_k": k, "measured": str(m.measured[0, j]), "reason": str(m.reasons[0, j]),
                              "decay_rate": _finite(float(m.decay_rate[0, j])), "exact_stable": bool(m.exact[0, j]),
                              "exact_of": m.exact_of, "rightmost": _finite(float(m.rightmost[0, j]))})
+    if not measured:
+        return {"setup": setup, "edges": edges, "table": table, "edge_damping": list(EDGE_DAMPING), "cut": None,
+                "classifier": {"late": _decay.CLASSIFIER.late, "window": _decay.CLASSIFIER.window,
+                               "dead_zone": _decay.CLASSIFIER.dead_zone, "floor": _decay.CLASSIFIER.floor}}
     cut_rows = [r for r in rows if r["exact_of"] == "controller"]
     agree = [r for r in cut_rows if (r["measured"] == "stable") == r["exact_stable"] and r["measured"] != "undecided"]
     return {"setup": setup, "edges": edges, "table": table, "edge_damping": list(EDGE_DAMPING),
@@ -214,3 +224,52 @@ def write_maps(maps: Sequence[_zw.ZWidthMap], out_dir, name: str) -> list:
         png = map_figure(mine, f"Z-width of the {arch} loop: measured classes, exact boundary")
         written.append(write_atomic(out / f"{name}_zwidth_{arch}.png", png))
     return written
+
+
+# ------------------------------------------------------------------------------------------------ report.md
+
+
+def _k(value: float | None, hi: float) -> str:
+    if value is None:
+        return "none"
+    return f">= {hi:g}" if value >= hi else f"{value:,.0f}"
+
+
+def caption(file: str, n: Mapping[str, Any]) -> str:
+    """The caption of the report's Z-width figure."""
+    z = n["zwidth"]
+    trips = sorted({e["round_trip"] for e in z["edges"]})
+    return ("The largest wall stiffness the bilateral loop renders stably from 1 kN/m on, against the wall damping, "
+            f"exact (the rightmost characteristic root of the loop in permanent contact; round trips "
+            f"{', '.join(f'{1e3 * t:g}' for t in trips)} ms; solid: no controller, dashed: damping injection of "
+            f"{z['setup']['position-force']['damping']:g} N s/m at the master). Below a curve the wall is rendered "
+            "stably; more wall damping helps at first and then, through the delay, hurts. The measured maps: the "
+            "shipped experiments/zwidth_*.toml (`testbed zwidth`).")
+
+
+def markdown(n: Mapping[str, Any]) -> list[str]:
+    """The report's Z-width section (empty without ``zwidth`` numbers): the table of the largest stable stiffness
+    and the pointer to the shipped maps."""
+    z = n.get("zwidth")
+    if not z:
+        return []
+    lines = ["## The Z-width of the bilateral loop (issue 19)", "",
+             "The stiffness a teleoperator renders stably (its Z-width) at a given delay, for the bilateral loop of "
+             "docs/bilateral.md (a MuJoCo slave on a stiff PD coupling pressed into a MuJoCo wall). The edges here "
+             "are exact (characteristic roots, D-subdivision). The measured maps (each cell a pressing run classified "
+             "by the decay of its contact force, beside the exact boundary, with and without damping injection and "
+             "TDPA, and their agreement) are shipped experiments rather than part of this job: a full map is 990 "
+             "runs per architecture, more than this whole report. Run `testbed zwidth "
+             "experiments/zwidth_position_force.toml --out DIR` (and `zwidth_position_position.toml`).", "",
+             "| architecture | controller | round trip (ms) | wall_b (N s/m) | largest stable wall_k (N/m) |",
+             "|---|---|---:|---:|---:|"]
+    for row in z["table"]:
+        lines.append(f"| {row['architecture']} | {LABELS.get(row['controller'], row['controller'])} | "
+                     f"{1e3 * row['round_trip']:g} | {row['wall_b']:g} | "
+                     f"{_k(row['largest_stable_wall_k'], row['range'][1])} |")
+    lines.append("")
+    for f in n.get("figures", []):
+        if f["file"] == "zwidth_edges.png":
+            lines += [f"![{f['paper']}: zwidth_edges.png](zwidth_edges.png)", "", f"*{f['paper']}.* {f['caption']}",
+                      ""]
+    return lines
