@@ -8,14 +8,8 @@ out the same whichever engine ran the sweep (one process, a pool, Ray), and can 
 files (``maps_of``). Pieces the single device's stability maps share (issue 18): ``window_decay_rate`` (the decay
 rate of a trace's envelope), ``boundary_adjacent`` (the cells next to the boundary) and ``agreement``.
 
-The measured class of a run: ``execution.decay.contact_stability`` (its docstring lists the classifier's rules).
-
-Failure modes (where a measured class can differ from the exact one): a rightmost root with |Re s| below the dead
-zone (undecided; only next to the boundary, where Re s crosses 0); a stable loop still bouncing in the late part
-after a large first impact (unstable: near the boundary, where the decay is slow); an oscillation slower than a
-window (its peak-to-peak depends on the phase: the slope jitters); two modes of nearly equal real part beating (the
-envelope is not one exponential); a nonlinear limit cycle of the unilateral contact around a stable linear loop
-(lost contact: the exact map of the permanent contact cannot see it).
+The measured class of a run: ``execution.decay.contact_stability`` (its rules in that module's docstring).
+Where a measured class can differ from the exact one: ``execution.decay`` (its failure modes).
 """
 
 from __future__ import annotations

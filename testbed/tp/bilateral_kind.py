@@ -36,9 +36,17 @@ from testbed.physics import bilateral as _bilateral
 from testbed.physics.device import control_times
 from testbed.physics.profiles import Constant
 from testbed.store.provenance import write_atomic
+from testbed.tp import structured
 from testbed.tp.lti import affine_scan, expm_batch
 from testbed.tp.settings import TransformConfig, TransformKind
-from testbed.tp.structured import collocation_nodes, delay_grid, differentiation_matrix, mode_hull, tp_vertices
+from testbed.tp.structured import (
+    collocation_nodes,
+    delay_grid,
+    differentiation_matrix,
+    mode_hull,
+    settle_collocation,
+    tp_vertices,
+)
 from testbed.tp.tpmodel import BilateralTPModel, save
 
 TRANSFORM_KIND = "bilateral"
@@ -85,16 +93,11 @@ class BilateralSettings:
     ident_nodes: int = 24
 
     def __post_init__(self) -> None:
-        schema.check_fields(self, schema.BILATERAL_SETTINGS)
-        if self.nodes is not None:
-            object.__setattr__(self, "collocation", len(self.nodes) - 1)
+        settle_collocation(self, schema.BILATERAL_SETTINGS)
 
-    def collocation_nodes(self) -> np.ndarray:
-        return np.asarray(self.nodes) if self.nodes is not None else collocation_nodes(self.collocation)
-
-    def grid(self) -> np.ndarray:
-        """The backward delays of the grid, s."""
-        return delay_grid(self.lo, self.hi, self.points, self.spacing)
+    # the same nodes and backward grid as the structured kind's
+    collocation_nodes = structured.StructuredSettings.collocation_nodes
+    grid = structured.StructuredSettings.grid
 
     def forward_grid(self) -> np.ndarray:
         """The forward delays of the grid, s."""

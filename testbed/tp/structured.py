@@ -299,6 +299,14 @@ TRANSFORM_KIND = "structured"
 SPACINGS = schema.SPACINGS
 
 
+def settle_collocation(settings, table) -> None:
+    """Check a frozen settings dataclass against its schema ``table`` and, when it gives its collocation ``nodes``,
+    set ``collocation`` to their count less one (the structured and the bilateral kinds' settings)."""
+    schema.check_fields(settings, table)
+    if settings.nodes is not None:
+        object.__setattr__(settings, "collocation", len(settings.nodes) - 1)
+
+
 @dataclass(frozen=True)
 class StructuredSettings:
     """The ``[transform]`` table of a structured transformation (``kind = "structured"``; its keys:
@@ -327,9 +335,7 @@ class StructuredSettings:
     ident_nodes: int = 24
 
     def __post_init__(self) -> None:
-        schema.check_fields(self, schema.STRUCTURED_SETTINGS)  # the keys' types, ranges and rules, one schema
-        if self.nodes is not None:
-            object.__setattr__(self, "collocation", len(self.nodes) - 1)
+        settle_collocation(self, schema.STRUCTURED_SETTINGS)  # the keys' types, ranges and rules, one schema
 
     def collocation_nodes(self) -> np.ndarray:
         return np.asarray(self.nodes) if self.nodes is not None else collocation_nodes(self.collocation)

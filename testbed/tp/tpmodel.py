@@ -282,6 +282,30 @@ RATE_ARRAYS = ("grid", "rate_grid", "weights", "rate_weights", "vertices", "C", 
                "rate_singular_values")
 
 
+def _check_two_modes(model, grid2: str, weights2: str, singular2: str, label: str) -> None:
+    """A model of two parameter modes (``RateTPModel``, ``BilateralTPModel``), frozen and its shapes checked: its
+    arrays copied read-only, rank and kept as int pairs, grid (M1,) and ``grid2`` (M2,) increasing with at least
+    two points each, the weight tables (M1, R1) and ``weights2`` (M2, R2), vertices (R1 R2, n, n+1), C (1, n),
+    D (1, 1); a ModelFileError naming the shapes otherwise."""
+    for name in ("grid", "weights_table", grid2, weights2, "vertices", "C", "D", "singular_values", singular2):
+        a = np.array(getattr(model, name), dtype=float, copy=True)
+        a.setflags(write=False)
+        object.__setattr__(model, name, a)
+    object.__setattr__(model, "rank", tuple(int(r) for r in model.rank))
+    object.__setattr__(model, "kept", tuple(int(r) for r in model.kept))
+    g2, w2 = getattr(model, grid2), getattr(model, weights2)
+    shapes = (f"grids {model.grid.shape} {g2.shape}, weights {model.weights_table.shape} {w2.shape}, vertices "
+              f"{model.vertices.shape}, C {model.C.shape}, D {model.D.shape}")
+    if model.weights_table.ndim != 2 or w2.ndim != 2 or model.vertices.ndim != 3:
+        raise ModelFileError(f"inconsistent {label} TP model: {shapes}")
+    (M1, R1), (M2, R2) = model.weights_table.shape, w2.shape
+    n = model.vertices.shape[1]
+    if (model.grid.shape != (M1,) or g2.shape != (M2,) or model.vertices.shape != (R1 * R2, n, n + 1)
+            or model.C.shape != (1, n) or model.D.shape != (1, 1) or min(M1, M2) < 2
+            or np.any(np.diff(model.grid) <= 0) or np.any(np.diff(g2) <= 0)):
+        raise ModelFileError(f"inconsistent {label} TP model: {shapes}")
+
+
 @dataclass(frozen=True)
 class RateTPModel(_Polytope):
     """A TP model scheduled by the delay tau (s) and its rate tau' (s/s):
@@ -311,25 +335,7 @@ class RateTPModel(_Polytope):
     parameters = ("tau", "rate")
 
     def __post_init__(self) -> None:
-        for name in ("grid", "weights_table", "rate_grid", "rate_weights_table", "vertices", "C", "D",
-                     "singular_values", "rate_singular_values"):
-            a = np.array(getattr(self, name), dtype=float, copy=True)
-            a.setflags(write=False)
-            object.__setattr__(self, name, a)
-        object.__setattr__(self, "rank", tuple(int(r) for r in self.rank))
-        object.__setattr__(self, "kept", tuple(int(r) for r in self.kept))
-        if self.weights_table.ndim != 2 or self.rate_weights_table.ndim != 2 or self.vertices.ndim != 3:
-            raise ModelFileError(f"inconsistent rate TP model: weights {self.weights_table.shape} "
-                                 f"{self.rate_weights_table.shape}, vertices {self.vertices.shape}")
-        (M1, R1), (M2, R2) = self.weights_table.shape, self.rate_weights_table.shape
-        n = self.vertices.shape[1]
-        if (self.grid.shape != (M1,) or self.rate_grid.shape != (M2,) or self.vertices.shape != (R1 * R2, n, n + 1)
-                or self.C.shape != (1, n) or self.D.shape != (1, 1) or min(M1, M2) < 2
-                or np.any(np.diff(self.grid) <= 0) or np.any(np.diff(self.rate_grid) <= 0)):
-            raise ModelFileError(
-                f"inconsistent rate TP model: grids {self.grid.shape} {self.rate_grid.shape}, weights "
-                f"{self.weights_table.shape} {self.rate_weights_table.shape}, vertices {self.vertices.shape}, "
-                f"C {self.C.shape}, D {self.D.shape}")
+        _check_two_modes(self, "rate_grid", "rate_weights_table", "rate_singular_values", "rate")
         _check_polytope(self, {"grid": self.grid, "rate_grid": self.rate_grid, "weights": self.weights_table,
                                "rate_weights": self.rate_weights_table, "vertices": self.vertices, "C": self.C,
                                "D": self.D})
@@ -459,24 +465,7 @@ class BilateralTPModel(_Polytope):
     parameters = ("tau_b", "tau_f")
 
     def __post_init__(self) -> None:
-        for name in ("grid", "weights_table", "forward_grid", "forward_weights_table", "vertices", "C", "D",
-                     "singular_values", "forward_singular_values"):
-            a = np.array(getattr(self, name), dtype=float, copy=True)
-            a.setflags(write=False)
-            object.__setattr__(self, name, a)
-        object.__setattr__(self, "rank", tuple(int(r) for r in self.rank))
-        object.__setattr__(self, "kept", tuple(int(r) for r in self.kept))
-        shapes = (f"grids {self.grid.shape} {self.forward_grid.shape}, weights {self.weights_table.shape} "
-                  f"{self.forward_weights_table.shape}, vertices {self.vertices.shape}, C {self.C.shape}, "
-                  f"D {self.D.shape}")
-        if self.weights_table.ndim != 2 or self.forward_weights_table.ndim != 2 or self.vertices.ndim != 3:
-            raise ModelFileError(f"inconsistent bilateral TP model: {shapes}")
-        (M1, R1), (M2, R2) = self.weights_table.shape, self.forward_weights_table.shape
-        n = self.vertices.shape[1]
-        if (self.grid.shape != (M1,) or self.forward_grid.shape != (M2,)
-                or self.vertices.shape != (R1 * R2, n, n + 1) or self.C.shape != (1, n) or self.D.shape != (1, 1)
-                or min(M1, M2) < 2 or np.any(np.diff(self.grid) <= 0) or np.any(np.diff(self.forward_grid) <= 0)):
-            raise ModelFileError(f"inconsistent bilateral TP model: {shapes}")
+        _check_two_modes(self, "forward_grid", "forward_weights_table", "forward_singular_values", "bilateral")
         _check_polytope(self, {"grid": self.grid, "forward_grid": self.forward_grid, "weights": self.weights_table,
                                "forward_weights": self.forward_weights_table, "vertices": self.vertices,
                                "C": self.C, "D": self.D})
