@@ -106,19 +106,21 @@ def test_the_stiffness_edge_from_the_curve_is_the_bisection_of_the_roots_and_dam
 # ------------------------------------------------------------------------------------------------ measured maps
 
 
+def _small(file: str, controllers: list[str]):
+    return load_experiment(shipped_experiment(file), [
+        ("sweep.controller.kind", controllers), ("sweep.delay.value", [0.015]), ("sweep.remote.wall_b", [0.0]),
+        ("sweep.remote.wall_k", [6300.0, 40000.0])])
+
+
 @pytest.fixture(scope="module")
-def small_maps():
+def small_maps(tmp_path_factory):
     """Position-position at a 20 ms round trip (5 ms forward, 15 ms backward): a stable cell and a cell
     unstable without a controller, then that cell with damping injection and with TDPA; position-force at the
-    same two cells (6 pressing runs of 2 s)."""
-    pairs = []
-    for file, controllers in (("zwidth_position_position.toml", ["none", "damping", "tdpa"]),
-                              ("zwidth_position_force.toml", ["none"])):
-        exp = load_experiment(shipped_experiment(file), [
-            ("sweep.controller.kind", controllers), ("sweep.delay.value", [0.015]), ("sweep.remote.wall_b", [0.0]),
-            ("sweep.remote.wall_k", [6300.0, 40000.0])])
-        pairs += [(r.config, r.summary) for r in run(exp)]
-    return {(m.architecture, m.controller): m for m in zw.maps_of(pairs)}
+    same two cells, its runs' JSON files written to a folder (6 pressing runs of 2 s)."""
+    folder = tmp_path_factory.mktemp("zwidth_runs")
+    pairs = [(r.config, r.summary) for r in run(_small("zwidth_position_position.toml", ["none", "damping", "tdpa"]))]
+    pairs += [(r.config, r.summary) for r in run(_small("zwidth_position_force.toml", ["none"]), folder)]
+    return {(m.architecture, m.controller): m for m in zw.maps_of(pairs)} | {"folder": folder}
 
 
 def test_small_maps_measured_on_the_device_agree_with_the_exact_roots(small_maps):
@@ -132,6 +134,16 @@ def test_small_maps_measured_on_the_device_agree_with_the_exact_roots(small_maps
         assert m.largest_stable("measured") == m.largest_stable("exact") == [6300.0]
         # the measured decay rate of the stable cell is the rightmost root's real part
         assert m.decay_rate[0, 0] == pytest.approx(m.rightmost[0, 0], rel=0.25)
+
+
+def test_a_map_rebuilt_from_the_runs_json_files_is_the_same(small_maps):
+    """``testbed zwidth --runs DIR``: the maps of a sweep run elsewhere, from each run's config and summary."""
+    (again,) = zw.maps_from_folder(_small("zwidth_position_force.toml", ["none"]), small_maps["folder"])
+    first = small_maps[("position-force", "none")]
+    assert again.measured.tolist() == first.measured.tolist() and again.exact.tolist() == first.exact.tolist()
+    assert np.array_equal(again.decay_rate, first.decay_rate, equal_nan=True)
+    with pytest.raises(ConfigError, match="2 of the 4 runs of zwidth_position_force are missing"):
+        zw.maps_from_folder(_small("zwidth_position_force.toml", ["none", "damping"]), small_maps["folder"])
 
 
 def test_damping_and_tdpa_render_the_wall_the_bare_loop_cannot(small_maps):
