@@ -150,19 +150,22 @@ def zwidth_section(*, measured: bool = False,
     architecture x controller without TDPA x round trip, at ``EDGE_DAMPING``), the table of the largest stable
     stiffness at ``TABLE_DAMPING``, and with ``measured`` the measured cut (``CUT``: every controller and stiffness
     at one round trip and wall damping, run on the device) with the exact class of each cell and its agreement."""
-    from testbed.config.load import shipped_experiment
+    from testbed.config.load import read_toml, shipped_experiment
     from testbed.execution.experiment import load_experiment
     from testbed.execution.runner import run
 
     edges, table, rows, setup = [], [], [], {}
     for arch, file in EXPERIMENTS.items():
-        exp = load_experiment(shipped_experiment(file))
+        # the sweep's lists from the file, the experiment loaded at its first point only: loading all 990 points
+        # checks each one's compiled scene (~15 s), and the exact edges need one
+        sweep = {key: list(values) for key, values in read_toml(shipped_experiment(file))["sweep"].items()}
+        exp = load_experiment(shipped_experiment(file), [(f"sweep.{key}", values[:1]) for key, values in sweep.items()])
         base = exp.runs()[0]
-        sweep = dict(exp.sweep)
         forward = float(base.delay_forward.hi)
         trips = [forward + float(tau) for tau in sweep["delay.value"]]
         damping = float(exp.config["controller"]["damping"])
-        setup[arch] = {"file": f"experiments/{file}", "runs": len(exp.runs()), "forward_delay": forward,
+        setup[arch] = {"file": f"experiments/{file}", "runs": math.prod(len(v) for v in sweep.values()),
+                       "forward_delay": forward,
                        "round_trips": trips, "wall_k": list(sweep["remote.wall_k"]),
                        "wall_b": list(sweep["remote.wall_b"]), "controllers": list(sweep["controller.kind"]),
                        "damping": damping, "duration": base.duration, "input": dict(base.config["input"]),
