@@ -25,7 +25,6 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import scipy.optimize
@@ -35,7 +34,6 @@ from testbed.errors import ConfigError
 from testbed.physics import bilateral as _bilateral
 from testbed.physics.device import control_times
 from testbed.physics.profiles import Constant
-from testbed.store.provenance import write_atomic
 from testbed.tp import structured
 from testbed.tp.lti import affine_scan, expm_batch
 from testbed.tp.settings import TransformConfig, TransformKind
@@ -47,7 +45,7 @@ from testbed.tp.structured import (
     settle_collocation,
     tp_vertices,
 )
-from testbed.tp.tpmodel import BilateralTPModel, save
+from testbed.tp.tpmodel import BilateralTPModel
 
 TRANSFORM_KIND = "bilateral"
 #: the wall's face in the identification runs of a free-space model (m): out of the slave's reach
@@ -344,12 +342,9 @@ def identification_runs(config: TransformConfig) -> list[dict]:
     return runs
 
 
-def write_outputs(model, out_dir, *, pngs=None) -> list[Path]:
-    """Write ``tpmodel.npz`` / ``tpmodel.json`` (and PNGs given as file name -> bytes) into ``out_dir``."""
-    out = Path(out_dir)
-    written = list(save(model, out / "tpmodel"))
-    written += [write_atomic(out / name, data) for name, data in (pngs or {}).items()]
-    return written
+#: ``tpmodel.npz`` / ``tpmodel.json`` (``tpmodel.save`` writes a bilateral model as format version 3), as the
+#: structured kind writes its own
+write_outputs = structured.write_outputs
 
 
 def outline(config: TransformConfig) -> str:
