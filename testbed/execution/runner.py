@@ -22,6 +22,7 @@ from typing import Any, cast
 import numpy as np
 
 from testbed.execution import metrics as _metrics
+from testbed.execution.decay import contact_stability
 from testbed.execution.experiment import Experiment
 from testbed.execution.plan import Plan, RunPlan, plan, prepare
 from testbed.online import network_surrogate as _network
@@ -122,6 +123,8 @@ def summarize(exp: Experiment, dev: _device.DeviceRun, trace: _trace.Trace) -> d
         channels = _bilateral.plan_channels(exp.delay, exp.delay_forward, exp.remote, exp.device)
         summary["bilateral"] = _bilateral.summary(trace, exp.remote, exp.operator, exp.plant, channels, exp.delay,
                                                   exp.delay_forward, dev.stopped)
+        # the measured class of a Z-width map's cell (docs/bilateral.md, "Z-width maps")
+        summary["bilateral"]["contact_stability"] = contact_stability(t, trace["f_contact"], dev.stopped)
         summary["physics"]["forward_buffer_nsample"] = channels.forward_nsample
         del summary["margin"]  # the margin of the spring loop m s^2 + b s + k e^{-s tau}: not this loop's
     elif isinstance(exp.input, Step) and exp.environment.kind == "spring" and exp.plant.k > 0:
@@ -165,7 +168,7 @@ class _SurrogateStage:
         self.exp, self.model = exp, model
         dt = exp.device.control_dt
         t = _device.control_times(exp.duration, dt)
-        self.tau_hat = self.rate_hat = self.network = self.online = None
+        self.tau_hat = self.rate_hat = self.tau_f_hat = self.network = self.online = None
         self.window = 0.0
         self.x = None
         self.clamped = 0
@@ -185,9 +188,15 @@ class _SurrogateStage:
         # a model that follows packets (tpmodel.NetworkTPModel) is driven by the receiver's arrivals and ages
         self.network = (_network.run_schedule(exp.delay, exp.estimator, len(t), dt, physics.substeps)
                         if hasattr(model, "jump_vertices") else None)
+        # a model of the bilateral loop (tpmodel.BilateralTPModel) is scheduled by the forward delay too, estimated
+        # by the same estimator from the forward stream (docs/bilateral.md, "The TP model of the bilateral loop")
+        if hasattr(model, "forward_grid"):
+            forward = exp.delay_forward.sample(t, dt) if exp.delay_forward is not None else np.zeros_like(t)
+            forward_link = exp.delay_forward if getattr(exp.delay_forward, "network", False) else None
+            self.tau_f_hat = exp.estimator.estimate(t, forward, physics.dt, dt, link=forward_link)
 
-    def _advance(self, block: dict[str, np.ndarray], tau_hat: np.ndarray,
-                 rate_hat: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    def _advance(self, block: dict[str, np.ndarray], tau_hat: np.ndarray, rate_hat: np.ndarray | None = None,
+                 tau_f_hat: np.ndarray | None = None) -> dict[str, np.ndarray]:
         n, R = len(block["t"]), self.model.n_vertices
         if self.stopped is not None:
             return {"x_surrogate": np.full(n, np.nan), "error_x": np.full(n, np.nan),
@@ -202,7 +211,7 @@ class _SurrogateStage:
                 sim: Any = held
             else:
                 sim = _surrogate.simulate(self.model, block["f_operator"], tau_hat, self.exp.device.control_dt,
-                                          self.x, rate_hat)
+                                          self.x, rate_hat, tau_f_hat)
         y, weights = np.array(sim.y), np.array(sim.weights)
         bound = self.exp.device.position_bound
         bad = ~(np.abs(y) < bound)
@@ -227,8 +236,11 @@ class _SurrogateStage:
         rate_hat = None
         if self.rate_hat is not None:
             rate_hat = added["rate_hat"] = self.rate_hat[k0:k0 + len(block["t"])]
+        tau_f_hat = None
+        if self.tau_f_hat is not None:
+            tau_f_hat = added["tau_forward_hat"] = self.tau_f_hat[k0:k0 + len(block["t"])]
         if self.model is not None:
-            added.update(self._advance(block, tau_hat, rate_hat))
+            added.update(self._advance(block, tau_hat, rate_hat, tau_f_hat))
         self.parts.append({k: np.array(v) for k, v in added.items()})
         return {**block, **added}
 
@@ -250,6 +262,7 @@ class _SurrogateStage:
                 "model_hash": m.content_hash, "model_source": model_plan.source, "model_path": str(model_plan.path),
                 "hull": m.hull, "vertices": m.n_vertices, "kept": m.kept,
                 "domain": list(m.domain), "clamped": self.clamped,
+                **({"forward_domain": list(m.forward_domain)} if hasattr(m, "forward_domain") else {}),
                 "clamped_fraction": self.clamped / max(len(trace["t"]), 1),
                 "linearized_for": model_plan.linearized_for, "mismatches": list(model_plan.mismatches),
                 "unstable_frozen": (dict(zip(("tau_lo", "tau_hi", "max_abscissa"), model_plan.unstable, strict=True))
@@ -423,6 +436,8 @@ def _keys(run_plan: RunPlan, stage: _SurrogateStage | None, control=None, packet
         keys |= set(_PacketStage.KEYS)
     if stage is not None:
         keys.add("tau_hat")
+        if stage.tau_f_hat is not None:
+            keys.add("tau_forward_hat")
         if stage.rate_hat is not None:
             keys.add("rate_hat")
         if stage.model is not None:
@@ -473,7 +488,8 @@ def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: 
 
         if exp.bilateral:
             dev = _bilateral.simulate(exp.plant, exp.remote, exp.operator, exp.device, exp.delay, exp.delay_forward,
-                                      exp.input, exp.duration, scene=exp.remote_scene, on_block=on_block)
+                                      exp.input, exp.duration, scene=exp.remote_scene, on_block=on_block,
+                                      controller=control.law if control is not None else None)
         else:
             dev = _device.simulate(exp.plant, exp.environment, exp.device, exp.delay, exp.input, exp.duration,
                                    on_block=on_block, controller=control.law if control is not None else None,
@@ -493,9 +509,10 @@ def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: 
         if stage is not None:
             summary.update(stage.summary(trace, run_plan.model))
         if control is not None:
-            from testbed.execution.control_measures import run_measures
+            from testbed.execution.control_measures import bilateral_measures, run_measures
 
-            summary["control"] = {"kind": exp.controller.kind, **control.info, **run_measures(exp, trace)}
+            measures = bilateral_measures(exp, trace) if exp.bilateral else run_measures(exp, trace)
+            summary["control"] = {"kind": exp.controller.kind, **control.info, **measures}
         if exp.stability is not None:  # [stability]: the decay rate measured beside the exact rightmost root
             from testbed.execution.stability import stability_measures
 

@@ -126,6 +126,9 @@ SERIES: tuple[Series, ...] = (
            "(NaN before the first arrival)", "elementwise", _PACKET_WHY),
     Series("packet_arrival", "s", "/network/held_arrival", "arrival time of the packet held at each control "
            "instant (NaN before the first arrival)", "elementwise", _PACKET_WHY),
+    Series("tau_forward_hat", "s", "/delay/tau_forward_hat", "estimated forward delay that schedules a bilateral "
+           "surrogate", "elementwise", "a function of the delay schedule and a seeded noise, elementwise (4 ulp of "
+           "its peak)"),
 )
 
 #: a packet delay's log, one entry per packet put on the wire (``testbed.network.PacketLog`` and the receiver's

@@ -119,6 +119,7 @@ def build(out_dir: str | Path, *, say: Say = _stderr, progress: Progress | None 
     pngs.update(_control_section(numbers, say=say, progress=progress, timings=timings))
     pngs.update(_network_section(numbers, out, results["fig11_random_delay"][0], say=say, progress=progress,
                                  timings=timings))
+    pngs.update(_zwidth_section(numbers, say=say, timings=timings))
     timings["total_s"] = time.perf_counter() - started
     numbers["timings"] = timings
     numbers["versions"] = versions()
@@ -542,6 +543,22 @@ def _network_models_section(numbers: dict[str, Any], out: Path, results: dict[st
     numbers.setdefault("figures", []).append(
         {"file": network_models.FIGURE, "paper": "Under a packet network, the surrogates beside the device",
          "caption": caption(network_models.FIGURE, numbers)})
+    return pngs
+
+
+def _zwidth_section(numbers: dict[str, Any], *, say: Say, timings: dict[str, float]) -> dict[str, bytes]:
+    """The Z-width of the bilateral loop (issue 19.4, ``testbed.report.zwidth``): the exact stiffness edges into
+    ``numbers["zwidth"]`` and their figure; the measured maps are the shipped experiments/zwidth_*.toml."""
+    from testbed.report import zwidth
+
+    t0 = time.perf_counter()
+    say("[zwidth] exact Z-width edges of the bilateral loop (the measured maps: testbed zwidth "
+        "experiments/zwidth_*.toml)")
+    numbers["zwidth"] = zwidth.zwidth_section()
+    pngs = {"zwidth_edges.png": zwidth.edge_figure(numbers["zwidth"])}
+    numbers.setdefault("figures", []).append({"file": "zwidth_edges.png", "paper": "Z-width (new)",
+                                              "caption": zwidth.caption("zwidth_edges.png", numbers)})
+    timings["zwidth_s"] = time.perf_counter() - t0
     return pngs
 
 
