@@ -128,6 +128,8 @@ def _zwidth(args) -> int:
     from testbed.execution.experiment import load_experiment
     from testbed.execution.plan import check_destination
     from testbed.execution.runner import Terminated
+    from testbed.sweep.engine import PointsFailed
+    from testbed.sweep.zwidth import run_maps
 
     _refuse_other_kind(args.experiment, expected="experiment")
     exp = load_experiment(args.experiment, args.set)
@@ -139,10 +141,22 @@ def _zwidth(args) -> int:
     else:
         runs = out / "runs"
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
+        def started(to_run: int, skipped: int, jobs: int, backend: str) -> None:
+            how = f"{jobs} job(s)" if backend == "local" else f"Ray{f' ({jobs} CPUs)' if jobs else ''}"
+            kept = f", {skipped} finished run(s) kept (--resume)" if skipped else ""
+            print(f"running {exp.name}: {to_run} pressing run(s) -> {runs} on {how}{kept}", file=sys.stderr,
+                  flush=True)
+
         try:
-            print(f"running {exp.name}: {len(exp.runs())} pressing run(s) -> {runs}", file=sys.stderr, flush=True)
-            maps = zwidth.run_maps(exp, runs, overwrite=args.overwrite,
-                                   progress=lambda i, n, r: print(_run_line(i, n, r), file=sys.stderr, flush=True))
+            maps = run_maps(exp, runs, jobs=args.jobs, backend=args.backend, resume=args.resume,
+                            overwrite=args.overwrite, on_start=started,
+                            progress=lambda i, n, r: print(_run_line(i, n, r), file=sys.stderr, flush=True))
+        except PointsFailed as err:
+            print(f"testbed zwidth: {len(err.failures)} pressing run(s) failed (the others are kept in {runs}; "
+                  "--resume runs them again):", file=sys.stderr)
+            for number, name, why in err.failures:
+                print(f"  [{number}] {name}: {why}", file=sys.stderr)
+            return 1
         except Terminated:
             print("testbed zwidth: terminated (SIGTERM): the run in progress was dropped, finished runs are kept in "
                   f"{runs} (testbed zwidth {args.experiment} --runs {runs} --out DIR maps them once complete)",
@@ -553,6 +567,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", metavar="DIR", help="map a sweep already run into DIR (testbed run EXP --out DIR) instead "
                                                 "of running it")
     p.add_argument("--overwrite", action="store_true", help="replace the files of earlier runs of the same names")
+    p.add_argument("--jobs", type=_jobs, default=None, metavar="N",
+                   help="pressing runs at once (the sweep engine; default: [sweep] jobs, else all cores)")
+    p.add_argument("--backend", choices=("local", "ray"), default=None,
+                   help="the sweep engine's backend (default: [sweep] backend, else local)")
+    p.add_argument("--resume", action="store_true", help="keep the runs already in DIR/runs with the same "
+                                                         "configuration and run the rest")
     p.set_defaults(handler=_zwidth)
 
     p = sub.add_parser("transform", help="extended TP model transformation of the device's delayed loop")

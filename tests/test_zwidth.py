@@ -154,6 +154,26 @@ def test_damping_and_tdpa_render_the_wall_the_bare_loop_cannot(small_maps):
     assert tdpa.measured[0, 1] == "stable"
 
 
+def test_testbed_zwidth_runs_its_cells_on_the_sweep_engine(tmp_path, capsys, small_maps):
+    """``testbed zwidth --jobs 2``: the pressing runs are points of the sweep engine (two worker processes); the
+    map is the one run in one process, cell for cell (the points' numbers do not depend on where they ran), and
+    ``--resume`` then runs none of them again."""
+    import json
+
+    out = tmp_path / "out"
+    args = ["zwidth", str(shipped_experiment("zwidth_position_force.toml")), "--out", str(out),
+            "--set", "sweep.controller.kind=['none']", "--set", "sweep.delay.value=[0.015]",
+            "--set", "sweep.remote.wall_b=[0.0]", "--set", "sweep.remote.wall_k=[6300.0, 40000.0]"]
+    assert cli.main([*args, "--jobs", "2"]) == 0
+    assert "on 2 job(s)" in capsys.readouterr().err
+    (got,) = json.loads((out / "zwidth_position_force_zwidth.json").read_text())["maps"]
+    first = small_maps[("position-force", "none")]
+    assert got["measured"] == first.measured.tolist() and got["exact"] == first.exact.tolist()
+    assert np.array_equal(np.array(got["decay_rate"], dtype=float), first.decay_rate, equal_nan=True)
+    assert cli.main([*args, "--resume"]) == 0
+    assert "0 pressing run(s)" in capsys.readouterr().err
+
+
 def test_testbed_zwidth_refuses_a_map_of_the_spring_loop(tmp_path, capsys):
     out = tmp_path / "out"
     assert cli.main(["zwidth", str(shipped_experiment("table2_constant.toml")), "--out", str(out)]) == 2

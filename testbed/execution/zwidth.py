@@ -334,16 +334,6 @@ def check_map_experiment(exp) -> None:
                                   "exact map is that of the loop's roots")
 
 
-def run_maps(exp, out_dir=None, *, overwrite: bool = False, progress=None) -> list[ZWidthMap]:
-    """Run a Z-width sweep (``testbed.run``: every point planned and checked first; into ``out_dir`` if given) and
-    return its maps (``maps_of``). progress(i, n, result) after each run."""
-    from testbed.execution.runner import run
-
-    check_map_experiment(exp)
-    results = run(exp, out_dir, overwrite=overwrite, progress=progress)
-    return maps_of([(r.config, r.summary) for r in results])
-
-
 def maps_from_folder(exp, folder) -> list[ZWidthMap]:
     """The maps of a Z-width sweep already run into ``folder`` (``testbed run EXP --out folder``, by any engine):
     every point's ``<run>.json``, read bounded; ConfigError naming the first missing ones."""

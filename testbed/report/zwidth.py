@@ -53,6 +53,10 @@ def _png(fig) -> bytes:
 def _edges(values: Sequence[float], log: bool) -> np.ndarray:
     """Cell edges around grid values: midpoints (geometric for a log axis), the ends extended by half a step."""
     v = np.log10(values) if log else np.asarray(values, dtype=float)
+    if len(v) == 1:  # one row or column: a cell of a quarter decade, or of half its value (1 at 0), each way
+        half = 0.25 if log else (0.5 * abs(float(v[0])) or 1.0)
+        e = np.array([v[0] - half, v[0] + half])
+        return 10 ** e if log else e
     mid = 0.5 * (v[1:] + v[:-1])
     e = np.concatenate([[v[0] - (mid[0] - v[0])], mid, [v[-1] + (v[-1] - mid[-1])]])
     return 10 ** e if log else e
@@ -65,7 +69,8 @@ def _panel(ax, m: _zw.ZWidthMap) -> None:
     cmap = ListedColormap([COLOURS[c] for c in _decay.CLASSES])
     ax.pcolormesh(_edges(m.wall_k, True), _edges(m.wall_b, False), codes, cmap=cmap, vmin=-0.5, vmax=2.5,
                   edgecolors="w", linewidth=0.3)
-    if np.isfinite(m.rightmost).all() and m.rightmost.min() < 0 < m.rightmost.max():
+    # the boundary as a contour needs two cells each way (a one-row map shows its classes only)
+    if min(m.rightmost.shape) >= 2 and np.isfinite(m.rightmost).all() and m.rightmost.min() < 0 < m.rightmost.max():
         ax.contour(m.wall_k, m.wall_b, m.rightmost, levels=[0.0], colors="k",
                    linewidths=1.6, linestyles="--" if m.exact_of != "controller" else "-")
     if m.exact_of == "controller":
