@@ -268,7 +268,10 @@ def markdown(n: Mapping[str, Any]) -> list[str]:
              "by the decay of its contact force, beside the exact boundary, with and without damping injection and "
              "TDPA, and their agreement) are shipped experiments rather than part of this job: a full map is 990 "
              "runs per architecture, more than this whole report. Run `testbed zwidth "
-             "experiments/zwidth_position_force.toml --out DIR` (and `zwidth_position_position.toml`).", "",
+             "experiments/zwidth_position_force.toml --out DIR` (and `zwidth_position_position.toml`; all cores, "
+             "`--backend ray` on a cluster). The figures of those sweeps are in the repository's `docs/` "
+             "(`zwidth_position_force.png`, `zwidth_position_position.png`; docs/bilateral.md, \"Z-width maps\", "
+             "gives their agreement).", "",
              "| architecture | controller | round trip (ms) | wall_b (N s/m) | largest stable wall_k (N/m) |",
              "|---|---|---:|---:|---:|"]
     for row in z["table"]:
