@@ -403,7 +403,8 @@ def deadband_reference(run_plan: RunPlan, trace, network: dict[str, Any]) -> dic
     ref = dict(dev.trace)
     if control is not None:
         ref.update(control.series(len(ref["t"])))
-    counts = off.delay.reception(physics.dt, round(off.duration / off.device.control_dt) * physics.substeps).counts()
+    steps = round(off.duration / off.device.control_dt) * physics.substeps
+    counts = cast(Any, off.delay).reception(physics.dt, steps).counts()
     n = min(len(ref["t"]), len(trace["t"]))
     felt, felt_ref = felt_force(trace)[:n], felt_force(ref)[:n]
     rms_ref = float(np.sqrt(np.mean(felt_ref ** 2))) if n else 0.0

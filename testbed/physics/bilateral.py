@@ -611,6 +611,7 @@ def _control_instant(model, data, controller, fh: list, u_control: np.ndarray | 
         return lambda k, i: prepare(i)
     qpos, qvel, ctrl, frc = data.qpos, data.qvel, data.ctrl, data.actuator_force
     motor, back = model.actuator("motor").id, model.actuator("wall").id
+    assert u_control is not None  # a controller records its force
     if isinstance(controller, _device.LinearControl):
         kx, kv, kf = (np.asarray(a, dtype=float).tolist() for a in (controller.kx, controller.kv, controller.kf))
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import io
 import math
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import Any, cast
 
 import matplotlib
 
@@ -96,7 +96,7 @@ def map_figure(maps: Sequence[_zw.ZWidthMap], title: str) -> bytes:
         ax.set_xlabel("wall stiffness wall_k (N/m)")
     for ax in axes[:, 0]:
         ax.set_ylabel("wall damping wall_b (N s/m)")
-    handles = [Patch(color=COLOURS[c], label=f"measured {c}") for c in _decay.CLASSES]
+    handles: list[Any] = [Patch(color=COLOURS[c], label=f"measured {c}") for c in _decay.CLASSES]
     handles += [Line2D([], [], color="k", lw=1.6, label="exact boundary (rightmost root, Re s = 0)"),
                 Line2D([], [], color="k", lw=1.6, ls="--", label="exact boundary without the controller"),
                 Line2D([], [], color="k", marker="x", ls="none", label="disagreement away from the boundary")]
@@ -166,7 +166,7 @@ def zwidth_section(*, measured: bool = False,
         sweep = {key: list(values) for key, values in read_toml(shipped_experiment(file))["sweep"].items()}
         exp = load_experiment(shipped_experiment(file), [(f"sweep.{key}", values[:1]) for key, values in sweep.items()])
         base = exp.runs()[0]
-        forward = float(base.delay_forward.hi)
+        forward = float(base.delay_forward.hi) if base.delay_forward is not None else 0.0
         trips = [forward + float(tau) for tau in sweep["delay.value"]]
         damping = float(exp.config["controller"]["damping"])
         setup[arch] = {"file": f"experiments/{file}", "runs": math.prod(len(v) for v in sweep.values()),
@@ -195,7 +195,7 @@ def zwidth_section(*, measured: bool = False,
                 progress(f"Z-width cut, {name}", done, total)
 
         results = run(cut, progress=step)
-        for m in _zw.maps_of([(r.config, r.summary) for r in results]):
+        for m in _zw.maps_of([(cast(Mapping[str, Any], r.config), r.summary) for r in results]):
             for j, k in enumerate(m.wall_k):
                 rows.append({"architecture": arch, "controller": m.controller, "round_trip": m.round_trip,
                              "wall_k": k, "measured": str(m.measured[0, j]), "reason": str(m.reasons[0, j]),

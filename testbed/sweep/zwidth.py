@@ -4,8 +4,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any, cast
 
 from testbed.execution import zwidth as _zwidth
 from testbed.sweep import engine as _engine
@@ -20,4 +21,4 @@ def run_maps(exp, out_dir: str | Path | None = None, *, jobs: int | None = None,
     _zwidth.check_map_experiment(exp)
     results = _engine.run(exp, out_dir, overwrite=overwrite, progress=progress, jobs=jobs, backend=backend,
                           resume=resume, load_traces=False, on_start=on_start)
-    return _zwidth.maps_of([(r.config, r.summary) for r in results])
+    return _zwidth.maps_of([(cast(Mapping[str, Any], r.config), r.summary) for r in results])
