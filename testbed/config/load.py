@@ -193,7 +193,13 @@ def kinded(where: str, table: Any, kinds: Mapping[str, type], seeds: dict, top_s
             and body_spec.seeded(schema.check_table(body_spec, {**body, "seed": 0}, where, extra=("kind",)))):
         require_seed(where, body, f"for kind = {body_spec.kind!r}", seeds, top_seed)
     values = schema.check_table(body_spec, body, where, extra=("kind",))
-    return _construct(kinds[body_spec.kind], values, body_spec)
+    try:
+        return _construct(kinds[body_spec.kind], values, body_spec)
+    except ConfigError as err:  # the class checks its values under its table's own name: name this table instead
+        home = spec.home
+        if home is None or err.key is None or not err.key.startswith(home + "."):
+            raise
+        raise ConfigError(err.reason, key=where + err.key[len(home):], value=err.value, file=err.file) from None
 
 
 def seeded_table(spec: schema.Table, table: Any, where: str, seeds: dict, top_seed: int | None) -> dict:

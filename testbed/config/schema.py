@@ -356,6 +356,9 @@ class Kinded:
     kinds: tuple[Table, ...]
     required: bool = False
     default: str | None = None
+    #: the table name the kinds' classes give their own errors (a second table of the same kinds, as
+    #: ``delay_forward`` of ``delay``'s): ``load.kinded`` names this table instead (None: ``name``)
+    home: str | None = None
 
     def names(self) -> tuple[str, ...]:
         return tuple(t.kind for t in self.kinds)
@@ -770,7 +773,7 @@ REMOTE = Table("remote", "The remote side (docs/bilateral.md): the paper's sprin
 
 DELAY_FORWARD = Kinded("delay_forward", "The network delay of the forward channel (master position and velocity to "
                        "the slave; `[remote] kind = 'mujoco'` only): the kinds and keys of `[delay]`. Absent: no "
-                       "forward delay.", tuple(replace(t, name="delay_forward") for t in DELAY_KINDS))
+                       "forward delay.", tuple(replace(t, name="delay_forward") for t in DELAY_KINDS), home="delay")
 
 OPERATOR_KINDS = ("force", "impedance")
 
@@ -919,6 +922,15 @@ def _nodes_increase(nodes: Any) -> bool:
                              and all(b > a for a, b in itertools.pairwise(nodes)))
 
 
+#: the CNO seed and the identification runs of the structured transport models (structured, network)
+_TRANSPORT_IDENT_KEYS = (
+    Key("hull_seed", "seed", "random starts of CNO", 1, hi=2**63 - 1),
+    Key("ident_delays", "floats", "constant delays of the identification runs", (0.02, 0.05), "s", lo=0.0,
+        lo_open=True),
+    Key("ident_duration", "float", "excitation per identification run", 2.0, "s", lo=0.0, lo_open=True),
+    Key("ident_nodes", "int", "Chebyshev nodes of the identification's simulator", 24, lo=2, hi=64),
+)
+
 STRUCTURED_SETTINGS = Table("transform", "The structured TP model (`testbed.tp.structured`, "
                             "docs/structured-model.md): the plant identified from device runs, the delay a "
                             "collocated transport, scheduled by tau and its rate tau' (the keys of "
@@ -936,11 +948,7 @@ STRUCTURED_SETTINGS = Table("transform", "The structured TP model (`testbed.tp.s
     Key("nodes", "floats", "all N + 1 collocation nodes, increasing from 0 to 1", None, lo=0.0, hi=1.0,
         default_doc="Chebyshev"),
     Key("hull", "str", "hull per mode (closed two-vertex form for rank 2)", "cno", choices=HULL_KINDS),
-    Key("hull_seed", "seed", "random starts of CNO", 1, hi=2**63 - 1),
-    Key("ident_delays", "floats", "constant delays of the identification runs", (0.02, 0.05), "s", lo=0.0,
-        lo_open=True),
-    Key("ident_duration", "float", "excitation per identification run", 2.0, "s", lo=0.0, lo_open=True),
-    Key("ident_nodes", "int", "Chebyshev nodes of the identification's simulator", 24, lo=2, hi=64),
+    *_TRANSPORT_IDENT_KEYS,
 ), rules=(Rule("hi", "must be > lo = {lo!r} (s)", lambda v: v["hi"] > v["lo"]),
           Rule("rate_points", "0 (tau only) or >= 2 with rate_lo < rate_hi (got {rate_lo!r}, {rate_hi!r})",
                lambda v: v["rate_points"] == 0 or (v["rate_points"] >= 2 and v["rate_lo"] < v["rate_hi"])),
@@ -965,11 +973,7 @@ NETWORK_SETTINGS = Table("transform", "The network TP model (`testbed.tp.network
     Key("nodes", "floats", "all N + 1 collocation nodes, increasing from 0 to 1", None, lo=0.0, hi=1.0,
         default_doc="Chebyshev"),
     Key("hull", "str", "hull of the flow's mode (closed two-vertex form: rank 2)", "cno", choices=HULL_KINDS),
-    Key("hull_seed", "seed", "random starts of CNO", 1, hi=2**63 - 1),
-    Key("ident_delays", "floats", "constant delays of the identification runs", (0.02, 0.05), "s", lo=0.0,
-        lo_open=True),
-    Key("ident_duration", "float", "excitation per identification run", 2.0, "s", lo=0.0, lo_open=True),
-    Key("ident_nodes", "int", "Chebyshev nodes of the identification's simulator", 24, lo=2, hi=64),
+    *_TRANSPORT_IDENT_KEYS,
 ), rules=(Rule("hi", "must be > lo = {lo!r} (s)", lambda v: v["hi"] > v["lo"]),
           Rule("nodes", "must increase strictly from 0 to 1", lambda v: _nodes_increase(v["nodes"])),
           Rule("nodes", "at most 65 nodes (64 window states, as `collocation`)",

@@ -198,15 +198,7 @@ def largest_certified_delay(controller: Controller, tau_lo: float, hi: float | N
         req = CertificateRequest(tau_lo, h2, 1.0, epsilon, alpha, inequality)
         return _solve(controller, req)[0].feasible
 
-    if ok(hi):
-        return float(hi)
-    a, b = tau_lo + tol, hi
-    if not ok(a):
-        return None
-    while b - a > tol:
-        mid = 0.5 * (a + b)
-        a, b = (mid, b) if ok(mid) else (a, mid)
-    return float(a)
+    return krasovskii.largest_feasible(ok, tau_lo, hi, tol)
 
 
 def largest_certified_decay(controller: Controller, tau_lo: float, tau_hi: float, *,

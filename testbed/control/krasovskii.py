@@ -28,6 +28,7 @@ from __future__ import annotations
 import functools
 import math
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -314,12 +315,16 @@ def largest_h2(A0, A1, h1: float, hi: float, *, alpha: float = 0.0, inequality: 
     when not even the shortest interval [h1, h1 + tol] is. The bisection takes feasibility as monotone in h2, as
     the literature's tables do (a certificate for [h1, h2] is one for every delay signal in a smaller interval,
     but the LMIs at a smaller h2 are a different problem)."""
-    def ok(h2: float) -> bool:
-        return lk_certificate(A0, A1, h1, h2, alpha, inequality=inequality).feasible
+    return largest_feasible(lambda h2: lk_certificate(A0, A1, h1, h2, alpha, inequality=inequality).feasible, h1,
+                            hi, tol)
 
+
+def largest_feasible(ok: Callable[[float], bool], lo: float, hi: float, tol: float) -> float | None:
+    """The largest h2 in (lo, hi] (s) with ok(h2), by bisection to ``tol`` s: hi if ok(hi); None when not even
+    ok(lo + tol). ok is taken as monotone (true up to some h2, false past it)."""
     if ok(hi):
         return float(hi)
-    a, b = h1 + tol, hi
+    a, b = lo + tol, hi
     if not ok(a):
         return None
     while b - a > tol:

@@ -490,13 +490,7 @@ def _remote(raw: dict, source: str, seeds: dict, top_seed: int | None, environme
     hand = build_dataclass(_bilateral.Operator, _section(raw, "operator"), "operator")
     forward = None
     if "delay_forward" in raw:
-        try:
-            forward = kinded("delay_forward", raw["delay_forward"], _profiles.KINDS, seeds, top_seed)
-        except ConfigError as err:  # a packet kind checks its words under [delay]'s name: this is the forward one
-            if err.key is None or not err.key.startswith("delay."):
-                raise
-            raise ConfigError(err.reason, key="delay_forward." + err.key[len("delay."):], value=err.value,
-                              file=err.file) from None
+        forward = kinded("delay_forward", raw["delay_forward"], _profiles.KINDS, seeds, top_seed)
     if remote.kind != "mujoco":
         if forward is not None:
             raise ConfigError("a forward channel needs a remote scene: set [remote] kind = 'mujoco'",

@@ -318,8 +318,7 @@ def _fitting_substeps(low: int, packet_channels, device: _device.DeviceConfig) -
 def _packet_reach(profile: DelayProfile, dt: float, substeps: int, control_dt: float) -> float:
     """How far back (s) a packet channel's buffer is read over the run: its oldest read plus two steps."""
     packets: Any = profile
-    steps = round(packets._horizon() / control_dt) * substeps
-    return float(_device.network_delays(packets.reception(dt, steps), dt).max()) + 2 * dt
+    return _device.held_reach(packets, dt, round(packets._horizon() / control_dt) * substeps)
 
 
 # ------------------------------------------------------------------------------------------------ the model

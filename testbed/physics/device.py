@@ -168,6 +168,12 @@ def network_delays(reception, step: float) -> np.ndarray:
     return np.where(reception.held >= 0, delays, t + 1.5 * step)
 
 
+def held_reach(profile, step: float, steps: int) -> float:
+    """How far back (s) a packet delay's buffer is read over physics steps 0..steps of ``step`` s: the oldest read
+    of ``network_delays`` plus two steps (the slots a held sample fills)."""
+    return float(network_delays(profile.reception(step, steps), step).max()) + 2 * step
+
+
 def plan_network(profile, environment: Environment, device: DeviceConfig) -> PhysicsPlan:
     """The physics step and buffer for a packet delay (``delay.kind = "network"`` or ``"trace"``): the step from
     ``network_substeps``, the buffer long enough for the oldest read of ``network_delays`` over the run."""
@@ -183,8 +189,7 @@ def plan_network(profile, environment: Environment, device: DeviceConfig) -> Phy
     if live:  # a deadband: what is sent is decided by the run, and a held sample may be as old as the run
         need = horizon + (1.5 + 2) * h  # the oldest read: before the first arrival, t + 3h/2 at the run's end
     else:
-        delays = network_delays(profile.reception(h, steps), h)
-        need = float(delays.max()) + 2 * h
+        need = held_reach(profile, h, steps)
     if device.buffer_capacity is not None and need > device.buffer_capacity * (1 + 1e-12):
         raise ConfigError(f"the held samples reach {need:g} s back (the oldest read of the buffer), above "
                           f"device.buffer_capacity = {device.buffer_capacity:g} s")

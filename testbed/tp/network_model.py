@@ -123,9 +123,7 @@ class NetworkSettings:
     ident_nodes: int = 24
 
     def __post_init__(self) -> None:
-        schema.check_fields(self, schema.NETWORK_SETTINGS)  # the keys' types, ranges and rules, one schema
-        if self.nodes is not None:
-            object.__setattr__(self, "collocation", len(self.nodes) - 1)
+        structured.settle_collocation(self, schema.NETWORK_SETTINGS)  # the keys' types, ranges and rules, one schema
 
     def collocation_nodes(self) -> np.ndarray:
         return (np.asarray(self.nodes) if self.nodes is not None

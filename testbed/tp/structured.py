@@ -301,7 +301,7 @@ SPACINGS = schema.SPACINGS
 
 def settle_collocation(settings, table) -> None:
     """Check a frozen settings dataclass against its schema ``table`` and, when it gives its collocation ``nodes``,
-    set ``collocation`` to their count less one (the structured and the bilateral kinds' settings)."""
+    set ``collocation`` to their count less one (the structured, network and bilateral kinds' settings)."""
     schema.check_fields(settings, table)
     if settings.nodes is not None:
         object.__setattr__(settings, "collocation", len(settings.nodes) - 1)
