@@ -36,7 +36,7 @@ from reference import held_force_reference, solve_bilateral, solve_delayed, solv
 from test_device3 import linear_step, sampled_linear  # noqa: E402
 
 from testbed.execution.experiment import from_config  # noqa: E402
-from testbed.physics import bilateral, device, device3, inputs, phantom, profiles, remote3, servo3  # noqa: E402
+from testbed.physics import bilateral, device, device3, inputs, profiles, remote3, servo3  # noqa: E402
 from testbed.physics.plant import ImpedanceParams  # noqa: E402
 
 P = ImpedanceParams(1.0, 100.0, 2000.0)
@@ -56,7 +56,7 @@ def spring_errors() -> None:
     cases.append(("sine 0.03 + 0.025 sin(pi t)", profiles.Sine(0.03, 0.025, np.pi),
                   lambda t: 0.03 + 0.025 * np.sin(np.pi * t), 0.005))
     for label, profile, tau, interval in cases:
-        tip = cartesian(profile, tuple(d)).trace["tip_position"]
+        tip = cartesian(profile, tuple(d)).trace["x_device"]
         error = max(np.max(np.abs(tip[:, i] - solve_delayed(P.m, P.b, P.k, tau=tau, force=step_force(d[i], 0.1),
                                                                 t_end=1.0, interval=interval,
                                                                 breakpoints=[0.1]).x(T))) for i in range(3))
@@ -66,7 +66,7 @@ def spring_errors() -> None:
 def plane_errors() -> None:
     n, d, x_wall, tau = np.array([0.0, 0.6, 0.8]), np.ones(3) / math.sqrt(3.0), 1e-3, 0.01
     tip = cartesian(profiles.Constant(tau), tuple(d), device.Environment("wall", x_wall, 0.0, normal=tuple(n)),
-                    tuple(n)).trace["tip_position"]
+                    tuple(n)).trace["x_device"]
     ref, _ = solve_wall(P.m, P.b, P.k, x_wall, 0.0, tau=tau, force=step_force(float(d @ n), 0.1), t_end=1.0,
                         breakpoints=[0.1])
     s = np.clip(T - 0.1, 0, None)
@@ -83,7 +83,7 @@ def phantom_errors() -> None:
         setup = device3.Setup3("phantom_premium_1_5", direction=tuple(direction), pose=pose)
         run = device3.simulate3(ImpedanceParams(1.0, b, k), device.Environment(), device.DeviceConfig(),
                                 profiles.Constant(tau), inputs.Step(0.1, 0.05), 0.3, setup)
-        x = run.trace["tip_position"] - phantom.PAPER_TO_WORLD @ phantom.forward_kinematics(pose)
+        x = run.trace["x_device"]  # the tip's displacement from its rest at the pose
         loop = device3.linearized_phantom(pose, b, k)
         ref = linear_step(loop, tau, 0.1 * direction / np.linalg.norm(direction), 0.05, run.trace["t"])
         root = loop.roots(tau, 1)[0]
@@ -100,7 +100,7 @@ def servo_errors() -> None:
         config = device.DeviceConfig(sampled=True, model="phantom_premium_1_5", pose=pose)
         run = servo3.simulate_servo3(ImpedanceParams(1.0, b, k), device.Environment(), config,
                                      profiles.Constant(tau), inputs.Step(0.1, 0.05), 0.3, setup)
-        x = run.trace["tip_position"] - phantom.PAPER_TO_WORLD @ phantom.forward_kinematics(pose)
+        x = run.trace["x_device"]  # the tip's displacement from its rest at the pose
         ref = sampled_linear(device3.linearized_phantom(pose, b, k), 1e-3, 10,
                              0.1 * direction / np.linalg.norm(direction), 50, len(x) - 1)
         print(f"phantom joint servo at q0 = {pose}: {run.plan.substeps} substeps, max |x - x_zoh| / max |x_zoh| = "
@@ -116,10 +116,9 @@ def packet_errors() -> None:
     run = device3.simulate3(exp.plant, exp.environment, exp.device, exp.delay, exp.input, exp.duration)
     log, _ = exp.delay.packets()
     sub, h, n = run.plan.substeps, run.plan.dt, len(run.trace["t"]) - 1
-    d = direction / np.linalg.norm(direction)
-    error = max(np.max(np.abs(run.trace["tip_position"][:, i] - held_force_reference(
+    error = max(np.max(np.abs(run.trace["x_device"][:, i] - held_force_reference(
         P.m, P.b, P.k, send=log.send, arrival=log.arrival, period=exp.delay.period, step=h, steps=n * sub,
-        operator=run.trace["f_operator"] * d[i], substeps=sub)[::sub][:, 0])) for i in range(3))
+        operator=run.trace["f_operator"][:, i], substeps=sub)[::sub][:, 0])) for i in range(3))
     print(f"cartesian3 under packets (delay 20ms 5ms): max |x_i - x_i,exact| = {error:.2e} m")
 
 
@@ -135,10 +134,10 @@ def bilateral_errors() -> None:
                               bc=remote.coupling_b, tau_f=0.01, tau_b=0.02, architecture=remote.architecture,
                               force=step_force(d[i], 0.1), t_end=0.5, breakpoints=[0.1])
         z = np.array([ref(float(s)) for s in t])
-        errors.append(max(np.max(np.abs(run.trace["tip_position"][:, i] - z[:, 0])),
+        errors.append(max(np.max(np.abs(run.trace["x_device"][:, i] - z[:, 0])),
                           np.max(np.abs(run.trace["slave_position"][:, i] - z[:, 2]))))
     print(f"remote3 free space, position-position: max error {max(errors):.1e} m of a "
-          f"{np.max(np.abs(run.trace['tip_position'])):.2e} m motion")
+          f"{np.max(np.abs(run.trace['x_device'])):.2e} m motion")
 
 
 def cost() -> None:

@@ -40,7 +40,7 @@ def cartesian(profile, environment=device.Environment(), direction=(1.0, 2.0, -0
                                            pytest.param(0.0699, 1.0, marks=pytest.mark.slow)])
 def test_cartesian_spring_per_axis_matches_the_method_of_steps(tau, duration):
     run = cartesian(profiles.Constant(tau), duration=duration)
-    tip = run.trace["tip_position"]
+    tip = run.trace["x_device"]
     t = T[: len(tip)]
     assert tip.shape == (round(duration * 1000) + 1, 3)
     for i in range(3):
@@ -48,12 +48,12 @@ def test_cartesian_spring_per_axis_matches_the_method_of_steps(tau, duration):
                             interval=tau, breakpoints=[0.1])
         error = np.max(np.abs(tip[:, i] - ref.x(t)))
         assert error < 1e-9, f"axis {'xyz'[i]}, tau = {tau}: {error:.2e} m"
-        # the remote force on the tip is -k x_i(t - tau), read back from the axis's own delayed channel
-        f_error = np.abs(run.trace["tip_force_remote"][:, i] + P.k * ref.x(t - tau))
+        # the remote force F_e = k x_i(t - tau) (the tip feels -F_e), read back from the axis's own delayed channel
+        f_error = np.abs(run.trace["f_wall"][:, i] - P.k * ref.x(t - tau))
         assert np.max(f_error[np.abs(t - (0.1 + tau)) > 3e-3]) < 1e-5
-    # the slider's series are the components along the operator's direction (f_wall pushes towards -d)
-    assert np.allclose(run.trace["x_device"], tip @ D, rtol=0, atol=1e-15)
-    assert np.allclose(run.trace["f_wall"], -run.trace["tip_force_remote"] @ D, rtol=0, atol=1e-12)
+    # the velocity per axis, and the operator's force F_h(t) d, are (K, 3) too
+    assert run.trace["v_device"].shape == run.trace["f_operator"].shape == (len(t), 3)
+    assert np.array_equal(run.trace["f_operator"], np.outer(np.where(t >= 0.1, 1.0, 0.0), D))
 
 
 @pytest.mark.slow
@@ -63,8 +63,8 @@ def test_cartesian_sine_delay_per_axis_matches_the_method_of_steps():
     for i in (1, 2):
         ref = solve_delayed(P.m, P.b, P.k, tau=lambda t: 0.03 + 0.025 * np.sin(np.pi * t),
                             force=step_force(d[i], 0.1), t_end=1.0, interval=0.005, breakpoints=[0.1])
-        assert np.max(np.abs(run.trace["tip_position"][:, i] - ref.x(T))) < 1e-9
-    assert np.max(np.abs(run.trace["tip_position"][:, 0])) < 1e-20  # no force along x, nothing moves there
+        assert np.max(np.abs(run.trace["x_device"][:, i] - ref.x(T))) < 1e-9
+    assert np.max(np.abs(run.trace["x_device"][:, 0])) < 1e-20  # no force along x, nothing moves there
 
 
 def test_cartesian_against_a_tilted_plane_normal_is_the_wall_tangent_is_free():
@@ -75,7 +75,7 @@ def test_cartesian_against_a_tilted_plane_normal_is_the_wall_tangent_is_free():
     d = np.ones(3) / math.sqrt(3.0)
     run = cartesian(profiles.Constant(tau), environment=device.Environment("wall", x_wall, 0.0, normal=tuple(n)),
                     direction=tuple(d), normal=tuple(n))
-    tip = run.trace["tip_position"]
+    tip = run.trace["x_device"]
     ref, events = solve_wall(P.m, P.b, P.k, x_wall, 0.0, tau=tau, force=step_force(float(d @ n), 0.1), t_end=1.0,
                              breakpoints=[0.1])
     assert events and 0.1 < events[0] < 0.5  # contact made
@@ -84,7 +84,7 @@ def test_cartesian_against_a_tilted_plane_normal_is_the_wall_tangent_is_free():
     s = np.clip(T - 0.1, 0, None)
     free = (s - P.m / P.b * (1 - np.exp(-P.b * s / P.m))) / P.b
     assert np.max(np.abs(tip - np.outer(tip @ n, n) - np.outer(free, tangential))) < 1e-9
-    force = run.trace["tip_force_remote"]
+    force = -run.trace["f_wall"]  # the remote force on the tip
     assert np.max(np.abs(force - np.outer(force @ n, n))) < 1e-15  # the plane pushes along its normal only
     assert (force @ n).max() <= 0.0  # along -n: it pushes, never pulls
 
@@ -125,7 +125,7 @@ def test_phantom_small_motion_matches_the_linearized_delayed_loop(pose):
     run = device3.simulate3(params, device.Environment(), device.DeviceConfig(), profiles.Constant(tau),
                             inputs.Step(0.1, 0.05), 0.3, setup)
     t = run.trace["t"]
-    x = run.trace["tip_position"] - phantom.PAPER_TO_WORLD @ phantom.forward_kinematics(pose)
+    x = run.trace["x_device"]  # the tip's displacement from its rest at the pose
     ref = linear_step(device3.linearized_phantom(pose, b, k), tau, 0.1 * direction / np.linalg.norm(direction),
                       0.05, t)
     assert np.max(np.abs(x - ref)) < 1e-3 * np.max(np.abs(ref))
@@ -277,7 +277,7 @@ def test_phantom_joint_servo_matches_the_linearized_sampled_loop():
     run = servo3.simulate_servo3(ImpedanceParams(1.0, b, k), device.Environment(), config, profiles.Constant(tau),
                                  inputs.Step(0.1, 0.05), 0.3, setup)
     assert run.plan.substeps == 26  # ceil(40 x (20 N s/m / 0.03156 kg) x 1 ms) = ceil(25.35): h b / m_tip <= 0.025
-    x = run.trace["tip_position"] - phantom.PAPER_TO_WORLD @ phantom.forward_kinematics(pose)
+    x = run.trace["x_device"]  # the tip's displacement from its rest at the pose
     ref = sampled_linear(device3.linearized_phantom(pose, b, k), 1e-3, 10, 0.1 * direction / np.linalg.norm(direction),
                          50, len(x) - 1)
     assert np.max(np.abs(x - ref)) < 1e-3 * np.max(np.abs(ref))
@@ -311,29 +311,32 @@ def test_cartesian_under_packets_matches_the_held_force_reference_per_axis(netem
     result = device3.simulate3(exp.plant, exp.environment, exp.device, exp.delay, exp.input, exp.duration)
     log, _ = exp.delay.packets()
     sub, h, n = result.plan.substeps, result.plan.dt, len(result.trace["t"]) - 1
-    d = np.asarray(direction) / np.linalg.norm(direction)
-    tip = result.trace["tip_position"]
-    axes = [(n_, float(d @ n_), (2e-4, 0.0))] if plane else [(np.eye(3)[i], d[i], None) for i in range(3)]
-    for axis, share, wall in axes:
+    tip = result.trace["x_device"]
+    axes = [(n_, (2e-4, 0.0))] if plane else [(np.eye(3)[i], None) for i in range(3)]
+    for axis, wall in axes:
         ref = held_force_reference(P.m, P.b, P.k, send=log.send, arrival=log.arrival, period=exp.delay.period, step=h,
-                                   steps=n * sub, operator=result.trace["f_operator"] * share, substeps=sub,
+                                   steps=n * sub, operator=result.trace["f_operator"] @ axis, substeps=sub,
                                    wall=wall)[::sub]
         assert np.max(np.abs(tip @ axis - ref[:, 0])) < 1e-9
 
 
 def test_a_three_axis_recording_reads_back_its_columns(tmp_path):
-    """The recording of a three-axis run holds the x, y, z columns of its tip (and the 3D view's tip, force arrow
-    and trail) and reads back into the run's own trace bit for bit."""
+    """The recording of a three-axis run holds the x, y, z columns of its tip (``x_device`` at /device/x/1..3; and
+    the 3D view's tip, force arrow and trail), reads back into the run's own (K, 3) trace and verifies."""
+    from testbed.execution.verify import verify
     from testbed.recording import record
 
     assert main(["run", "experiments/cartesian3_spring.toml", "--out", str(tmp_path), "--set",
                  "run.duration=0.2"]) == 0
     trace = record.load_trace(tmp_path / "cartesian3_spring.rrd")
-    tip = trace["tip_position"]
+    tip = trace["x_device"]
     assert tip.shape == (201, 3)
+    assert trace["v_device"].shape == trace["f_operator"].shape == trace["f_wall"].shape == (201, 3)
     # the step (at 0.1 s) moves the tip along d from the origin: its components keep the direction's ratios
     assert np.allclose(tip[-1] / np.linalg.norm(tip[-1]), D, rtol=0, atol=1e-12)
-    assert np.array_equal(trace["x_device"], tip @ D)
+    assert np.array_equal(trace["f_operator"][-1], D)  # the 1 N step along d
+    result = verify(tmp_path / "cartesian3_spring.rrd")
+    assert result.ok and {"x_device", "f_wall"} <= {d.key for d in result.deviations}
 
 
 @pytest.mark.parametrize("command", ["bilateral-roots", "zwidth", "transparency"])
@@ -347,3 +350,14 @@ def test_one_axis_analyses_refuse_a_three_axis_device_in_one_line(command, tmp_p
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "device.model" in err and "Traceback" not in err, err
     assert not (tmp_path / "o").exists()
+
+
+def test_the_trace_takes_a_device_series_as_one_or_three_axes_only():
+    """``x_device`` is (K,) on the slider or (K, 3) on a three-axis device; two columns are refused, naming it."""
+    from testbed.recording.trace import Trace
+
+    t = np.arange(4) * 1e-3
+    for shape in ((4,), (4, 3)):
+        assert Trace.of({"t": t, "x_device": np.zeros(shape)})["x_device"].shape == shape
+    with pytest.raises(ValueError, match="series x_device: shape"):
+        Trace.of({"t": t, "x_device": np.zeros((4, 2))})

@@ -40,7 +40,7 @@ def test_free_space_is_the_one_axis_bilateral_loop_per_axis(architecture):
                               bc=remote.coupling_b, tau_f=TAU_F, tau_b=TAU_B, architecture=architecture,
                               force=step_force(d[i], 0.1), t_end=0.5, breakpoints=[0.1])
         z = np.array([ref(float(s)) for s in t])
-        assert np.max(np.abs(result.trace["tip_position"][:, i] - z[:, 0])) < 2e-8
+        assert np.max(np.abs(result.trace["x_device"][:, i] - z[:, 0])) < 2e-8
         assert np.max(np.abs(result.trace["slave_position"][:, i] - z[:, 2])) < 2e-8
 
 

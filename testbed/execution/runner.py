@@ -102,7 +102,11 @@ def _clean(value: Any) -> Any:
 
 
 def summarize(exp: Experiment, dev: _device.DeviceRun, trace: _trace.Trace) -> dict[str, Any]:
-    """The device part of a run's summary: status, step-response metrics, delay statistics, physics plan."""
+    """The device part of a run's summary: status, step-response metrics, delay statistics, physics plan. A
+    three-axis device's one-axis keys are those of its components along the operator's direction
+    (``trace.along``); its ``axes3`` section has the vectors."""
+    setup = _device3.setup_of(exp.device, exp.environment)
+    full, trace = trace, _one_axis(exp, trace)
     t, x = trace["t"], trace["x_device"]
     summary: dict[str, Any] = {
         "name": exp.name,
@@ -121,10 +125,9 @@ def summarize(exp: Experiment, dev: _device.DeviceRun, trace: _trace.Trace) -> d
                     "interp": "zoh" if dev.plan.network else exp.device.interp,  # packets: held samples
                     "delay_resolved": dev.plan.resolved},
     }
-    setup = _device3.setup_of(exp.device, exp.environment)
     if exp.bilateral and setup is not None:  # a three-axis master and a slave among MuJoCo's obstacles
         del summary["margin"]  # the one-axis loops' margins are not this loop's
-        summary["axes3"] = _device3.summary3(setup, exp.plant, exp.delay, trace, "mujoco")
+        summary["axes3"] = _device3.summary3(setup, exp.plant, exp.delay, full, "mujoco")
         summary["axes3"]["bilateral"] = _remote3.summary(trace, exp.remote)
         force = np.linalg.norm(np.asarray(trace["f_contact3"]), axis=1)
         summary["axes3"]["bilateral"]["contact_stability"] = contact_stability(t, force, dev.stopped)
@@ -148,9 +151,16 @@ def summarize(exp: Experiment, dev: _device.DeviceRun, trace: _trace.Trace) -> d
     if servo is not None:
         summary["servo"] = servo
     if setup is not None:  # a three-axis device (docs/devices.md, "In the loop")
-        summary["axes3"] = _device3.summary3(setup, exp.plant, exp.delay, trace, exp.environment.kind,
+        summary["axes3"] = _device3.summary3(setup, exp.plant, exp.delay, full, exp.environment.kind,
                                              sampled=exp.device.servo(exp.environment) is not None)
     return summary
+
+
+def _one_axis(exp: Experiment, trace: Any) -> Any:
+    """The trace the one-axis summaries and the verdict read: a three-axis device's components along the
+    operator's direction (``trace.along``), the slider's trace itself."""
+    setup = _device3.setup_of(exp.device, exp.environment)
+    return trace if setup is None else _trace.along(trace, setup.direction)
 
 
 #: the unit of every numeric key of a run's summary (key path -> unit; a list's unit is its entries'; the table of
@@ -328,7 +338,9 @@ def _scene_geometry(exp: Experiment, plan_: _device.PhysicsPlan) -> dict:
     import mujoco
 
     if exp.device.model != "slider":  # a three-axis device: its tip, drawn where it moves (no wall box)
-        return {"handle_half_size": [0.008, 0.008, 0.008], "tip_trail": True}
+        start = (_device3.phantom_rest_tip(exp.device.pose).tolist() if exp.device.model == "phantom_premium_1_5"
+                 else [0.0, 0.0, 0.0])
+        return {"handle_half_size": [0.008, 0.008, 0.008], "tip_trail": True, "tip_start": start}
     if exp.bilateral:
         channels = _bilateral.plan_channels(exp.delay, exp.delay_forward, exp.remote, exp.device)
         model = _bilateral.build_model(exp.plant, exp.remote, exp.operator, channels, interp=exp.device.interp,
@@ -648,7 +660,7 @@ def _keys(run_plan: RunPlan, stage: _SurrogateStage | None, control=None, packet
     if run_plan.experiment.bilateral and run_plan.experiment.device.model == "slider":
         keys |= set(_bilateral.REMOTE_SERIES)
     if run_plan.experiment.device.model != "slider":
-        keys |= set(_device3.SERIES3) | (set(_remote3.SERIES) if run_plan.experiment.bilateral else set())
+        keys |= set(_remote3.SERIES) if run_plan.experiment.bilateral else set()
         if run_plan.experiment.device.model == "phantom_premium_1_5":
             keys |= set(_device3.PHANTOM_SERIES)
             if run_plan.experiment.device.servo(run_plan.experiment.environment) is not None:
@@ -737,7 +749,7 @@ def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: 
             from testbed.execution.stability import stability_measures
 
             summary["stability"] = stability_measures(exp, trace["t"], trace["x_device"])
-        summary["verdict"] = run_verdict(exp, trace, dev.stopped,
+        summary["verdict"] = run_verdict(exp, _one_axis(exp, trace), dev.stopped,
                                          (summary.get("bilateral") or (summary.get("axes3") or {}).get("bilateral")
                                           or {}).get("contact_stability"))
         if packets is not None:

@@ -106,4 +106,4 @@ def pressing_class(q: Sequence[float], b: float, k: float, tau: float, direction
     config = device.DeviceConfig(position_bound=bound)
     run = device3.simulate3(ImpedanceParams(1.0, b, k), device.Environment(), config, profiles.Constant(tau),
                             inputs.Step(force, 0.05), duration, setup)
-    return decay.contact_stability(run.trace["t"], run.trace["f_wall"], run.stopped)
+    return decay.contact_stability(run.trace["t"], run.trace["f_wall"] @ np.asarray(setup.direction), run.stopped)

@@ -66,9 +66,6 @@ from testbed.physics.profiles import DelayProfile
 #: the ``[device] model`` choices: the one-axis slider (``testbed.physics.device``) and the three-axis devices
 MODELS = schema.DEVICE_MODELS
 AXES = devices3.AXES
-#: the three-axis trace series (one (K, 3) array each, columns x, y, z of the workspace frame), beside the
-#: device's own ``x_device`` .. ``f_wall`` (there: the components along the operator's direction)
-SERIES3 = ("tip_position", "tip_velocity", "tip_force_operator", "tip_force_remote")
 #: the PHANToM's extra series: its joint angles (rad) and the joint torques J(q)^T F of the remote force (N m)
 PHANTOM_SERIES = ("joint_angles", "joint_torque_remote")
 
@@ -296,10 +293,11 @@ def tip_force_limits(q: np.ndarray, force: np.ndarray, p: phantom.PhantomParams 
 def simulate3(params: ImpedanceParams, environment: Environment, device: DeviceConfig, profile: DelayProfile,
               operator: OperatorInput, duration: float, setup: Setup3 | None = None, *,
               on_block: Callable[[dict[str, np.ndarray]], None] | None = None) -> DeviceRun:
-    """Run the three-axis loop for ``duration`` s (module docstring); the trace has the slider's keys (``x_device``
-    .. ``f_wall``: the displacement, velocity and forces along the operator's direction d, f_wall = -d . F_remote,
-    positive pushing towards -d as on the slider) and ``SERIES3`` (K x 3, the workspace frame), and for the PHANToM
-    ``PHANTOM_SERIES``. setup: the model, direction, pose and plane (default: ``setup_of(device, environment)``)."""
+    """Run the three-axis loop for ``duration`` s (module docstring); the trace has the slider's keys, each K x 3 in
+    the workspace frame: ``x_device`` the tip's displacement from its start x0 (m), ``v_device`` its velocity (m/s),
+    ``f_operator`` F_h(t) d (N), ``f_wall`` the remote force F_e as it arrives (N, the slider's sign: the tip feels
+    -F_e), and for the PHANToM ``PHANTOM_SERIES``. setup: the model, direction, pose and plane (default:
+    ``setup_of(device, environment)``)."""
     setup = setup if setup is not None else setup_of(device, environment)
     if setup is None:
         raise ConfigError("the three-axis loop needs a three-axis model", key="device.model", value=device.model)
@@ -412,9 +410,8 @@ def simulate3(params: ImpedanceParams, environment: Environment, device: DeviceC
 
     def block(k0: int, k1: int) -> dict[str, np.ndarray]:
         r = rows[k0:k1]
-        out = {"t": t[k0:k1], "x_device": r[:, 0:3] @ d, "v_device": r[:, 3:6] @ d, "f_operator": fh[k0:k1],
-               "f_wall": -(r[:, 9:12] @ d), "tau": tau_t[k0:k1], "tip_position": r[:, 0:3] + x0,
-               "tip_velocity": r[:, 3:6], "tip_force_operator": r[:, 6:9], "tip_force_remote": r[:, 9:12]}
+        out = {"t": t[k0:k1], "x_device": r[:, 0:3], "v_device": r[:, 3:6], "f_operator": r[:, 6:9],
+               "f_wall": -r[:, 9:12], "tau": tau_t[k0:k1]}
         if angles is not None:
             out["joint_angles"] = angles[k0:k1]
             out["joint_torque_remote"] = tip_force_limits(angles[k0:k1], r[:, 9:12])["torques"]
@@ -452,20 +449,17 @@ def summary3(setup: Setup3, params: ImpedanceParams, profile: DelayProfile, trac
     share of a motor's peak torque the remote force asks for (J(q)^T F against ``phantom.joint_torque_limits``),
     the instants it would exceed one, the isotropic tip force at the pose (N), and the linearized loop's
     rightmost root at the run's delay (constant delays only; ``LinearizedLoop``)."""
-    tip = np.asarray(trace["tip_position"])
-    start = tip[0]
-    displacement = tip - start
+    displacement = np.asarray(trace["x_device"])  # from the start point x0 already
     out: dict[str, Any] = {"model": setup.model, "direction": list(setup.direction),
                            "final_displacement": displacement[-1].tolist(),
                            "peak_displacement": float(np.max(np.linalg.norm(displacement, axis=1)))}
-    if "tip_force_remote" in trace:
-        out["peak_abs_f_remote"] = np.max(np.abs(np.asarray(trace["tip_force_remote"])), axis=0).tolist()
+    out["peak_abs_f_remote"] = np.max(np.abs(np.asarray(trace["f_wall"])), axis=0).tolist()
     if setup.model != "phantom_premium_1_5":
         return out
     out["pose"] = list(setup.pose)
     out["effective_masses"] = effective_masses(setup.pose).tolist()
     out["isotropic_tip_force"] = phantom.isotropic_tip_force(setup.pose)
-    limits = tip_force_limits(np.asarray(trace["joint_angles"]), np.asarray(trace["tip_force_remote"]))
+    limits = tip_force_limits(np.asarray(trace["joint_angles"]), -np.asarray(trace["f_wall"]))
     # (the remote force on the tip: the spring's, the plane's, or the bilateral loop's backward force)
     out["joint_torque_peak_share"], out["over_peak_instants"] = limits["peak_share"], limits["over_peak"]
     if sampled:

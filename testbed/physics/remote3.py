@@ -122,7 +122,8 @@ def simulate(params: ImpedanceParams, remote: bilateral.Remote, device: DeviceCo
              setup: device3.Setup3 | None = None, *,
              on_block: Callable[[dict[str, np.ndarray]], None] | None = None) -> DeviceRun:
     """Run the three-axis bilateral loop (module docstring) for ``duration`` s. The trace: ``device3``'s keys (the
-    master; ``tip_force_remote`` the backward force acting on it) and ``SERIES``: the slave's position (its
+    master, K x 3; ``f_wall`` the backward force with the slider's sign: the master feels -f_wall) and ``SERIES``:
+    the slave's position (its
     displacement from its start) and velocity, the contact force on it and the coupling force on it (N).
     setup: the master's model, direction and pose (default: ``device3.setup_of(device)``)."""
     setup = setup if setup is not None else device3.setup_of(device, Environment())
@@ -198,10 +199,8 @@ def simulate(params: ImpedanceParams, remote: bilateral.Remote, device: DeviceCo
 
     def block(k0: int, k1: int) -> dict[str, np.ndarray]:
         r = rows[k0:k1]
-        return {"t": t[k0:k1], "x_device": r[:, 0:3] @ d, "v_device": r[:, 3:6] @ d, "f_operator": fh[k0:k1],
-                "f_wall": -(r[:, 6:9] @ d), "tau": backward.sample(t[k0:k1], device.control_dt),
-                "tip_position": r[:, 0:3] + x0, "tip_velocity": r[:, 3:6],
-                "tip_force_operator": np.outer(fh[k0:k1], d), "tip_force_remote": r[:, 6:9],
+        return {"t": t[k0:k1], "x_device": r[:, 0:3], "v_device": r[:, 3:6], "f_operator": np.outer(fh[k0:k1], d),
+                "f_wall": -r[:, 6:9], "tau": backward.sample(t[k0:k1], device.control_dt),
                 "slave_position": r[:, 9:12], "slave_velocity": r[:, 12:15], "f_contact3": r[:, 15:18],
                 "f_coupling3": r[:, 18:21], **({"joint_angles": angles[k0:k1]} if joints is not None else {})}
 

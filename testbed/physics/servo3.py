@@ -63,10 +63,11 @@ def substeps(params: ImpedanceParams, device: DeviceConfig, pose) -> int:
 def simulate_servo3(params: ImpedanceParams, environment: Environment, device: DeviceConfig, profile: DelayProfile,
                     operator: OperatorInput, duration: float, setup: device3.Setup3 | None = None, *,
                     on_block: Callable[[dict[str, np.ndarray]], None] | None = None) -> DeviceRun:
-    """Run the PHANToM's joint servo (module docstring). The trace: ``device3``'s keys (``tip_force_remote``: the
-    force F_k the servo renders, N; ``joint_torque_remote``: the motors' applied torques, N m), ``SERIES``, and the
-    slider's servo series along d (``encoder_count`` 0, ``v_estimate`` the exact velocity, ``f_command`` d . F_k,
-    ``f_applied`` d . J^-T tau_applied: the tip force the held currents exert)."""
+    """Run the PHANToM's joint servo (module docstring). The trace: ``device3``'s keys, K x 3 (``f_wall``: -F_k, the
+    spring the servo renders with the slider's sign; ``joint_torque_remote``: the motors' applied torques, N m),
+    ``SERIES``, and the slider's servo series, K x 3 in the workspace frame (``v_estimate`` the exact tip velocity,
+    ``f_command`` F_k, ``f_applied`` J^-T tau_applied: the tip force the held currents exert; no ``encoder_count``:
+    the PHANToM's encoders are its joints', ``joint_counts``)."""
     setup = setup if setup is not None else device3.setup_of(device, environment)
     if setup is None:
         raise ConfigError("the joint servo needs a three-axis model", key="device.model", value=device.model)
@@ -141,12 +142,10 @@ def simulate_servo3(params: ImpedanceParams, environment: Environment, device: D
     def block(k0: int, k1: int) -> dict[str, np.ndarray]:
         r = rows[k0:k1]
         tip = r[:, 0:3]
-        return {"t": t[k0:k1], "x_device": (tip - x0) @ d, "v_device": r[:, 3:6] @ d, "f_operator": fh[k0:k1],
-                "f_wall": -(r[:, 6:9] @ d), "tau": tau_t[k0:k1], "tip_position": tip, "tip_velocity": r[:, 3:6],
-                "tip_force_operator": np.outer(fh[k0:k1], d), "tip_force_remote": r[:, 6:9],
-                "joint_angles": r[:, 12:15], "joint_torque_remote": r[:, 9:12], "joint_counts": r[:, 15:18],
-                "motor_current": r[:, 21:24], "encoder_count": np.zeros(k1 - k0), "v_estimate": r[:, 3:6] @ d,
-                "f_command": r[:, 6:9] @ d, "f_applied": r[:, 24:27] @ d}
+        return {"t": t[k0:k1], "x_device": tip - x0, "v_device": r[:, 3:6], "f_operator": np.outer(fh[k0:k1], d),
+                "f_wall": -r[:, 6:9], "tau": tau_t[k0:k1], "joint_angles": r[:, 12:15],
+                "joint_torque_remote": r[:, 9:12], "joint_counts": r[:, 15:18], "motor_current": r[:, 21:24],
+                "v_estimate": r[:, 3:6], "f_command": r[:, 6:9], "f_applied": r[:, 24:27]}
 
     def bound(k0: int, k1: int) -> tuple[str | None, int]:
         k1 = min(k1, n + 1)

@@ -2,7 +2,8 @@
 
 Layout (version ``LAYOUT_VERSION``), on a ``sim_time`` timeline (s) and an integer ``step`` timeline (control steps):
 every series of ``testbed.recording.trace.SERIES`` at its entity path (``/device/x``, ``/force/wall``,
-``/delay/tau_hat``, ``/surrogate/x``, ...; a column series such as the TP weights at ``<entity>/<i>``, i = 1..R),
+``/delay/tau_hat``, ``/surrogate/x``, ...; a column series such as the TP weights at ``<entity>/<i>``, i = 1..R,
+and a three-axis device's own series at ``<entity>/1..3``, x, y, z),
 ``/scene/handle`` and ``/scene/wall`` for the 3D view (true scale, m), and ``/meta`` (static: layout version,
 resolved config, summary, versions as JSON strings). A packet delay's log is on a ``packet`` timeline at
 ``/network/packets/<name>`` (``trace.PACKET_SERIES``), its arrivals and losses marked on the delay plot at
@@ -66,7 +67,7 @@ def _changes(values: np.ndarray) -> np.ndarray | None:
 def blueprint(trace_keys: set[str]) -> rrb.Blueprint:
     """The default layout: position (device and surrogate overlaid), forces, delay, weights, 3D scene."""
     entity = {name: _trace.BY_NAME[name].entity for name in ("x_device", "x_surrogate", "error_x", "x_remote")}
-    positions = [entity["x_device"], *([entity["x_surrogate"]] if "x_surrogate" in trace_keys else []),
+    positions = [f"{entity['x_device']}/**", *([entity["x_surrogate"]] if "x_surrogate" in trace_keys else []),
                  *([entity["x_remote"]] if "x_remote" in trace_keys else [])]
     plots = [rrb.TimeSeriesView(name="Position x (m)", origin="/", contents=positions)]
     if "error_x" in trace_keys:
@@ -103,7 +104,8 @@ class RecordingWriter:
     ``wall_center`` and ``wall_half_size`` (m) to draw the 3D view; a bilateral run has, instead of the wall, the
     slave's tip
     (``slave_center``, ``slave_radius``, moved by ``x_remote``) and the remote wall (``remote_wall_center``,
-    ``remote_wall_half_size``).
+    ``remote_wall_half_size``); a three-axis device's ``tip_start`` (m, workspace frame: where its (K, 3)
+    ``x_device``, a displacement, starts from; default the origin).
     """
 
     def __init__(self, path: str | Path, *, name: str, control_dt: float, keys: set[str],
@@ -175,7 +177,7 @@ class RecordingWriter:
             series = _trace.BY_NAME.get(key)
             if series is None or not series.entity:
                 continue
-            if series.columns:
+            if series.columns_of(block[key]):  # a (K, R) series, or a three-axis device's (K, 3): a column each
                 columns = np.asarray(block[key])
                 for i in range(columns.shape[1]):
                     self._send_series(f"{series.entity}/{i + 1}", columns[:, i], steps, block["t"], indexes)
@@ -186,11 +188,12 @@ class RecordingWriter:
             pick = np.flatnonzero(steps % SCENE_EVERY == 0)
             scene_index = [rr.TimeColumn("step", sequence=steps[pick]),
                            rr.TimeColumn("sim_time", duration=block["t"][pick])]
-            if "tip_position" in block:  # a three-axis device: its tip where it is, the remote force as an arrow
-                tip = np.asarray(block["tip_position"])[pick]
+            three_axis = np.ndim(block["x_device"]) == 2
+            if three_axis:  # a three-axis device: its tip where it is, the remote force on it (-F_e) as an arrow
+                tip = np.asarray(block["x_device"])[pick] + np.asarray(self.scene.get("tip_start", np.zeros(3)))
                 self.rec.send_columns("/scene/handle", indexes=scene_index,
                                       columns=rr.Transform3D.columns(translation=tip))
-                force = np.asarray(block["tip_force_remote"])[pick] * FORCE_ARROW_SCALE
+                force = -np.asarray(block["f_wall"])[pick] * FORCE_ARROW_SCALE
                 self.rec.send_columns("/scene/force", indexes=scene_index,
                                       columns=rr.Arrows3D.columns(origins=tip, vectors=force))
                 if len(tip):  # the path: one static strip per batch, joined to the previous one (the whole trail)
@@ -201,7 +204,7 @@ class RecordingWriter:
             for path, key in (("/scene/handle", "x_device"), ("/scene/slave", "x_remote")):
                 if key not in block or (path == "/scene/slave" and "slave_center" not in self.scene):
                     continue
-                if path == "/scene/handle" and "tip_position" in block:
+                if path == "/scene/handle" and three_axis:
                     continue
                 translation = np.zeros((len(pick), 3))
                 translation[:, 0] = block[key][pick]
@@ -406,7 +409,7 @@ def _series_of(entity: str) -> tuple[str, int | None] | None:
         return series.name, None
     parent, _, last = entity.rpartition("/")
     series = _trace.BY_ENTITY.get(parent)
-    if series is not None and series.columns and last.isdigit() and int(last) >= 1:
+    if series is not None and (series.columns or series.axes) and last.isdigit() and int(last) >= 1:
         return series.name, int(last) - 1
     return None
 
@@ -429,7 +432,8 @@ def _trace_from(chunks, meta: dict[str, Any], path: Path) -> _trace.Trace:
         if len(values) != len(step):
             raise RecordingError(f"{path}: {entity} has {len(values)} values for {len(step)} steps")
         parts.setdefault(key, []).append((step, np.asarray(values, dtype=float)))
-    if ("x_device", None) not in parts:
+    device_key = ("x_device", None) if ("x_device", None) in parts else ("x_device", 0)  # a three-axis tip: x
+    if device_key not in parts:
         raise RecordingError(f"{path}: no {device_x} series: not a testbed run recording")
 
     def joined(key):
@@ -438,7 +442,7 @@ def _trace_from(chunks, meta: dict[str, Any], path: Path) -> _trace.Trace:
         order = np.argsort(step, kind="stable")
         return step[order], values[order]
 
-    steps_ref, _ = joined(("x_device", None))  # the device position is sent at every step
+    steps_ref, _ = joined(device_key)  # the device position is sent at every step
     if len(steps_ref) and (np.any(np.diff(steps_ref) != 1) or steps_ref[0] != 0):
         raise RecordingError(f"{path}: {device_x} is not sampled at every step: truncated?")
     series: dict[str, np.ndarray] = {"t": steps_ref * control_dt}
@@ -482,7 +486,7 @@ def live_view(name: str, control_dt: float, *, spawn: bool = True):
         indexes = [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=t)]
         for key in sorted(block):
             series = _trace.BY_NAME.get(key)
-            if series is None or not series.entity or series.columns:
+            if series is None or not series.entity or series.columns_of(block[key]):
                 continue
             rec.send_columns(series.entity, indexes=indexes,
                              columns=rr.Scalars.columns(scalars=np.asarray(block[key], dtype=float)))

@@ -36,6 +36,9 @@ import numpy as np
 
 EPS = float(np.finfo(float).eps)
 
+#: the axes of a three-axis device (x, y, z of its workspace frame): the columns of an ``axes`` series there
+AXES3 = 3
+
 #: comparison rules of ``verify`` (see the module docstring)
 COMPARISONS = ("exact", "elementwise", "integration", "model", "difference", "none")
 
@@ -44,8 +47,10 @@ COMPARISONS = ("exact", "elementwise", "integration", "model", "difference", "no
 class Series:
     """One series of a trace: its key, unit, Rerun entity path and description; how ``verify`` compares it
     (``compare``, one of ``COMPARISONS``) and why; ``columns``: True for a (K, R) series recorded one entity per
-    column (``entity/<i>``, i = 1..R); ``optional``: produced only by some runs (a surrogate, a controller);
-    ``of``: for ``compare = "difference"``, the two series it is the difference of."""
+    column (``entity/<i>``, i = 1..R); ``axes``: True for a series with one column per axis of the device, (K,) on
+    the one-axis slider (recorded at ``entity``) and (K, 3) on a three-axis device (columns x, y, z of the
+    workspace frame, recorded at ``entity/1..3``); ``optional``: produced only by some runs (a surrogate, a
+    controller); ``of``: for ``compare = "difference"``, the two series it is the difference of."""
 
     name: str
     unit: str
@@ -55,11 +60,23 @@ class Series:
     why: str
     optional: bool = True
     columns: bool = False
+    axes: bool = False
     of: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.compare not in COMPARISONS:
             raise ValueError(f"series {self.name}: compare = {self.compare!r} is not one of {COMPARISONS}")
+
+    def shape_ok(self, shape: tuple[int, ...]) -> bool:
+        """Whether an array of ``shape`` (samples first) is this series: (K,) for a scalar series, (K, R) for a
+        ``columns`` one, (K,) or (K, ``AXES3``) for an ``axes`` one."""
+        if self.axes:
+            return len(shape) == 1 or (len(shape) == 2 and shape[1] == AXES3)
+        return len(shape) == (2 if self.columns else 1)
+
+    def columns_of(self, values: np.ndarray) -> bool:
+        """Whether ``values`` of this series are recorded one entity per column (``entity/<i>``)."""
+        return self.columns or (self.axes and np.ndim(values) == 2)
 
 
 #: the bound's reason for the controllers' series computed from the loop's signals (running sums among them)
@@ -75,12 +92,18 @@ _PACKET_WHY = ("seeded draws from platform-independent PCG64 streams mapped elem
 SERIES: tuple[Series, ...] = (
     Series("t", "s", "", "control instants k control_dt (the step timeline)", "exact",
            "integer step times the control period", optional=False),
-    Series("x_device", "m", "/device/x", "handle position", "integration", _DEVICE_WHY, optional=False),
-    Series("v_device", "m/s", "/device/v", "handle velocity", "integration", _DEVICE_WHY, optional=False),
-    Series("f_operator", "N", "/force/operator", "operator force F_h (zero-order held)", "elementwise",
-           "a closed-form input evaluated elementwise (4 ulp of its peak)", optional=False),
-    Series("f_wall", "N", "/force/wall", "environment force F_e as it reaches the handle (delayed)",
-           "integration", _DEVICE_WHY, optional=False),
+    # the device's own series: one column per axis (``Series.axes``): (K,) on the slider, (K, 3) on a three-axis
+    # device (columns x, y, z of the workspace frame: x toward the operator, y right, z up)
+    Series("x_device", "m", "/device/x", "handle position (three axes: the tip's displacement from the run's start "
+           "point)", "integration", _DEVICE_WHY, optional=False, axes=True),
+    Series("v_device", "m/s", "/device/v", "handle velocity (three axes: the tip's)", "integration", _DEVICE_WHY,
+           optional=False, axes=True),
+    Series("f_operator", "N", "/force/operator", "operator force F_h (zero-order held; three axes: F_h(t) d, along "
+           "the operator's direction d)", "elementwise", "a closed-form input (times a constant direction) "
+           "evaluated elementwise (4 ulp of its peak)", optional=False, axes=True),
+    Series("f_wall", "N", "/force/wall", "environment force F_e as it reaches the handle (delayed; positive pushing "
+           "it towards -x: the handle feels -F_e; three axes: the remote force vector F_e, the tip feels -F_e)",
+           "integration", _DEVICE_WHY, optional=False, axes=True),
     Series("tau", "s", "/delay/tau", "delay applied at each control instant", "elementwise",
            "a closed-form or seeded profile evaluated elementwise (4 ulp of its peak)", optional=False),
     Series("tau_hat", "s", "/delay/tau_hat", "estimated delay that schedules the surrogate", "elementwise",
@@ -114,13 +137,14 @@ SERIES: tuple[Series, ...] = (
     # the sampled device's servo (testbed.physics.servo): present in runs on the sampled device
     Series("encoder_count", "count", "/servo/encoder_count", "the encoder's count at each tick (0 with an exact "
            "encoder)", "integration", "the nearest count of the integrated position: equal unless the position "
-           "lies within the loop's rounding (4 s N eps max|x|) of a half count"),
+           "lies within the loop's rounding (4 s N eps max|x|) of a half count", axes=True),
     Series("v_estimate", "m/s", "/servo/v_estimate", "the servo's velocity estimate at each tick", "integration",
-           _LOOP_WHY),
-    Series("f_command", "N", "/servo/f_command", "the force the servo commands (along +x: -F_e + u)",
-           "integration", _LOOP_WHY),
+           _LOOP_WHY, axes=True),
+    Series("f_command", "N", "/servo/f_command", "the force the servo commands (along +x: -F_e + u; three axes: "
+           "the tip force commanded)", "integration", _LOOP_WHY, axes=True),
     Series("f_applied", "N", "/servo/f_applied", "the force applied over the period (the command of compute_delay "
-           "periods before, saturated at force_limit; along +x)", "integration", _LOOP_WHY),
+           "periods before, saturated at force_limit; along +x; three axes: the tip force the held motor "
+           "commands exert)", "integration", _LOOP_WHY, axes=True),
     # the bilateral loop's series (testbed.physics.bilateral): present in runs with [remote] kind = "mujoco"
     Series("x_remote", "m", "/remote/x", "slave position", "integration", _DEVICE_WHY),
     Series("v_remote", "m/s", "/remote/v", "slave velocity", "integration", _DEVICE_WHY),
@@ -139,17 +163,7 @@ SERIES: tuple[Series, ...] = (
     Series("tau_forward_hat", "s", "/delay/tau_forward_hat", "estimated forward delay that schedules a bilateral "
            "surrogate", "elementwise", "a function of the delay schedule and a seeded noise, elementwise (4 ulp of "
            "its peak)"),
-    # the three-axis devices (testbed.physics.device3): present in runs with [device] model other than the slider;
-    # columns x, y, z of the workspace frame (x toward the operator, y right, z up)
-    Series("tip_position", "m", "/device3/tip", "the tip's position in the workspace frame, columns x, y, z",
-           "integration", _DEVICE_WHY, columns=True),
-    Series("tip_velocity", "m/s", "/device3/tip_velocity", "the tip's velocity, columns x, y, z", "integration",
-           _DEVICE_WHY, columns=True),
-    Series("tip_force_operator", "N", "/device3/f_operator", "the operator's force on the tip F_h(t) d, columns "
-           "x, y, z", "elementwise", "a closed-form input times a constant direction, elementwise (4 ulp of its "
-           "peak)", columns=True),
-    Series("tip_force_remote", "N", "/device3/f_remote", "the remote force on the tip as it arrives (delayed), "
-           "columns x, y, z", "integration", _DEVICE_WHY, columns=True),
+    # the PHANToM (testbed.physics.device3): its joints, beside the device's own series (x_device .. f_wall, (K, 3))
     Series("joint_angles", "rad", "/device3/q", "the PHANToM's joint angles q1, q2, q3", "integration", _DEVICE_WHY,
            columns=True),
     Series("joint_torque_remote", "N m", "/device3/torque_remote", "the PHANToM's joint torques J(q)^T F of the "
@@ -207,7 +221,8 @@ def spec(name: str) -> Series:
 @dataclass(frozen=True)
 class Trace(Mapping):
     """The series of one run, all sampled at the same control instants ``t`` (s): a read-only mapping from
-    series name (``SERIES``) to array, ``t`` first, then in declaration order. A ``columns`` series is (K, R).
+    series name (``SERIES``) to array, ``t`` first, then in declaration order. A ``columns`` series is (K, R), an
+    ``axes`` series (K,) on the slider and (K, 3) on a three-axis device.
 
     Build one with ``Trace.of(mapping)``: unknown names and series of another length are refused.
     """
@@ -223,7 +238,7 @@ class Trace(Mapping):
         for s in SERIES:
             if s.name in values:
                 a = np.array(values[s.name], dtype=float, copy=True)
-                if len(a) != n or (a.ndim != (2 if s.columns else 1)):
+                if len(a) != n or not s.shape_ok(a.shape):
                     raise ValueError(f"series {s.name}: shape {a.shape} for {n} samples")
                 a.setflags(write=False)
                 ordered[s.name] = a
@@ -251,6 +266,16 @@ class Trace(Mapping):
 
     def specs(self) -> tuple[Series, ...]:
         return tuple(BY_NAME[name] for name in self.arrays)
+
+
+def along(values: Mapping[str, np.ndarray], direction: Sequence[float]) -> Trace:
+    """The one-axis view of a three-axis trace: every ``axes`` series (``x_device``, ``v_device``, ``f_operator``,
+    ``f_wall``, the servo's) that is (K, 3) replaced by its component along the operator's unit direction d,
+    values @ d (what the one-axis summaries and the verdict read; with the slider's sign: ``f_wall`` . d positive
+    pushes the tip back along -d); the other series as they are."""
+    d = np.asarray(direction, dtype=float)
+    return Trace.of({key: np.asarray(v) @ d if key in BY_NAME and BY_NAME[key].axes and np.ndim(v) == 2 else v
+                     for key, v in values.items()})
 
 
 def concatenate(parts: Sequence[Mapping[str, np.ndarray]]) -> dict[str, np.ndarray]:
