@@ -25,6 +25,14 @@ At tick k (time k T), in this order (the decisions, and why):
 
 Coulomb friction is the mechanism's, so the backend applies it (MuJoCo: the joint's ``frictionloss``); the servo
 only records it in its configuration.
+
+A device of n axes (``DeviceSpec.axes``; the three-axis devices: x, y, z of the workspace frame) runs the same
+tick on every axis at once: each axis has its own encoder count, velocity estimate (and filter state), force limit
+and compute delay, with the settings of ``ServoConfig`` shared by the axes; a virtual environment is computed from
+the reading vector ``lag_k`` ticks old (``VirtualSpring``: the paper's spring per axis), and the force vector goes to
+the backend, which maps it to its own actuators (the PHANToM: J(q)^T F to its motors, clipped at their current;
+``testbed.physics.servo3``). The one-axis tick is scalar Python (its per-tick cost is the sampled slider's, which
+is benchmarked), the n-axis one the same rules on numpy vectors; ``ServoLoop`` chooses by ``spec.axes``.
 """
 
 from __future__ import annotations
@@ -32,6 +40,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -99,6 +108,19 @@ class VirtualWall:
 
 
 @dataclass(frozen=True)
+class VirtualSpring:
+    """The paper's spring rendered by the servo on every axis: F_e = k x of a reading vector x (m), N/m; the
+    slider's sign (F_e pushes the tip towards -F_e), bilateral (a spring pulls as it pushes)."""
+
+    k: float
+
+    def force(self, x: Any, v: Any) -> Any:
+        """F_e (N, one per axis: an array, or a float on one axis) at the reading x (m) and the estimate v (m/s;
+        unused by a spring)."""
+        return self.k * x
+
+
+@dataclass(frozen=True)
 class Gains:
     """A linear local controller on the servo's reading and estimate: u_k = -kx[k] x_k - kv[k] v_k + kf[k] F_h,k
     (N/m, N s/m, 1, per tick)."""
@@ -109,32 +131,42 @@ class Gains:
 
 
 class ServoLoop:
-    """The servo loop over a ``HapticDevice``, tick by tick, into preallocated arrays of n + 1 ticks.
+    """The servo loop over a ``HapticDevice``, tick by tick, into preallocated arrays of n + 1 ticks (one entry per
+    tick for a one-axis device, a row of ``spec.axes`` for more).
 
     lag: per tick, how many ticks old the reading a virtual wall uses is (``wall`` only); remote(k): the environment's
-    force at tick k from the backend (N, towards -x; used when ``wall`` is None); fh: the operator force
-    per tick (N; recorded, and read by the controller's kf); gains: a linear local controller or None.
+    force at tick k from the backend (N, towards -x; used when ``wall`` is None; a vector for n axes); fh: the
+    operator force per tick (N; recorded, and read by the controller's kf); gains: a linear local controller or None
+    (one axis only). wall: a ``VirtualWall`` (one axis) or ``VirtualSpring`` (any number).
     ``run(k0, k1)`` advances ticks k0..k1-1 (each: read, estimate, compute, command, tick); ``last(n)`` reads
     and computes tick n without commanding it. The arrays: ``x``, ``v`` (the device's state), ``counts``,
     ``v_estimate``, ``f_env``, ``f_command``, ``f_applied``, ``u`` (the controller's share of the command).
     """
 
     def __init__(self, device: HapticDevice, servo: ServoConfig, n: int, fh: Sequence[float], *,
-                 wall: VirtualWall | None = None, lag: Sequence[int] | None = None,
+                 wall: VirtualWall | VirtualSpring | None = None, lag: Sequence[int] | None = None,
                  remote: Callable[[int], float] | None = None, gains: Gains | None = None) -> None:
         if wall is None and remote is None:
             raise ValueError("a servo loop needs a virtual wall or a remote side")
-        self.device, self.servo, self.n = device, servo, n
+        axes = int(device.spec.axes)
+        if axes > 1 and gains is not None:
+            raise ValueError(f"a local controller's gains are one axis's; this device has {axes}")
+        self.device, self.servo, self.n, self.axes = device, servo, n, axes
         self.fh, self.wall, self.remote, self.gains = list(fh), wall, remote, gains
         self.lag = [0] * (n + 1) if lag is None else [int(d) for d in lag]
-        self.x, self.v = np.zeros(n + 1), np.zeros(n + 1)
-        self.counts, self.v_estimate = np.zeros(n + 1), np.zeros(n + 1)
-        self.f_env, self.f_command, self.f_applied, self.u = (np.zeros(n + 1) for _ in range(4))
+        shape: int | tuple[int, int] = n + 1 if axes == 1 else (n + 1, axes)
+        self.x, self.v = np.zeros(shape), np.zeros(shape)
+        self.counts, self.v_estimate = np.zeros(shape), np.zeros(shape)
+        self.f_env, self.f_command, self.f_applied, self.u = (np.zeros(shape) for _ in range(4))
         self._read_x = [0.0] * (n + 1)  # the readings (m), for a delayed wall
         self._state = device.open()
         self._previous: float | None = None  # the reading of the tick before (None: the first tick)
         self._filtered = 0.0
         self._pole = servo.filter_pole  # a = exp(-2 pi f_c T), once: not an exponential per tick
+        # n axes: the reading vectors, the one before and the filter's state
+        self._readings, self._before, self._filter = np.zeros(shape), np.zeros(axes), np.zeros(axes)
+        self._tick: tuple[Callable[[int], Any], Callable[[int], Any]] = (
+            (self._compute, self._applied) if axes == 1 else (self._compute_axes, self._applied_axes))
 
     def _compute(self, k: int) -> float:
         """Read, estimate and compute tick k; returns f_command_k (N) and stores every series of tick k."""
@@ -173,21 +205,65 @@ class ServoLoop:
         self.f_command[k] = command = u - f_env
         return command
 
-    def _applied(self, k: int) -> float:
+    def _applied(self, k: int) -> Sequence[float]:
+        """f_applied_k (N): the command of ``compute_delay`` ticks before, saturated; as the tick's force tuple."""
         j = k - self.servo.compute_delay
         f = saturate(float(self.f_command[j]), self.servo.force_limit) if j >= 0 else 0.0
+        self.f_applied[k] = f
+        return (f,)
+
+    def _compute_axes(self, k: int) -> np.ndarray:
+        """``_compute`` on every axis at once (n axes: the same rules on vectors)."""
+        servo, state = self.servo, self._state
+        x, v = np.asarray(state.position, dtype=float), np.asarray(state.velocity, dtype=float)
+        self.x[k], self.v[k] = x, v
+        if servo.encoder > 0.0:
+            c = np.floor(x / servo.encoder + 0.5)  # ``count`` per axis: the nearest, halves upwards
+            self.counts[k] = c
+            reading = c * servo.encoder
+        else:
+            reading = x
+        previous = reading if k == 0 else self._before  # the device rests before the run: the first estimate 0
+        if servo.velocity == "exact":
+            estimate = v
+        elif servo.velocity == "backward":
+            estimate = (reading - previous) / servo.period
+        else:
+            a = self._pole
+            self._filter = estimate = a * self._filter + (1.0 - a) * (reading - previous) / servo.period
+        self._before = reading
+        self._readings[k] = reading
+        self.v_estimate[k] = estimate
+        if self.wall is not None:
+            j = k - self.lag[k]
+            f_env = self.wall.force(self._readings[j], self.v_estimate[j]) if 0 <= j <= k else np.zeros(self.axes)
+        else:
+            assert self.remote is not None
+            f_env = np.asarray(self.remote(k), dtype=float)
+        self.f_env[k] = f_env
+        self.f_command[k] = 0.0 - np.asarray(f_env)  # u = 0: no local controller on n axes
+        return self.f_command[k]
+
+    def _applied_axes(self, k: int) -> np.ndarray:
+        """``_applied`` per axis: each axis's command ``compute_delay`` ticks old, saturated at the limit."""
+        j, limit = k - self.servo.compute_delay, self.servo.force_limit
+        if j < 0:
+            f = np.zeros(self.axes)
+        else:
+            f = np.clip(self.f_command[j], -limit, limit) if limit > 0.0 else self.f_command[j].copy()
         self.f_applied[k] = f
         return f
 
     def run(self, k0: int, k1: int) -> None:
-        tick = self.device.tick
+        tick, (compute, applied) = self.device.tick, self._tick
         for k in range(k0, k1):
-            self._compute(k)
-            self._state = tick((self._applied(k),))
+            compute(k)
+            self._state = tick(applied(k))
 
     def last(self, n: int) -> None:
-        self._compute(n)
-        self._applied(n)
+        compute, applied = self._tick
+        compute(n)
+        applied(n)
 
 
 def lags(taus: Sequence[float] | np.ndarray, period: float) -> np.ndarray:

@@ -1,18 +1,24 @@
-"""The PHANToM Premium 1.5 as a sampled device: a servo per joint, in the order of ``testbed.physics.servo``'s
-tick (read, compute, command, hold), with the tip force mapped to the motors as J(q)^T F.
+"""The PHANToM Premium 1.5 as a sampled device: ``MujocoPhantom``, its MuJoCo backend of the device contract
+(``testbed.physics.haptic``, three axes), driven by the servo loop every device runs (``testbed.physics.servo``,
+``ServoLoop`` on three axes), and ``simulate_servo3``, the plan that puts them together.
 
-At tick k (period T = ``device.control_dt``):
+The backend is the device as its driver presents it to a servo (CHAI3D's ``cPhantomDevice``): at every tick it
+reports the tip from its joints and takes a tip force.
 
-1. The reading: the joint angles q_k, exact, or through the PHANToM's own encoders (``device.joint_encoders``:
-   count = floor(q / Delta + 1/2), Delta = 2 pi / (1024 x cable ratio) rad, ``phantom.encoder_resolution``; count 0
-   at the pose the run starts from, as an incremental encoder zeroed there), and from it the tip x_k by the closed
-   form's forward kinematics (the servo's own model, ``phantom.forward_kinematics``).
-2. The environment's force from the reading the delay makes current, lag_k = ceil(tau_k / T) ticks old (the
-   slider's virtual wall's rule, ``servo.lags``): the paper's spring per axis F_k = -k (x_{k - lag} - x0), none
-   (0 N) before that reading exists.
-3. The joint torques tau_k = J(q_k)^T F_k (J at the current reading), the motor currents i_k = tau_k / (ratio kt),
-   applied ``compute_delay`` ticks later, clipped by the motors' peak current (MuJoCo's ``ctrlrange``, the scene's
-   5.5 A) and held over the period on the scene's motors (``motor1..3``: torque ratio x kt x current).
+1. The reading (``DeviceState``): the joint angles q_k, exact, or through the PHANToM's own encoders
+   (``device.joint_encoders``: count = floor(q / Delta + 1/2), Delta = 2 pi / (1024 x cable ratio) rad,
+   ``phantom.encoder_resolution``; count 0 at the pose the run starts from, as an incremental encoder zeroed
+   there), and from it the tip x_k - x0 by the closed form's forward kinematics (the device's own model,
+   ``phantom.forward_kinematics``); the velocity: the true tip velocity J(q) q' (the servo's ``exact`` estimate).
+   The encoders are the joints', so the servo's own (tip-space) encoder is off.
+2. The servo (``ServoLoop``, per axis): the environment's force from the reading the delay makes current,
+   lag_k = ceil(tau_k / T) ticks old (the slider's virtual wall's rule, ``servo.lags``): the paper's spring per
+   axis, F_e = k (x_{k - lag} - x0) (``servo.VirtualSpring``), none (0 N) before that reading exists; the
+   command -F_e, applied ``compute_delay`` ticks later.
+3. ``tick(F)``: the joint torques tau_k = J(q_k)^T F (J at the tick's reading: the driver maps the force it is
+   given with the angles it read last), the motor currents i_k = tau_k / (ratio kt), clipped by the motors' peak
+   current (the scene's ``ctrlrange``, 5.5 A) and held over the period on the scene's motors (``motor1..3``:
+   torque ratio x kt x current), while the physics advances one servo period.
 
 The operator's force F_h(t) d and the tip damper (``device3``) act on the tip continuously; gravity is compensated
 (``device3``). The physics step: h b / m_tip <= ``device.SERVO_STEP`` with m_tip the smallest tip-space effective
@@ -22,7 +28,7 @@ mass at the pose (``device3.effective_masses``), so RK4 integrates the held torq
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import mujoco
 import numpy as np
@@ -41,13 +47,97 @@ from testbed.physics.device import (
     control_times,
     drive,
 )
+from testbed.physics.haptic import DeviceSpec, DeviceState
 from testbed.physics.inputs import OperatorInput
 from testbed.physics.plant import ImpedanceParams
 from testbed.physics.profiles import DelayProfile
-from testbed.physics.servo import lags
+from testbed.physics.servo import ServoConfig, ServoLoop, VirtualSpring, lags
 
 #: the joint servo's own series beside ``device3``'s (K x 3 each): the encoders' counts and the motors' currents
 SERIES = ("joint_counts", "motor_current")
+#: the workspace frame of a three-axis backend, in words (``DeviceSpec.frame``)
+FRAME3 = "the workspace frame: x toward the operator, y to the right, z up; origin at the tip where the run starts"
+
+
+class MujocoPhantom:
+    """The simulated PHANToM as a three-axis ``HapticDevice`` (module docstring, 1 and 3): ``open()`` and every
+    ``tick(force)`` return the tip as the device reads it (m, from x0; m/s), ``tick`` maps the tip force (N,
+    workspace frame) to its motors and advances one servo period (``plan.substeps`` RK4 steps) with the operator's
+    force ``fh[k] d`` on the tip. Per tick k it records, in preallocated rows of n + 1 ticks: the true tip
+    (``tip``, m, absolute), the joint angles ``q`` (rad) and counts, and of the force it was given the joint torques
+    (N m), the motor currents applied (A) and the tip force they exert (J^-T tau, N); ``command(force)`` records them
+    without advancing (the last tick)."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, plan: PhysicsPlan, fh: Sequence[float],
+                 direction: Sequence[float], pose: Sequence[float], n: int, *, joint_encoders: bool,
+                 spec: DeviceSpec) -> None:
+        self.model, self.data, self.plan, self.spec = model, data, plan, spec
+        self._fh, self._d = list(fh), np.asarray(direction, dtype=float)
+        self._joints = device3.devices3.PhantomJoints.of(model)
+        self._joints.set_pose(data, pose)
+        mujoco.mj_forward(model, data)
+        self._tip_id = model.site("tip").id
+        self.x0 = data.site_xpos[self._tip_id].copy()
+        self._q0 = np.asarray(pose, dtype=float)
+        self._p = phantom.PAPER
+        self._ratio_kt = np.asarray(self._p.ratios) * self._p.kt  # N m per A at the joint
+        self._resolution = phantom.encoder_resolution(self._p) if joint_encoders else None
+        self._motors = [model.actuator(f"motor{i + 1}").id for i in range(3)]
+        self._lo, self._hi = model.actuator_ctrlrange[self._motors, 0], model.actuator_ctrlrange[self._motors, 1]
+        self._op = [model.actuator(f"operator_{a}").id for a in device3.AXES]
+        self._jacp = np.zeros((3, model.nv))
+        self._jac = np.zeros((3, 3))  # J(q_read), workspace frame: the map of the tick's force
+        self._k = 0
+        # per tick: true tip (3), q (3), counts (3), joint torque (3), applied current (3), applied tip force (3)
+        self.rows = np.full((n + 1, 18), np.nan)
+
+    def _read(self) -> DeviceState:
+        """The tick's reading (module docstring, 1), its rows recorded."""
+        model, data, k = self.model, self.data, self._k
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        mujoco.mj_jacSite(model, data, self._jacp, None, self._tip_id)
+        q = self._joints.pose(data)
+        if self._resolution is not None:
+            counts = np.floor((q - self._q0) / self._resolution + 0.5)
+            reading = self._q0 + counts * self._resolution
+        else:
+            counts, reading = np.zeros(3), q
+        x = phantom.PAPER_TO_WORLD @ phantom.forward_kinematics(reading, self._p) - self.x0
+        self._jac = phantom.PAPER_TO_WORLD @ phantom.jacobian(reading, self._p)
+        v = self._jacp @ data.qvel
+        row = self.rows[k]
+        row[0:3], row[3:6], row[6:9] = data.site_xpos[self._tip_id], q, counts
+        return DeviceState(float(data.time), tuple(x), tuple(v))
+
+    def open(self) -> DeviceState:
+        self._k = 0
+        self.data.ctrl[self._motors] = 0.0
+        return self._read()
+
+    def command(self, force: Sequence[float]) -> np.ndarray:
+        """The motor currents (A) of the tip force (N) at this tick's reading, clipped, written to the motors and
+        recorded (module docstring, 3)."""
+        currents = (self._jac.T @ np.asarray(force, dtype=float)) / self._ratio_kt
+        applied = np.clip(currents, self._lo, self._hi)
+        torque = applied * self._ratio_kt
+        row = self.rows[self._k]
+        row[9:12], row[12:15] = torque, applied
+        row[15:18] = np.linalg.solve(self._jac.T, torque)  # the tip force the applied torques exert
+        self.data.ctrl[self._motors] = applied
+        return applied
+
+    def tick(self, force: Sequence[float]) -> DeviceState:
+        self.command(force)
+        data, k = self.data, self._k
+        data.ctrl[self._op] = self._fh[k] * self._d
+        for _ in range(self.plan.substeps):
+            mujoco.mj_step(self.model, data)
+        self._k = k + 1
+        return self._read()
+
+    def close(self) -> None:
+        self.data.ctrl[self._motors] = 0.0
 
 
 def substeps(params: ImpedanceParams, device: DeviceConfig, pose) -> int:
@@ -63,11 +153,12 @@ def substeps(params: ImpedanceParams, device: DeviceConfig, pose) -> int:
 def simulate_servo3(params: ImpedanceParams, environment: Environment, device: DeviceConfig, profile: DelayProfile,
                     operator: OperatorInput, duration: float, setup: device3.Setup3 | None = None, *,
                     on_block: Callable[[dict[str, np.ndarray]], None] | None = None) -> DeviceRun:
-    """Run the PHANToM's joint servo (module docstring). The trace: ``device3``'s keys, K x 3 (``f_wall``: -F_k, the
-    spring the servo renders with the slider's sign; ``joint_torque_remote``: the motors' applied torques, N m),
-    ``SERIES``, and the slider's servo series, K x 3 in the workspace frame (``v_estimate`` the exact tip velocity,
-    ``f_command`` F_k, ``f_applied`` J^-T tau_applied: the tip force the held currents exert; no ``encoder_count``:
-    the PHANToM's encoders are its joints', ``joint_counts``)."""
+    """Run the PHANToM's joint servo (module docstring): a ``ServoLoop`` over a ``MujocoPhantom``. The trace:
+    ``device3``'s keys, K x 3 (``x_device`` the true tip from x0; ``f_wall`` F_e, the spring the servo renders;
+    ``joint_torque_remote``: the motors' applied torques, N m), ``SERIES``, and the slider's servo series, K x 3 in
+    the workspace frame (``v_estimate`` the exact tip velocity, ``f_command`` -F_e, ``f_applied`` J^-T tau_applied:
+    the tip force the held currents exert; no ``encoder_count``: the PHANToM's encoders are its joints',
+    ``joint_counts``)."""
     setup = setup if setup is not None else device3.setup_of(device, environment)
     if setup is None:
         raise ConfigError("the joint servo needs a three-axis model", key="device.model", value=device.model)
@@ -81,71 +172,26 @@ def simulate_servo3(params: ImpedanceParams, environment: Environment, device: D
     n = len(t) - 1
     fh = operator.sample(t, period)
     tau_t = profile.sample(t, period)
-    lag = lags(tau_t, period).tolist()
     model = device3.build_loop_model(params, Environment(), plan, setup)
     data = mujoco.MjData(model)
-    joints = device3.devices3.PhantomJoints.of(model)
-    joints.set_pose(data, setup.pose)
-    mujoco.mj_forward(model, data)
-    tip_id = model.site("tip").id
-    x0 = data.site_xpos[tip_id].copy()
-    q0 = np.asarray(setup.pose)
-    d = np.asarray(setup.direction)
-    p = phantom.PAPER
-    ratio_kt = np.asarray(p.ratios) * p.kt  # N m per A at the joint
-    resolution = phantom.encoder_resolution(p) if device.joint_encoders else None
-    motors = [model.actuator(f"motor{i + 1}").id for i in range(3)]
-    lo, hi = model.actuator_ctrlrange[motors, 0], model.actuator_ctrlrange[motors, 1]
-    op = [model.actuator(f"operator_{a}").id for a in device3.AXES]
-    k_spring, d_c = float(params.k), int(device.compute_delay)
-    jacp = np.zeros((3, model.nv))
-    x_read = np.zeros((n + 1, 3))
-    # per tick: tip, velocity, F_k, applied torque, q, counts, commanded and applied current, applied tip force
-    rows = np.full((n + 1, 27), np.nan)
-    currents = np.zeros((n + 1, 3))  # the commanded currents (A), for the compute delay
-
-    def compute(k: int) -> np.ndarray:
-        """Tick k's reading, force and currents; returns the applied currents (A)."""
-        mujoco.mj_kinematics(model, data)
-        mujoco.mj_comPos(model, data)
-        mujoco.mj_jacSite(model, data, jacp, None, tip_id)
-        q = joints.pose(data)
-        if resolution is not None:
-            counts = np.floor((q - q0) / resolution + 0.5)
-            reading = q0 + counts * resolution
-        else:
-            counts, reading = np.zeros(3), q
-        x_read[k] = phantom.PAPER_TO_WORLD @ phantom.forward_kinematics(reading, p) - x0
-        j = k - lag[k]
-        force = -k_spring * x_read[j] if 0 <= j <= k else np.zeros(3)
-        jac = phantom.PAPER_TO_WORLD @ phantom.jacobian(reading, p)
-        currents[k] = (jac.T @ force) / ratio_kt
-        c = k - d_c
-        applied = np.clip(currents[c], lo, hi) if c >= 0 else np.zeros(3)
-        row = rows[k]
-        row[0:3], row[3:6] = data.site_xpos[tip_id], jacp @ data.qvel
-        row[6:9], row[9:12] = force, applied * ratio_kt
-        row[12:15], row[15:18], row[18:21], row[21:24] = q, counts, currents[k], applied
-        row[24:27] = np.linalg.solve(jac.T, applied * ratio_kt)  # the tip force the applied torques exert
-        return applied
-
-    def steps(k0: int, k1: int) -> None:
-        for k in range(k0, k1):
-            data.ctrl[motors] = compute(k)
-            data.ctrl[op] = fh[k] * d
-            for _ in range(sub):
-                mujoco.mj_step(model, data)
+    spec = DeviceSpec("PHANToM Premium 1.5 (MuJoCo)", 3, period, damping=params.b, frame=FRAME3)
+    servo = device.servo(environment) or ServoConfig(period, compute_delay=int(device.compute_delay))
+    arm = MujocoPhantom(model, data, plan, fh.tolist(), setup.direction, setup.pose, n,
+                        joint_encoders=device.joint_encoders, spec=spec)
+    loop = ServoLoop(arm, servo, n, fh.tolist(), wall=VirtualSpring(float(params.k)), lag=lags(tau_t, period).tolist())
+    rows, x0, d = arm.rows, arm.x0, np.asarray(setup.direction)
 
     def finish(k: int) -> None:
-        compute(k)
+        loop.last(k)
+        arm.command(loop.f_applied[k])
 
     def block(k0: int, k1: int) -> dict[str, np.ndarray]:
         r = rows[k0:k1]
-        tip = r[:, 0:3]
-        return {"t": t[k0:k1], "x_device": tip - x0, "v_device": r[:, 3:6], "f_operator": np.outer(fh[k0:k1], d),
-                "f_wall": -r[:, 6:9], "tau": tau_t[k0:k1], "joint_angles": r[:, 12:15],
-                "joint_torque_remote": r[:, 9:12], "joint_counts": r[:, 15:18], "motor_current": r[:, 21:24],
-                "v_estimate": r[:, 3:6], "f_command": r[:, 6:9], "f_applied": r[:, 24:27]}
+        return {"t": t[k0:k1], "x_device": r[:, 0:3] - x0, "v_device": loop.v[k0:k1],
+                "f_operator": np.outer(fh[k0:k1], d), "f_wall": loop.f_env[k0:k1], "tau": tau_t[k0:k1],
+                "joint_angles": r[:, 3:6],
+                "joint_torque_remote": r[:, 9:12], "joint_counts": r[:, 6:9], "motor_current": r[:, 12:15],
+                "v_estimate": loop.v_estimate[k0:k1], "f_command": loop.f_command[k0:k1], "f_applied": r[:, 15:18]}
 
     def bound(k0: int, k1: int) -> tuple[str | None, int]:
         k1 = min(k1, n + 1)
@@ -154,7 +200,8 @@ def simulate_servo3(params: ImpedanceParams, environment: Environment, device: D
         return _check_bound(distance, k0, k1, device.position_bound, period)
 
     checked = _mujoco_warnings.checked(data, rows, bound)
-    stopped, last, simulated, wall_time = drive(n, steps, finish, checked, block, on_block)
+    stopped, last, simulated, wall_time = drive(n, loop.run, finish, checked, block, on_block)
+    arm.close()
     trace = block(0, last + 1)
     return DeviceRun({key: np.array(v, copy=True) for key, v in trace.items()}, stopped, plan, wall_time,
                      steps=simulated * sub)
