@@ -193,7 +193,10 @@ BAD = [
      "must hold 3 numbers"),
     ("[device]\nmodel = 'cartesian3'\n[environment]\nnormal = [0.0, 0.0, 1.0]\n", "environment.normal",
      "applies to kind = 'wall' only"),
-    ("[device]\nmodel = 'cartesian3'\nsampled = true\n", "device.sampled", "the joint servo is the PHANToM's"),
+    ("[device]\nmodel = 'cartesian3'\nsampled = true\ncoulomb = 0.5\n", "device.coulomb",
+     "Coulomb friction is not on a sampled three-axis"),
+    ("[device]\nmodel = 'cartesian3'\nsampled = true\n[environment]\nkind = 'wall'\n", "environment.kind",
+     "the sampled device renders a wall itself"),
     ("[device]\nmodel = 'phantom_premium_1_5'\nsampled = true\nencoder = 1e-4\n", "device.encoder",
      "a slider's servo key"),
     ("[device]\nmodel = 'phantom_premium_1_5'\njoint_encoders = true\n", "device.joint_encoders", "sampled = true"),
@@ -361,3 +364,59 @@ def test_the_trace_takes_a_device_series_as_one_or_three_axes_only():
         assert Trace.of({"t": t, "x_device": np.zeros(shape)})["x_device"].shape == shape
     with pytest.raises(ValueError, match="series x_device: shape"):
         Trace.of({"t": t, "x_device": np.zeros((4, 2))})
+
+
+def held_axis(m: float, b: float, period: float, u: float, x: float, v: float) -> tuple[float, float]:
+    """One servo period of m x'' + b x' = u (u held, N) from (x, v) (m, m/s): the closed form."""
+    e = math.exp(-b * period / m)
+    return (x + v * m / b * (1.0 - e) + u / b * (period - m / b * (1.0 - e)), v * e + u / b * (1.0 - e))
+
+
+def test_cartesian_servo_per_axis_is_the_exact_held_force_map():
+    """The Cartesian device under the servo on three axes (``ServoLoop`` over ``MujocoCartesian3``): each axis is
+    the one-axis sampled loop, m x'' + b x' = d_i F_h,k + f_k held over each period, f_k the spring's command
+    -k x_(k - 10) (10 ms of delay: the reading 10 ticks old) of two ticks before (compute_delay = 2), saturated at
+    0.3 N, stepped by the closed form above (no MuJoCo): within 1e-6 of the peak (RK4 at 4 substeps). Through an
+    encoder of 1e-5 m the counts are the nearest of each axis's position."""
+    period, lag, delay_ticks, limit = 1e-3, 10, 2, 0.3
+    setup = device3.Setup3("cartesian3", direction=tuple(D))
+    config = device.DeviceConfig(sampled=True, model="cartesian3", direction=tuple(D), compute_delay=delay_ticks,
+                                 force_limit=limit)
+    run = servo3.simulate_servo3(P, device.Environment(), config, profiles.Constant(lag * period),
+                                 inputs.Step(1.0, 0.05), 0.3, setup)
+    x = run.trace["x_device"]
+    n = len(x) - 1
+    assert x.shape == (n + 1, 3) and run.plan.substeps == 4
+    worst = 0.0
+    for i in range(3):
+        ref, v = np.zeros(n + 1), 0.0
+        command = np.zeros(n + 1)
+        for k in range(n):
+            command[k] = -P.k * ref[k - lag] if k >= lag else 0.0
+            f = float(np.clip(command[k - delay_ticks], -limit, limit)) if k >= delay_ticks else 0.0
+            ref[k + 1], v = held_axis(P.m, P.b, period, D[i] * (1.0 if k * period >= 0.05 else 0.0) + f, ref[k], v)
+        worst = max(worst, float(np.max(np.abs(x[:, i] - ref))) / float(np.max(np.abs(ref))))
+    assert worst < 1e-6, worst
+    assert np.max(np.abs(run.trace["f_applied"][:, 1])) == limit  # the y axis saturated, the z axis did not
+    assert np.max(np.abs(run.trace["f_applied"][:, 2])) < limit
+    encoded = device.DeviceConfig(sampled=True, model="cartesian3", direction=tuple(D), encoder=1e-5)
+    coarse = servo3.simulate_servo3(P, device.Environment(), encoded, profiles.Constant(0.01), inputs.Step(1.0, 0.05),
+                                    0.3, setup)
+    assert np.array_equal(coarse.trace["encoder_count"], np.floor(coarse.trace["x_device"] / 1e-5 + 0.5))
+    assert np.max(np.abs(coarse.trace["encoder_count"])) >= 20  # it moved by counts on every axis
+
+
+def test_a_sampled_cartesian_run_records_and_verifies(tmp_path):
+    """``[device] sampled = true`` on the Cartesian device through the command line: its servo's series are (K, 3)
+    in the recording, read back and verified; the step settles at d / k per axis (the static gain 1/k)."""
+    from testbed.execution.verify import verify
+    from testbed.recording import record
+
+    assert main(["run", "experiments/cartesian3_spring.toml", "--out", str(tmp_path), "--set", "device.sampled=true",
+                 "--set", "run.duration=0.3", "--set", "device.velocity=backward"]) == 0
+    trace = record.load_trace(tmp_path / "cartesian3_spring.rrd")
+    for key in ("x_device", "v_estimate", "f_command", "f_applied", "encoder_count"):
+        assert trace[key].shape == (301, 3), key
+    backward = np.diff(trace["x_device"], axis=0) / 1e-3  # exact readings: the backward difference per axis
+    assert np.allclose(trace["v_estimate"][1:], backward, rtol=0, atol=1e-12)
+    assert verify(tmp_path / "cartesian3_spring.rrd").ok

@@ -123,30 +123,32 @@ def check3(setup: Setup3, environment: Environment, device: DeviceConfig, profil
     if environment.kind not in ("spring", "wall"):
         raise ConfigError("the three-axis loop runs the paper's spring or a plane wall", key="environment.kind",
                           value=environment.kind)
-    if device.servo(environment) is not None:  # the sampled device: the PHANToM's joint servo (``servo3``)
+    if device.servo(environment) is not None:  # the sampled device: the servo on three axes (``servo3``)
         check_servo(setup, environment, device, profile)
     if getattr(profile, "decided_by_run", False):
         raise ConfigError("a deadband decides its packets as the loop runs: not on a three-axis device yet",
                           key="delay.deadband")
     if getattr(profile, "network", False) and device.servo(environment) is not None:
-        raise ConfigError("packets are not carried by the joint servo yet", key="delay.kind")
+        raise ConfigError("packets are not carried by the sampled three-axis devices yet", key="delay.kind")
 
 
 def check_servo(setup: Setup3, environment: Environment, device: DeviceConfig, profile: DelayProfile) -> None:
-    """What the joint servo runs, else ConfigError naming the key: the PHANToM, the paper's spring, no packets, the
-    servo keys it takes (``compute_delay``; ``encoder``, ``velocity``, ``force_limit``, ``coulomb`` are the slider's:
-    the PHANToM reads ``joint_encoders`` and its motors limit their current)."""
-    if setup.model != "phantom_premium_1_5":
-        raise ConfigError("the joint servo is the PHANToM's; the Cartesian device runs the continuous loop",
-                          key="device.sampled")
+    """What the sampled three-axis device runs (``servo3``), else ConfigError naming the key: the paper's spring, no
+    packets, the servo keys each device takes. The PHANToM: ``compute_delay`` (``encoder``, ``velocity``,
+    ``force_limit``, ``coulomb`` are the slider's: it reads ``joint_encoders`` and its motors limit their
+    current); the Cartesian device, whose joints are the workspace axes: the slider's ``encoder``, ``velocity``,
+    ``force_limit`` and ``compute_delay`` per axis (``coulomb``: not yet)."""
     if environment.kind != "spring":
-        raise ConfigError("the PHANToM's servo renders the paper's spring per axis only (yet)",
+        raise ConfigError("the sampled three-axis devices render the paper's spring per axis only (yet)",
                           key="environment.kind", value=environment.kind)
     if getattr(profile, "network", False):
         raise ConfigError("packets are not carried by the three-axis loop yet", key="delay.kind")
     default = DeviceConfig()
-    for key in ("encoder", "velocity", "force_limit", "coulomb"):
+    keys = ("encoder", "velocity", "force_limit", "coulomb") if setup.model == "phantom_premium_1_5" else ("coulomb",)
+    for key in keys:
         if getattr(device, key) != getattr(default, key):
+            if key == "coulomb":
+                raise ConfigError("Coulomb friction is not on a sampled three-axis device yet", key="device.coulomb")
             raise ConfigError("a slider's servo key: the PHANToM reads its joints (device.joint_encoders) and its "
                               "motors limit their current (5.5 A)", key=f"device.{key}")
 
@@ -303,7 +305,7 @@ def simulate3(params: ImpedanceParams, environment: Environment, device: DeviceC
         raise ConfigError("the three-axis loop needs a three-axis model", key="device.model", value=device.model)
     check3(setup, environment, device, profile)
     if device.servo(environment) is not None:
-        raise ConfigError("the sampled PHANToM is the joint servo's (testbed.physics.servo3.simulate_servo3)",
+        raise ConfigError("a sampled three-axis device is the servo's (testbed.physics.servo3.simulate_servo3)",
                           key="device.sampled")
     plan = plan3(profile, environment, device)
     t = control_times(duration, device.control_dt)

@@ -140,12 +140,53 @@ class MujocoPhantom:
         self.data.ctrl[self._motors] = 0.0
 
 
-def substeps(params: ImpedanceParams, device: DeviceConfig, pose) -> int:
+class MujocoCartesian3:
+    """The simulated Cartesian 3-DOF handle as a three-axis ``HapticDevice``: its joints are the workspace axes, so
+    it reports its true position (m, from the origin where it starts) and velocity (m/s), as the slider does, and
+    the servo's encoder, estimate and limit apply per axis; ``tick(force)`` writes the tip force (N) on its motors
+    ``motor_x/y/z`` (MuJoCo clamps each at its force range, the servo's ``force_limit``: never above
+    ``spec.max_force``) and the operator's force ``fh[k] d``, and advances one servo period (``plan.substeps`` RK4
+    steps)."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, plan: PhysicsPlan, fh: Sequence[float],
+                 direction: Sequence[float], *, spec: DeviceSpec) -> None:
+        self.model, self.data, self.plan, self.spec = model, data, plan, spec
+        self._fh, self._d = list(fh), np.asarray(direction, dtype=float)
+        self._motors = [model.actuator(f"motor_{a}").id for a in device3.AXES]
+        self._op = [model.actuator(f"operator_{a}").id for a in device3.AXES]
+        limited = math.isfinite(spec.max_force)
+        for i in self._motors:
+            model.actuator_forcelimited[i] = int(limited)
+            model.actuator_forcerange[i] = [-spec.max_force, spec.max_force] if limited else [0.0, 0.0]
+        self._k = 0
+
+    def _state(self) -> DeviceState:
+        return DeviceState(float(self.data.time), tuple(self.data.qpos[:3]), tuple(self.data.qvel[:3]))
+
+    def open(self) -> DeviceState:
+        self._k = 0
+        self.data.ctrl[self._motors] = 0.0
+        return self._state()
+
+    def tick(self, force: Sequence[float]) -> DeviceState:
+        data, k = self.data, self._k
+        data.ctrl[self._motors] = force
+        data.ctrl[self._op] = self._fh[k] * self._d
+        for _ in range(self.plan.substeps):
+            mujoco.mj_step(self.model, data)
+        self._k = k + 1
+        return self._state()
+
+    def close(self) -> None:
+        self.data.ctrl[self._motors] = 0.0
+
+
+def substeps(params: ImpedanceParams, device: DeviceConfig, pose, model: str = "phantom_premium_1_5") -> int:
     """Physics steps per servo period: ``device.substeps``, or for "auto" ceil((b / m_tip) T / SERVO_STEP), at least
-    1, capped at ``MAX_SUBSTEPS`` (module docstring)."""
+    1, capped at ``MAX_SUBSTEPS`` (module docstring; the Cartesian device: m_tip = m, the slider's rule)."""
     if device.substeps != "auto":
         return int(device.substeps)
-    m_tip = float(device3.effective_masses(pose)[0])
+    m_tip = float(device3.effective_masses(pose)[0]) if model == "phantom_premium_1_5" else float(params.m)
     need = math.ceil(params.b / m_tip * device.control_dt / SERVO_STEP * (1 - 1e-9))
     return min(max(1, need), MAX_SUBSTEPS)
 
@@ -153,45 +194,65 @@ def substeps(params: ImpedanceParams, device: DeviceConfig, pose) -> int:
 def simulate_servo3(params: ImpedanceParams, environment: Environment, device: DeviceConfig, profile: DelayProfile,
                     operator: OperatorInput, duration: float, setup: device3.Setup3 | None = None, *,
                     on_block: Callable[[dict[str, np.ndarray]], None] | None = None) -> DeviceRun:
-    """Run the PHANToM's joint servo (module docstring): a ``ServoLoop`` over a ``MujocoPhantom``. The trace:
-    ``device3``'s keys, K x 3 (``x_device`` the true tip from x0; ``f_wall`` F_e, the spring the servo renders;
-    ``joint_torque_remote``: the motors' applied torques, N m), ``SERIES``, and the slider's servo series, K x 3 in
-    the workspace frame (``v_estimate`` the exact tip velocity, ``f_command`` -F_e, ``f_applied`` J^-T tau_applied:
-    the tip force the held currents exert; no ``encoder_count``: the PHANToM's encoders are its joints',
-    ``joint_counts``)."""
+    """Run a three-axis device as a sampled device (module docstring): a ``ServoLoop`` on three axes over a
+    ``MujocoPhantom`` or a ``MujocoCartesian3``, rendering the paper's spring per axis from the delayed readings.
+    The trace: ``device3``'s keys, K x 3 (``x_device`` the true tip from x0; ``f_wall`` F_e, the spring the servo
+    renders), and the slider's servo series, K x 3 in the workspace frame (``v_estimate``, ``f_command`` -F_e,
+    ``f_applied``). The PHANToM's: ``v_estimate`` its exact tip velocity, ``f_applied`` J^-T tau_applied (the tip
+    force the held currents exert), ``SERIES`` and ``joint_angles``, ``joint_torque_remote`` (the motors' applied
+    torques, N m), no ``encoder_count`` (its encoders are its joints', ``joint_counts``). The Cartesian device's:
+    the servo's own per axis (``encoder_count`` too)."""
     setup = setup if setup is not None else device3.setup_of(device, environment)
     if setup is None:
-        raise ConfigError("the joint servo needs a three-axis model", key="device.model", value=device.model)
+        raise ConfigError("the sampled three-axis loop needs a three-axis model", key="device.model",
+                          value=device.model)
     device3.check3(setup, environment, device, profile)
     period = device.control_dt
-    sub = substeps(params, device, setup.pose)
-    plan = PhysicsPlan(sub, period / sub, False, 0, 0.0, True,
-                       f"the PHANToM's joint servo: substeps = {sub} per servo period (h b / m_tip <= {SERVO_STEP} "
-                       "unless set), the motor currents held over the period, no buffer")
+    is_phantom = setup.model == "phantom_premium_1_5"
+    sub = substeps(params, device, setup.pose, setup.model)
+    rule = (f"the PHANToM's joint servo: substeps = {sub} per servo period (h b / m_tip <= {SERVO_STEP} unless "
+            "set), the motor currents held over the period, no buffer" if is_phantom else
+            f"the Cartesian device's servo: substeps = {sub} per servo period (h b / m <= {SERVO_STEP} unless set), "
+            "the motor forces held over the period, no buffer")
+    plan = PhysicsPlan(sub, period / sub, False, 0, 0.0, True, rule)
     t = control_times(duration, period)
     n = len(t) - 1
     fh = operator.sample(t, period)
     tau_t = profile.sample(t, period)
     model = device3.build_loop_model(params, Environment(), plan, setup)
     data = mujoco.MjData(model)
-    spec = DeviceSpec("PHANToM Premium 1.5 (MuJoCo)", 3, period, damping=params.b, frame=FRAME3)
     servo = device.servo(environment) or ServoConfig(period, compute_delay=int(device.compute_delay))
-    arm = MujocoPhantom(model, data, plan, fh.tolist(), setup.direction, setup.pose, n,
-                        joint_encoders=device.joint_encoders, spec=spec)
+    arm: MujocoPhantom | MujocoCartesian3
+    if is_phantom:
+        spec = DeviceSpec("PHANToM Premium 1.5 (MuJoCo)", 3, period, damping=params.b, frame=FRAME3)
+        arm = MujocoPhantom(model, data, plan, fh.tolist(), setup.direction, setup.pose, n,
+                            joint_encoders=device.joint_encoders, spec=spec)
+    else:
+        limit = servo.force_limit if servo.force_limit > 0 else math.inf
+        spec = DeviceSpec("Cartesian 3-DOF (MuJoCo)", 3, period, max_force=limit, damping=params.b, frame=FRAME3)
+        arm = MujocoCartesian3(model, data, plan, fh.tolist(), setup.direction, spec=spec)
     loop = ServoLoop(arm, servo, n, fh.tolist(), wall=VirtualSpring(float(params.k)), lag=lags(tau_t, period).tolist())
-    rows, x0, d = arm.rows, arm.x0, np.asarray(setup.direction)
+    d = np.asarray(setup.direction)
+    rows = arm.rows if isinstance(arm, MujocoPhantom) else loop.x
+    x0 = arm.x0 if isinstance(arm, MujocoPhantom) else np.zeros(3)
 
     def finish(k: int) -> None:
         loop.last(k)
-        arm.command(loop.f_applied[k])
+        if isinstance(arm, MujocoPhantom):
+            arm.command(loop.f_applied[k])
 
     def block(k0: int, k1: int) -> dict[str, np.ndarray]:
-        r = rows[k0:k1]
-        return {"t": t[k0:k1], "x_device": r[:, 0:3] - x0, "v_device": loop.v[k0:k1],
-                "f_operator": np.outer(fh[k0:k1], d), "f_wall": loop.f_env[k0:k1], "tau": tau_t[k0:k1],
-                "joint_angles": r[:, 3:6],
-                "joint_torque_remote": r[:, 9:12], "joint_counts": r[:, 6:9], "motor_current": r[:, 12:15],
-                "v_estimate": loop.v_estimate[k0:k1], "f_command": loop.f_command[k0:k1], "f_applied": r[:, 15:18]}
+        out = {"t": t[k0:k1], "x_device": rows[k0:k1, 0:3] - x0, "v_device": loop.v[k0:k1],
+               "f_operator": np.outer(fh[k0:k1], d), "f_wall": loop.f_env[k0:k1], "tau": tau_t[k0:k1],
+               "v_estimate": loop.v_estimate[k0:k1], "f_command": loop.f_command[k0:k1],
+               "f_applied": loop.f_applied[k0:k1]}
+        if isinstance(arm, MujocoPhantom):
+            r = rows[k0:k1]
+            out.update(joint_angles=r[:, 3:6], joint_torque_remote=r[:, 9:12], joint_counts=r[:, 6:9],
+                       motor_current=r[:, 12:15], f_applied=r[:, 15:18])
+        else:
+            out["encoder_count"] = loop.counts[k0:k1]
+        return out
 
     def bound(k0: int, k1: int) -> tuple[str | None, int]:
         k1 = min(k1, n + 1)

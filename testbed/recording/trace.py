@@ -272,10 +272,11 @@ def along(values: Mapping[str, np.ndarray], direction: Sequence[float]) -> Trace
     """The one-axis view of a three-axis trace: every ``axes`` series (``x_device``, ``v_device``, ``f_operator``,
     ``f_wall``, the servo's) that is (K, 3) replaced by its component along the operator's unit direction d,
     values @ d (what the one-axis summaries and the verdict read; with the slider's sign: ``f_wall`` . d positive
-    pushes the tip back along -d); the other series as they are."""
+    pushes the tip back along -d); the other series as they are, ``encoder_count`` among them (counts are per
+    axis: a count has no component along d)."""
     d = np.asarray(direction, dtype=float)
-    return Trace.of({key: np.asarray(v) @ d if key in BY_NAME and BY_NAME[key].axes and np.ndim(v) == 2 else v
-                     for key, v in values.items()})
+    return Trace.of({key: np.asarray(v) @ d if key in BY_NAME and BY_NAME[key].axes and np.ndim(v) == 2
+                     and key != "encoder_count" else v for key, v in values.items()})
 
 
 def concatenate(parts: Sequence[Mapping[str, np.ndarray]]) -> dict[str, np.ndarray]:
