@@ -327,8 +327,13 @@ def _scene_geometry(exp: Experiment, plan_: _device.PhysicsPlan) -> dict:
     """Handle and wall boxes for the 3D view, from the compiled scene (m)."""
     import mujoco
 
-    if exp.device.model != "slider":  # a three-axis device: its tip, drawn where it moves (no wall box)
-        return {"handle_half_size": [0.008, 0.008, 0.008], "tip_trail": True}
+    if exp.device.model != "slider":  # a three-axis device: its scene's own geoms, moved by the recorded joints
+        setup = _device3.setup_of(exp.device, exp.environment)
+        assert setup is not None
+        if exp.bilateral:
+            channels = _bilateral.plan_channels(exp.delay, exp.delay_forward, exp.remote, exp.device)
+            return {"bodies": _remote3.scene_view(exp.plant, exp.remote, setup, channels)}
+        return {"bodies": _device3.scene_view(exp.plant, exp.environment, setup)}
     if exp.bilateral:
         channels = _bilateral.plan_channels(exp.delay, exp.delay_forward, exp.remote, exp.device)
         model = _bilateral.build_model(exp.plant, exp.remote, exp.operator, channels, interp=exp.device.interp,

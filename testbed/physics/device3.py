@@ -481,3 +481,18 @@ def summary3(setup: Setup3, params: ImpedanceParams, profile: DelayProfile, trac
     else:
         out["linearized"] = {"exact": None, "reason": "the linearized loop's roots need one constant positive delay"}
     return out
+
+
+#: the trace series of the tip's position in the workspace frame (m), which moves the 3D view's handle
+TIP_SERIES = "tip_position"
+
+
+def scene_view(params: ImpedanceParams, environment: Environment, setup: Setup3) -> devices3.BodyView:
+    """The 3D view of a three-axis run (``devices3.BodyView``): the device's own compiled scene (its geoms, moved by
+    the recorded joints) and the environment's spring anchor or plane at the start tip."""
+    if setup.model == "cartesian3":
+        model, start = devices3.build_cartesian(devices3.cartesian_from_plant(params)), np.zeros(3)
+    else:
+        model, start = devices3.build_phantom(), phantom_rest_tip(setup.pose)
+    env = devices3.environment_shapes(environment.kind, start, setup.normal, float(environment.x_wall))
+    return devices3.body_view(model, devices3.device_sources(model, TIP_SERIES), env)

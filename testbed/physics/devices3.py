@@ -245,3 +245,134 @@ class PhantomJoints:
     def pose(self, data: mujoco.MjData) -> np.ndarray:
         """The paper's angles (rad) in ``data``."""
         return np.asarray(data.qpos[list(self.qpos[:3])], dtype=float)
+
+
+# ------------------------------------------------------------------------------------------------ the 3D view
+
+#: the MuJoCo geom types the 3D view draws, by their ``mjtGeom`` value (a mesh or height field is left out)
+SHAPE_KINDS = {int(mujoco.mjtGeom.mjGEOM_PLANE): "plane", int(mujoco.mjtGeom.mjGEOM_SPHERE): "sphere",
+               int(mujoco.mjtGeom.mjGEOM_CAPSULE): "capsule", int(mujoco.mjtGeom.mjGEOM_ELLIPSOID): "ellipsoid",
+               int(mujoco.mjtGeom.mjGEOM_CYLINDER): "cylinder", int(mujoco.mjtGeom.mjGEOM_BOX): "box"}
+#: an infinite MuJoCo plane (size 0) is drawn this large, half side (m)
+PLANE_DRAWN = 0.05
+
+
+@dataclass(frozen=True)
+class Shape:
+    """One geom as the 3D view draws it: the body it moves with (``"world"``: fixed), its name, its kind (a value
+    of ``SHAPE_KINDS``), MuJoCo's ``size`` (m: sphere (r), capsule and cylinder (r, half length), box and ellipsoid
+    (half sizes), plane (half sizes, grid)), its colour (r, g, b, a in [0, 1]) and its pose in its body's frame
+    (centre, m; quaternion w, x, y, z: a capsule's or cylinder's axis is the frame's z)."""
+
+    body: str
+    name: str
+    kind: str
+    size: tuple[float, ...]
+    rgba: tuple[float, ...]
+    pos: tuple[float, ...]
+    quat: tuple[float, ...]
+
+    def half_sizes(self) -> tuple[float, float, float]:
+        """The half sizes (m) of the box or ellipsoid that draws it (a plane: a box 0.5 mm thick)."""
+        s = self.size
+        if self.kind == "sphere":
+            return s[0], s[0], s[0]
+        if self.kind == "plane":
+            return s[0] or PLANE_DRAWN, s[1] or PLANE_DRAWN, 0.0005
+        return s[0], s[1], s[2]
+
+    def axis_start(self) -> np.ndarray:
+        """A capsule's or cylinder's end at -z (m, body frame): its centre less its half length along its axis."""
+        return np.asarray(self.pos) - rotate(self.quat, np.array([0.0, 0.0, self.size[1]]))
+
+
+def rotate(quat, v: np.ndarray) -> np.ndarray:
+    """``v`` rotated by the unit quaternion ``quat`` (w, x, y, z)."""
+    w, u = float(quat[0]), np.asarray(quat[1:], dtype=float)
+    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
+
+
+def scene_shapes(model: mujoco.MjModel) -> tuple[Shape, ...]:
+    """Every drawable geom of a compiled scene (``SHAPE_KINDS``) with its type, size, colour and pose in its body
+    (the geom's name, else ``geom<i>``), read from the model itself: what MuJoCo simulates is what is drawn."""
+    out = []
+    for g in range(model.ngeom):
+        kind = SHAPE_KINDS.get(int(model.geom_type[g]))
+        if kind is None:
+            continue
+        body = int(model.geom_bodyid[g])
+        out.append(Shape("world" if body == 0 else model.body(body).name, model.geom(g).name or f"geom{g}", kind,
+                         tuple(float(v) for v in model.geom_size[g]), tuple(float(v) for v in model.geom_rgba[g]),
+                         tuple(float(v) for v in model.geom_pos[g]), tuple(float(v) for v in model.geom_quat[g])))
+    return tuple(out)
+
+
+def environment_shapes(kind: str, start: np.ndarray, normal=(1.0, 0.0, 0.0), x_wall: float = 0.0
+                       ) -> tuple[Shape, ...]:
+    """The three-axis loop's environment, which is no geom (a force law): the spring's anchor, a sphere of 3 mm at
+    the start point ``start`` (m, workspace frame), or the plane n . (x - start) = x_wall (m) of unit normal n, a
+    square of half side ``PLANE_DRAWN`` through start + x_wall n."""
+    if kind == "spring":
+        return (Shape("world", "spring_anchor", "sphere", (0.003, 0.0, 0.0), (0.85, 0.65, 0.15, 1.0),
+                      tuple(float(v) for v in start), (1.0, 0.0, 0.0, 0.0)),)
+    n = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
+    quat = np.zeros(4)
+    mujoco.mju_quatZ2Vec(quat, n)  # the plane's z (its normal) along n
+    centre = np.asarray(start, dtype=float) + x_wall * n
+    return (Shape("world", "wall", "plane", (PLANE_DRAWN, PLANE_DRAWN, 0.0), (0.75, 0.3, 0.25, 0.6),
+                  tuple(float(v) for v in centre), tuple(float(v) for v in quat)),)
+
+
+@dataclass(frozen=True)
+class JointSource:
+    """Which trace series sets which joints: qpos[qpos] = matrix @ row of ``series`` (a (K, 3) series)."""
+
+    series: str
+    qpos: tuple[int, ...]
+    matrix: np.ndarray
+
+
+@dataclass(frozen=True)
+class BodyView:
+    """A compiled three-axis scene as the 3D view moves it: ``shapes`` (its geoms and the environment's),
+    ``bodies`` (every body but the world, by name: each drawn at its pose per frame), and the joints' ``sources``
+    in the trace. ``poses`` is MuJoCo's forward kinematics of the recorded joints, frame by frame."""
+
+    model: mujoco.MjModel
+    shapes: tuple[Shape, ...]
+    bodies: tuple[str, ...]
+    sources: tuple[JointSource, ...]
+
+    def poses(self, rows) -> tuple[np.ndarray, np.ndarray]:
+        """The bodies' positions (F x B x 3, m) and orientations (F x B x 4, quaternions w, x, y, z) in the world
+        at the F frames ``rows`` (a mapping of the sources' series, F rows each): MuJoCo's xpos and xquat."""
+        model = self.model
+        data = mujoco.MjData(model)
+        ids = [model.body(name).id for name in self.bodies]
+        qpos = np.tile(model.qpos0, (len(rows[self.sources[0].series]), 1)) if self.sources else np.zeros((0, 0))
+        for source in self.sources:
+            qpos[:, list(source.qpos)] = np.asarray(rows[source.series], dtype=float) @ source.matrix.T
+        xpos, xquat = np.zeros((len(qpos), len(ids), 3)), np.zeros((len(qpos), len(ids), 4))
+        for f, q in enumerate(qpos):
+            data.qpos[:] = q
+            mujoco.mj_kinematics(model, data)
+            xpos[f], xquat[f] = data.xpos[ids], data.xquat[ids]
+        return xpos, xquat
+
+
+def body_view(model: mujoco.MjModel, sources: tuple[JointSource, ...], environment: tuple[Shape, ...] = ()
+              ) -> BodyView:
+    """The ``BodyView`` of ``model`` with its joints set from ``sources`` and the ``environment``'s shapes."""
+    return BodyView(model, scene_shapes(model) + environment,
+                    tuple(model.body(b).name for b in range(1, model.nbody)), sources)
+
+
+def device_sources(model: mujoco.MjModel, tip_series: str, angle_series: str = "joint_angles"
+                   ) -> tuple[JointSource, ...]:
+    """The joints of a three-axis device in ``model`` from a run's trace: the PHANToM's five from its three angles
+    (``angle_series``, rad; the parallelogram's closed), the Cartesian handle's slides from the tip's displacement
+    (``tip_series``, m: the handle starts at the origin)."""
+    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "q1") >= 0:
+        return (JointSource(angle_series, PhantomJoints.of(model).qpos, _PAPER_TO_JOINTS),)
+    qpos = tuple(int(model.jnt_qposadr[model.joint(axis).id]) for axis in AXES)
+    return (JointSource(tip_series, qpos, np.eye(3)),)

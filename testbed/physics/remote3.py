@@ -30,7 +30,7 @@ import mujoco
 import numpy as np
 
 from testbed.errors import ConfigError
-from testbed.physics import bilateral, device3
+from testbed.physics import bilateral, device3, devices3
 from testbed.physics import mujoco_warnings as _mujoco_warnings
 from testbed.physics.device import (
     INTERPOLATIONS,
@@ -232,3 +232,15 @@ def summary(trace, remote: bilateral.Remote) -> dict:
                         "time_in_contact": float(np.sum(touching) * dt), "peak_force": float(magnitude.max()),
                         "final_force": float(magnitude[-1]), "final_force_vector": f[-1].tolist()},
             "slave_final_displacement": np.asarray(trace["slave_position"])[-1].tolist()}
+
+
+def scene_view(params: ImpedanceParams, remote: bilateral.Remote, setup: device3.Setup3,
+               plan: bilateral.ChannelPlan) -> devices3.BodyView:
+    """The 3D view of a three-axis bilateral run (``devices3.BodyView``): the loop's own compiled model (``build``:
+    the master's geoms, the slave's tip and the plane, sphere and box of the remote scene, ``OFFSET_Y`` along y),
+    its joints set from the master's recorded joints and the slave's displacement."""
+    model = build(params, remote, setup, plan).model
+    slave = tuple(int(model.jnt_qposadr[model.joint(PREFIX + name).id]) for name in SLAVE_JOINTS)
+    sources = (*devices3.device_sources(model, device3.TIP_SERIES),
+               devices3.JointSource("slave_position", slave, np.eye(3)))
+    return devices3.body_view(model, sources)

@@ -45,6 +45,32 @@ MARK_NAMES = {"applied": "arrival (applied): its age", "not_applied": "arrival (
 FORCE_ARROW_SCALE = 0.01
 #: the 3D scene is updated every this many control steps
 SCENE_EVERY = 10
+#: a three-axis scene: each body's entity (its pose per frame; its geoms below it) and the fixed geoms' parent
+BODIES, WORLD = "/scene/bodies", "/scene/world"
+#: a three-axis run's tip (m, workspace frame) and the remote force on it (N), (K, 3) series: the trail and arrow
+TIP, TIP_FORCE = "tip_position", "tip_force_remote"
+
+
+def _part(name: str) -> str:
+    """A MuJoCo name as one part of an entity path (an attached scene's prefix ``remote/`` becomes ``remote_``)."""
+    return name.replace("/", "_")
+
+
+def _shape(shape) -> Any:
+    """The Rerun archetype of a ``devices3.Shape`` (its pose in its body, its colour; a plane as a thin box)."""
+    quat = [[*shape.quat[1:], shape.quat[0]]]  # Rerun's order: x, y, z, w
+    color = [[int(round(255 * c)) for c in shape.rgba]]
+    if shape.kind in ("sphere", "ellipsoid"):
+        return rr.Ellipsoids3D(centers=[shape.pos], half_sizes=[shape.half_sizes()], quaternions=quat, colors=color,
+                               fill_mode="solid")
+    if shape.kind == "capsule":  # Rerun's capsule starts at its translation and runs along +z
+        return rr.Capsules3D(lengths=[2 * shape.size[1]], radii=[shape.size[0]], translations=[shape.axis_start()],
+                             quaternions=quat, colors=color)
+    if shape.kind == "cylinder":
+        return rr.Cylinders3D(lengths=[2 * shape.size[1]], radii=[shape.size[0]], centers=[shape.pos],
+                              quaternions=quat, colors=color)
+    return rr.Boxes3D(centers=[shape.pos], half_sizes=[shape.half_sizes()], quaternions=quat, colors=color,
+                      fill_mode="solid")
 
 
 def _changes(values: np.ndarray) -> np.ndarray | None:
@@ -75,6 +101,9 @@ def blueprint(trace_keys: set[str]) -> rrb.Blueprint:
     plots.append(rrb.TimeSeriesView(name="Delay (s)", origin="/delay"))
     if "weights" in trace_keys:
         plots.append(rrb.TimeSeriesView(name="TP weights", origin=_trace.BY_NAME["weights"].entity))
+    if "joint_angles" in trace_keys:  # the PHANToM: q1, q2, q3
+        plots.append(rrb.TimeSeriesView(name="Joint angles q1, q2, q3 (rad)",
+                                        origin=_trace.BY_NAME["joint_angles"].entity))
     if "f_applied" in trace_keys:  # the sampled device: its servo's forces, velocity estimate and counts
         servo = {name: _trace.BY_NAME[name].entity for name in ("f_command", "f_applied", "v_estimate", "v_device",
                                                                 "encoder_count")}
@@ -121,7 +150,12 @@ class RecordingWriter:
             self.rec.set_log_time_enabled(False)  # no wall clock in the data: same run, same contents
             self.rec.save(str(self.tmp), default_blueprint=blueprint(set(keys)))
             self.rec.send_recording_name(name)
-            if scene is not None:
+            if scene is not None and "bodies" in scene:  # a three-axis scene: its own geoms under their bodies
+                for shape in scene["bodies"].shapes:
+                    entity = f"{BODIES}/{_part(shape.body)}/{_part(shape.name)}" if shape.body != "world" else \
+                        f"{WORLD}/{_part(shape.name)}"
+                    self.rec.log(entity, _shape(shape), static=True)
+            elif scene is not None:
                 half = np.asarray(scene["handle_half_size"], dtype=float)
                 self.rec.log("/scene/handle", rr.Boxes3D(half_sizes=[half], colors=[[51, 115, 204]]), static=True)
                 if "wall_center" in scene:  # the single-channel loop's wall, drawn beside the handle
@@ -186,27 +220,37 @@ class RecordingWriter:
             pick = np.flatnonzero(steps % SCENE_EVERY == 0)
             scene_index = [rr.TimeColumn("step", sequence=steps[pick]),
                            rr.TimeColumn("sim_time", duration=block["t"][pick])]
-            if "tip_position" in block:  # a three-axis device: its tip where it is, the remote force as an arrow
-                tip = np.asarray(block["tip_position"])[pick]
-                self.rec.send_columns("/scene/handle", indexes=scene_index,
-                                      columns=rr.Transform3D.columns(translation=tip))
-                force = np.asarray(block["tip_force_remote"])[pick] * FORCE_ARROW_SCALE
-                self.rec.send_columns("/scene/force", indexes=scene_index,
-                                      columns=rr.Arrows3D.columns(origins=tip, vectors=force))
-                if len(tip):  # the path: one static strip per batch, joined to the previous one (the whole trail)
-                    strip = tip if not self._trail else np.vstack([self._trail[-1], tip])
-                    self._trail.append(tip[-1])
-                    self.rec.log(f"/scene/trail/{len(self._trail)}", rr.LineStrips3D([strip], radii=[0.0005]),
-                                 static=True)
+            if "bodies" in self.scene:  # a three-axis device: its bodies, the force arrow at its tip, the trail
+                self._send_bodies(block, pick, scene_index)
+                return
             for path, key in (("/scene/handle", "x_device"), ("/scene/slave", "x_remote")):
                 if key not in block or (path == "/scene/slave" and "slave_center" not in self.scene):
-                    continue
-                if path == "/scene/handle" and "tip_position" in block:
                     continue
                 translation = np.zeros((len(pick), 3))
                 translation[:, 0] = block[key][pick]
                 self.rec.send_columns(path, indexes=scene_index,
                                       columns=rr.Transform3D.columns(translation=translation))
+
+    def _send_bodies(self, block: Mapping[str, np.ndarray], pick: np.ndarray, scene_index) -> None:
+        """A three-axis scene's frames (the control steps ``pick`` of ``block``): each body's pose
+        (``/scene/bodies/<body>``, MuJoCo's xpos and xquat of the recorded joints), the remote force as an arrow at
+        the tip and the tip's path (one static strip per batch, joined to the previous one: the whole trail)."""
+        view = self.scene["bodies"]
+        frames = {source.series: np.asarray(block[source.series])[pick] for source in view.sources}
+        xpos, xquat = view.poses(frames)
+        for b, body in enumerate(view.bodies):
+            self.rec.send_columns(f"{BODIES}/{_part(body)}", indexes=scene_index,
+                                  columns=rr.Transform3D.columns(translation=xpos[:, b],
+                                                                 quaternion=xquat[:, b][:, [1, 2, 3, 0]]))
+        tip = np.asarray(block[TIP])[pick]
+        force = np.asarray(block[TIP_FORCE])[pick] * FORCE_ARROW_SCALE
+        self.rec.send_columns("/scene/force", indexes=scene_index,
+                              columns=rr.Arrows3D.columns(origins=tip, vectors=force))
+        if len(tip):
+            strip = tip if not self._trail else np.vstack([self._trail[-1], tip])
+            self._trail.append(tip[-1])
+            self.rec.log(f"/scene/trail/{len(self._trail)}", rr.LineStrips3D([strip], radii=[0.0005]),
+                         static=True)
 
     def _send_series(self, entity: str, values: np.ndarray, steps: np.ndarray, t: np.ndarray, indexes) -> None:
             keep = _changes(values)
@@ -396,6 +440,45 @@ def load_packets(path: str | Path) -> dict[str, np.ndarray] | None:
         out[series.name] = values[order]
     if len({len(v) for v in out.values()}) != 1:
         raise RecordingError(f"{path}: its packet log's columns differ in length")
+    return out
+
+
+def load_body_poses(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
+    """A three-axis recording's bodies as the 3D view moves them: by body name (``/`` written ``_``), ``step`` (the frames' control
+    steps), ``translation`` (F x 3, m, world frame) and ``quaternion`` (F x 4, w, x, y, z); empty for a recording
+    without bodies (the slider's)."""
+    path = Path(path)
+    parts: dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
+    for chunk in _chunks(path):
+        parent, _, body = chunk.entity_path.rpartition("/")
+        if parent != BODIES:
+            continue
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+        if "step" not in names or "Transform3D:translation" not in names:
+            continue
+        step = np.asarray(batch.column("step").to_numpy(zero_copy_only=False), dtype=np.int64)
+        translation = np.array(batch.column("Transform3D:translation").flatten().to_pylist(), dtype=float)
+        quaternion = np.array(batch.column("Transform3D:quaternion").flatten().to_pylist(), dtype=float)
+        parts.setdefault(body, []).append((step, translation.reshape(-1, 3), quaternion.reshape(-1, 4)))
+    out = {}
+    for body, blocks in parts.items():
+        step = np.concatenate([b[0] for b in blocks])
+        order = np.argsort(step, kind="stable")
+        out[body] = {"step": step[order], "translation": np.concatenate([b[1] for b in blocks])[order],
+                     "quaternion": np.concatenate([b[2] for b in blocks])[order][:, [3, 0, 1, 2]]}
+    return out
+
+
+def load_shapes(path: str | Path) -> dict[str, str]:
+    """A recording's static 3D shapes of a three-axis scene: entity path -> archetype (``Capsules3D``, ...)."""
+    out = {}
+    for chunk in _chunks(Path(path)):
+        if chunk.entity_path.startswith((BODIES + "/", WORLD + "/")):
+            kinds = {name.split(":")[0] for name in chunk.to_record_batch().schema.names if ":" in name}
+            kinds.discard("Transform3D")
+            if kinds:
+                out[chunk.entity_path] = kinds.pop()
     return out
 
 
