@@ -26,6 +26,9 @@ def _figures(name: str, tr: dict[str, np.ndarray], meta: dict[str, Any],
     summary = meta.get("summary", {}) if isinstance(meta.get("summary"), dict) else {}
     status = summary.get("status")
     head = name + (f" ({status}: {summary.get('stop_reason')})" if status == "stopped" else "")
+    tip = _three_axis(tr)
+    if tip:
+        return _figures3(head, t, tip, tr)
     out = {}
     lines = [(t, tr["x_device"] * 1e3, "device")]
     if "x_surrogate" in tr:
@@ -66,6 +69,69 @@ def _figures(name: str, tr: dict[str, np.ndarray], meta: dict[str, Any],
         out["weights"] = figures.traces([{"ylabel": "weight (1)", "lines": [(t, w[:, r], f"weight {r + 1}")
                                                                             for r in range(w.shape[1])]}],
                                         f"{head}: TP weights at tau_hat")
+    return out
+
+
+#: a three-axis run's (K, 3) series (x, y, z of the workspace frame) by role, each under its trace names
+THREE_AXIS = {"tip": ("tip_position",), "f_operator": ("tip_force_operator",), "f_remote": ("tip_force_remote",),
+              "slave": ("slave_position",), "f_contact": ("f_contact3",), "f_coupling": ("f_coupling3",)}
+AXES = ("x", "y", "z")
+
+
+def _three_axis(tr: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """A three-axis run's (K, 3) series by role (``THREE_AXIS``), empty for a one-axis run."""
+    out = {}
+    for role, names in THREE_AXIS.items():
+        for name in names:
+            if name in tr and np.ndim(tr[name]) == 2:
+                out[role] = np.asarray(tr[name])
+                break
+    return out if "tip" in out else {}
+
+
+def tip_panels(t: np.ndarray, tip: dict[str, np.ndarray], tr: dict[str, np.ndarray]) -> dict[str, list[dict]]:
+    """The panels of a three-axis run's views, one per axis x, y, z: ``tip`` (the tip's displacement from its start,
+    mm; a bilateral run's slave beside it), ``tip_forces`` (the operator's and the remote force on the tip, a
+    bilateral run's contact and coupling forces on the slave, N) and ``tip_error`` where the run has errors (a
+    bilateral run's master - slave, um; a surrogate run's device - surrogate along its direction)."""
+    x = tip["tip"] - tip["tip"][0]
+    views: dict[str, list[dict]] = {"tip": [], "tip_forces": []}
+    errors = []
+    for i, axis in enumerate(AXES):
+        lines = [(t, x[:, i] * 1e3, "master tip" if "slave" in tip else "tip")]
+        if "slave" in tip:
+            lines.append((t, tip["slave"][:, i] * 1e3, "slave tip"))
+            errors.append({"ylabel": f"master - slave {axis} (um)",
+                           "lines": [(t, (x[:, i] - tip["slave"][:, i]) * 1e6, None)]})
+        views["tip"].append({"ylabel": f"{axis} (mm)", "lines": lines})
+        forces = [(t, tip[role][:, i], label) for role, label in
+                  (("f_operator", "operator F_h"), ("f_remote", "remote force on the tip (delayed)"),
+                   ("f_contact", "contact on the slave (MuJoCo)"), ("f_coupling", "coupling on the slave"))
+                  if role in tip]
+        views["tip_forces"].append({"ylabel": f"F {axis} (N)", "lines": forces})
+    if "error_x" in tr:
+        errors.append({"ylabel": "device - surrogate (um)", "lines": [(t, tr["error_x"] * 1e6, None)]})
+    if errors:
+        views["tip_error"] = errors
+    return views
+
+
+def _figures3(head: str, t: np.ndarray, tip: dict[str, np.ndarray], tr: dict[str, np.ndarray]) -> dict[str, bytes]:
+    """The PNGs of a three-axis run (``tip_panels``), with its joint angles where it has them (the PHANToM)."""
+    from testbed.report import figures
+
+    titles = {"tip": "the tip's displacement from its start (workspace frame)", "tip_forces": "forces (x, y, z)",
+              "tip_error": "errors"}
+    out = {view: figures.traces(panels, f"{head}: {titles[view]}") for view, panels in tip_panels(t, tip, tr).items()}
+    if "joint_angles" in tr:
+        q = np.asarray(tr["joint_angles"])
+        out["joint_angles"] = figures.traces([{"ylabel": f"q{i + 1} (rad)", "lines": [(t, q[:, i], None)]}
+                                              for i in range(3)], f"{head}: joint angles")
+    if "tau" in tr:
+        lines = [(t, tr["tau"] * 1e3, "backward tau" if "tau_forward" in tr else "tau")]
+        if "tau_forward" in tr:
+            lines.append((t, tr["tau_forward"] * 1e3, "forward"))
+        out["delay"] = figures.traces([{"ylabel": "tau (ms)", "lines": lines}], f"{head}: delay")
     return out
 
 
