@@ -126,6 +126,9 @@ def summarize(exp: Experiment, dev: _device.DeviceRun, trace: _trace.Trace) -> d
         del summary["margin"]  # the one-axis loops' margins are not this loop's
         summary["axes3"] = _device3.summary3(setup, exp.plant, exp.delay, trace, "mujoco")
         summary["axes3"]["bilateral"] = _remote3.summary(trace, exp.remote)
+        # the linear loop's exact roots: free space, and pressed on the plane along its normal
+        summary["axes3"]["bilateral"].update(_remote3.exact_roots(exp.plant, exp.remote, setup, exp.delay,
+                                                                  exp.delay_forward))
         force = np.linalg.norm(np.asarray(trace["f_contact3"]), axis=1)
         summary["axes3"]["bilateral"]["contact_stability"] = contact_stability(t, force, dev.stopped)
         return summary
@@ -220,6 +223,9 @@ SUMMARY_UNITS: dict[str, str] = {
     "axes3.bilateral.slave_final_displacement": "m", "axes3.bilateral.contact_stability.decay_rate": "1/s",
     "axes3.bilateral.contact_stability.late_from": "s", "axes3.bilateral.contact_stability.window": "s",
     "axes3.bilateral.contact_stability.dead_zone": "1/s",
+    "axes3.bilateral.roots_free.rightmost": "1/s", "axes3.bilateral.roots_free.split.masses": "kg",
+    "axes3.bilateral.roots_contact.plane.rightmost": "1/s", "axes3.bilateral.roots_contact.plane.split.masses": "kg",
+    "axes3.bilateral.roots_contact.plane.normal": "1",
     "axes3.linearized.tau": "s", "axes3.linearized.rightmost_real": "1/s", "axes3.linearized.rightmost_imag": "rad/s",
     "timings.device_loop_s": "s", "timings.per_physics_step_us": "us", "timings.real_time_factor": "1",
     "timings.run_s": "s", "timings.total_s": "s",

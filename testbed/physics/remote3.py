@@ -32,6 +32,7 @@ import numpy as np
 from testbed.errors import ConfigError
 from testbed.physics import bilateral, device3, devices3
 from testbed.physics import mujoco_warnings as _mujoco_warnings
+from testbed.physics.dde import characteristic_roots
 from testbed.physics.device import (
     INTERPOLATIONS,
     DeviceConfig,
@@ -244,3 +245,143 @@ def scene_view(params: ImpedanceParams, remote: bilateral.Remote, setup: device3
     sources = (*devices3.device_sources(model, device3.TIP_SERIES),
                devices3.JointSource("slave_position", slave, np.eye(3)))
     return devices3.body_view(model, sources)
+
+
+# ------------------------------------------------------------------------------------------------ the linear loop
+
+#: why the sphere and the box edge have no exact roots (said in the summary; the measured verdict stands)
+NONLINEAR = {"ball": "a sphere's contact normal turns with the tip (nonlinear contact geometry): no linear loop, "
+                     "the measured verdict (contact_stability) stands",
+             "block": "a box edge's contact normal turns with the tip (nonlinear contact geometry): no linear "
+                      "loop, the measured verdict (contact_stability) stands"}
+
+
+def tip_mass(params: ImpedanceParams, setup: device3.Setup3) -> np.ndarray:
+    """The master's tip-space inertia (kg, 3 x 3, workspace frame): m I for the Cartesian handle, the PHANToM's
+    (J M^-1 J^T)^-1 at its pose q0 (its linearization: gravity compensated, the velocity terms second order)."""
+    if setup.model == "cartesian3":
+        return params.m * np.eye(3)
+    j = device3.phantom.PAPER_TO_WORLD @ device3.phantom.jacobian(setup.pose)
+    return np.linalg.inv(j @ np.linalg.inv(device3.phantom.mass_matrix(setup.pose)) @ j.T)
+
+
+def plane_normal() -> np.ndarray:
+    """The unit normal of the remote scene's plane (its geom's z axis, world frame), read from the scene."""
+    model = mujoco.MjModel.from_xml_path(str(scene_path(SCENE)))
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    return np.asarray(data.geom("plane").xmat, dtype=float).reshape(3, 3)[:, 2].copy()
+
+
+def loop_matrices3(params: ImpedanceParams, remote: bilateral.Remote, mass: np.ndarray, *,
+                   normal: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The three-axis loop as a linear DDE of one delay, the round trip T = tau_f + tau_b: (A0, A1) of
+    z' = A0 z + A1 z(t - T) for z = [v (m/s), x (m), v_s^ (m/s), x_s^ (m)] (12 states, the workspace frame), the
+    slave's clock shifted by tau_f (x_s^(t) = x_s(t + tau_f): the forward channel then reads the master now, the
+    backward one reads everything T late; the roots are the loop's). In free space (``normal`` None) or pressed
+    on a plane of unit normal n (contact K = wall_k n n^T, B = wall_b n n^T, MuJoCo's calibrated contact along n
+    only, frictionless):
+
+        mass v' = -b v + F_back(t - tau_b),   F_back = -(K x_s + B v_s) (position-force) or -F_c (position-position)
+        m_s v_s' = -d_s v_s + F_c - K x_s - B v_s,   F_c = k_c (x(t - tau_f) - x_s) + b_c (v(t - tau_f) - v_s)
+
+    mass: the master's tip-space inertia (``tip_mass``, kg), b its damping (N s/m), the slave isotropic."""
+    eye, zero = np.eye(3), np.zeros((3, 3))
+    inv = np.linalg.inv(mass)
+    n = np.zeros(3) if normal is None else np.asarray(normal, dtype=float) / np.linalg.norm(normal)
+    kw, bw = remote.wall_k * np.outer(n, n), remote.wall_b * np.outer(n, n)
+    ms, ds, kc, bc = remote.mass, remote.damping, remote.coupling_k, remote.coupling_b
+    a0 = np.block([[-params.b * inv, zero, zero, zero], [eye, zero, zero, zero],
+                   [bc / ms * eye, kc / ms * eye, -((ds + bc) * eye + bw) / ms, -(kc * eye + kw) / ms],
+                   [zero, zero, eye, zero]])
+    if remote.position_force:
+        back = [zero, zero, -inv @ bw, -inv @ kw]
+    else:  # -F_c(t - tau_b) = -(k_c (x(t - T) - x_s^(t - T)) + b_c (v(t - T) - v_s^(t - T)))
+        back = [-bc * inv, -kc * inv, bc * inv, kc * inv]
+    a1 = np.block([back, [zero] * 4, [zero] * 4, [zero] * 4])
+    return a0, a1
+
+
+def modal_masses(mass: np.ndarray, normal: np.ndarray | None = None) -> tuple[tuple[float, bool], ...] | None:
+    """The one-axis loops the linear three-axis loop splits into, as (master mass kg, in contact): in free space one
+    per eigenvalue of the tip inertia (the slave and the damping are isotropic, so the eigenvectors decouple the
+    loop); pressed on a plane of normal n that is an eigenvector of the tip inertia (always for the Cartesian
+    handle), the loop along n in contact and the two tangent ones free. None when n is no eigenvector (the
+    PHANToM at most poses): the normal and the tangents are coupled through the master's inertia."""
+    if normal is None:
+        return tuple((float(m), False) for m in np.linalg.eigvalsh(mass))
+    n = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
+    along = float(n @ mass @ n)
+    if np.linalg.norm(mass @ n - along * n) > 1e-9 * np.linalg.norm(mass):
+        return None
+    tangents = np.linalg.svd(np.eye(3) - np.outer(n, n))[0][:, :2]  # an orthonormal basis of the plane
+    return ((along, True), *((float(m), False) for m in np.linalg.eigvalsh(tangents.T @ mass @ tangents)))
+
+
+def loop_roots3(params: ImpedanceParams, remote: bilateral.Remote, setup: device3.Setup3, tau_f: float, tau_b: float,
+                *, normal: np.ndarray | None = None, count: int = 2) -> dict:
+    """The linear three-axis loop's rightmost roots (rad/s) and whether it is stable, as ``bilateral.loop_stability``
+    says them: ``rightmost`` [re, im], ``stable``, ``drift_mode`` (free space, or the plane's tangents: nothing
+    ties the positions to the ground, s = 0 is a root at every delay, left out of ``stable`` and ``rightmost``),
+    ``split``: the loop's one-axis loops (``modal_masses``: each ``bilateral.loop_stability`` with that master
+    mass; ``masses`` kg and ``contact``), or None when it does not split (then the 12 coupled states of ``loop_matrices3``, position-force only:
+    its delay term is of rank one; a coupled position-position loop reads all 12 states late, too slow for a run's
+    summary: ``exact`` None and why)."""
+    mass = tip_mass(params, setup)
+    modes = modal_masses(mass, normal)
+    if modes is not None:
+        found = {}
+        for m, contact in dict.fromkeys((float(f"{m:.12g}"), c) for m, c in modes):  # a mass met twice: once
+            found[m, contact] = bilateral.loop_stability(ImpedanceParams(m, params.b, params.k), remote,
+                                                         bilateral.Operator(), tau_f, tau_b, contact=contact,
+                                                         count=count)
+        located = [f["rightmost"] for f in found.values() if f["rightmost"] is not None]
+        return {"rightmost": max(located, key=lambda r: r[0]) if located else None,
+                "stable": all(f["stable"] for f in found.values()),
+                "drift_mode": any(f["drift_mode"] for f in found.values()),
+                "split": {"masses": [m for m, _ in modes], "contact": [c for _, c in modes]}}
+    if not remote.position_force:
+        return {"exact": None, "reason": "the master's tip inertia couples the plane's normal with its tangents and "
+                "the position-position loop reads all 12 states late: not computed in a run's summary"}
+    a0, a1 = loop_matrices3(params, remote, mass, normal=normal)
+    round_trip = tau_f + tau_b
+    if round_trip > 0.0:
+        roots = characteristic_roots(a0, a1, round_trip, count + 1)
+    else:
+        roots = np.linalg.eigvals(a0 + a1)
+        roots = roots[np.lexsort((-roots.imag, -roots.real))]
+    drift = np.abs(roots) * max(tau_f, tau_b, 1e-3) < 1e-9
+    rest = roots[~drift][:count]
+    return {"rightmost": [float(rest[0].real), float(rest[0].imag)] if rest.size else None,
+            "stable": bool(rest.size == 0 or rest[0].real < 0), "drift_mode": bool(drift.any()), "split": None}
+
+
+def exact_roots(params: ImpedanceParams, remote: bilateral.Remote, setup: device3.Setup3, backward: DelayProfile,
+                forward: DelayProfile | None) -> dict:
+    """The summary's exact roots of the three-axis bilateral loop where it is linear (constant delays):
+    ``roots_free`` (free space) and ``roots_contact`` by obstacle: the plane (pressed along its normal,
+    ``plane_normal``), and for the sphere and the box edge why there is none (``NONLINEAR``). The PHANToM's are
+    its linearization at its pose (``tip_mass``). An architecture other than position-force or position-position,
+    or a varying delay: ``exact`` None and the reason."""
+    from testbed.errors import ConvergenceError
+
+    reason = None
+    if remote.architecture not in ("position-force", "position-position"):
+        reason = "the three-axis loop's exact roots are those of position-force and position-position"
+    elif not backward.constant or (forward is not None and not forward.constant):
+        reason = "the linear loop's roots need constant delays"
+    if reason is not None:
+        return {f"roots_{case}": {"exact": None, "reason": reason} for case in ("free", "contact")}
+    tau_b, tau_f = float(backward.hi), float(forward.hi) if forward is not None else 0.0
+    out: dict = {}
+    for case, normal in (("free", None), ("contact", plane_normal())):
+        try:
+            facts = loop_roots3(params, remote, setup, tau_f, tau_b, normal=normal)
+        except ConvergenceError as err:  # an extra that cannot be computed never discards the run
+            facts = {"exact": None, "reason": f"not computed: {err}"}
+        if case == "free":
+            out["roots_free"] = facts
+        else:
+            out["roots_contact"] = {"plane": {**facts, "normal": normal.tolist()},
+                                    **{name: {"exact": None, "reason": why} for name, why in NONLINEAR.items()}}
+    return out
