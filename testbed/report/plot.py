@@ -72,20 +72,17 @@ def _figures(name: str, tr: dict[str, np.ndarray], meta: dict[str, Any],
     return out
 
 
-#: a three-axis run's (K, 3) series (x, y, z of the workspace frame) by role, each under its trace names
-THREE_AXIS = {"tip": ("tip_position",), "f_operator": ("tip_force_operator",), "f_remote": ("tip_force_remote",),
-              "slave": ("slave_position",), "f_contact": ("f_contact3",), "f_coupling": ("f_coupling3",)}
+#: a three-axis run's (K, 3) series (x, y, z of the workspace frame) by role: the tip's displacement from its start,
+#: the operator's force, the remote force F_e (the tip feels -F_e), the slave's displacement, its contact and
+#: coupling forces
+THREE_AXIS = {"tip": "x_device", "f_operator": "f_operator", "f_remote": "f_wall", "slave": "slave_position",
+              "f_contact": "f_contact3", "f_coupling": "f_coupling3"}
 AXES = ("x", "y", "z")
 
 
 def _three_axis(tr: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """A three-axis run's (K, 3) series by role (``THREE_AXIS``), empty for a one-axis run."""
-    out = {}
-    for role, names in THREE_AXIS.items():
-        for name in names:
-            if name in tr and np.ndim(tr[name]) == 2:
-                out[role] = np.asarray(tr[name])
-                break
+    out = {role: np.asarray(tr[name]) for role, name in THREE_AXIS.items() if name in tr and np.ndim(tr[name]) == 2}
     return out if "tip" in out else {}
 
 
@@ -94,7 +91,7 @@ def tip_panels(t: np.ndarray, tip: dict[str, np.ndarray], tr: dict[str, np.ndarr
     mm; a bilateral run's slave beside it), ``tip_forces`` (the operator's and the remote force on the tip, a
     bilateral run's contact and coupling forces on the slave, N) and ``tip_error`` where the run has errors (a
     bilateral run's master - slave, um; a surrogate run's device - surrogate along its direction)."""
-    x = tip["tip"] - tip["tip"][0]
+    x = tip["tip"]
     views: dict[str, list[dict]] = {"tip": [], "tip_forces": []}
     errors = []
     for i, axis in enumerate(AXES):
@@ -105,7 +102,7 @@ def tip_panels(t: np.ndarray, tip: dict[str, np.ndarray], tr: dict[str, np.ndarr
                            "lines": [(t, (x[:, i] - tip["slave"][:, i]) * 1e6, None)]})
         views["tip"].append({"ylabel": f"{axis} (mm)", "lines": lines})
         forces = [(t, tip[role][:, i], label) for role, label in
-                  (("f_operator", "operator F_h"), ("f_remote", "remote force on the tip (delayed)"),
+                  (("f_operator", "operator F_h d"), ("f_remote", "remote F_e (delayed; the tip feels -F_e)"),
                    ("f_contact", "contact on the slave (MuJoCo)"), ("f_coupling", "coupling on the slave"))
                   if role in tip]
         views["tip_forces"].append({"ylabel": f"F {axis} (N)", "lines": forces})
