@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 from reference import solve_bilateral, step_force
 
-from testbed.physics import bilateral, device, device3, inputs, profiles, remote3
+from testbed import load_experiment
+from testbed.cli import main
+from testbed.physics import bilateral, device, device3, inputs, phantom, profiles, remote3
 from testbed.physics.plant import ImpedanceParams
 
 P = ImpedanceParams(1.0, 100.0, 2000.0)
@@ -124,3 +126,108 @@ def test_bad_three_axis_bilateral_input_names_the_key(tmp_path, extra, key):
     with pytest.raises(ConfigError) as info:
         load_experiment(path)
     assert info.value.key == key and "\n" not in str(info.value), str(info.value)
+
+
+# ------------------------------------------------------------------------------------------------ exact roots
+
+
+def characteristic_matrix(s: complex, mass: np.ndarray, b: float, remote, tau_f: float, tau_b: float,
+                          normal=None) -> np.ndarray:
+    """The three-axis loop's characteristic matrix in the positions (x, x_s), written from its equations (the
+    module docstring of remote3), three delays as they are (no shift): a root makes it singular."""
+    eye = np.eye(3)
+    n = np.zeros(3) if normal is None else np.asarray(normal) / np.linalg.norm(normal)
+    wall = (remote.wall_k + remote.wall_b * s) * np.outer(n, n)
+    c = remote.coupling_k + remote.coupling_b * s
+    slave = (remote.mass * s ** 2 + (remote.damping + remote.coupling_b) * s + remote.coupling_k) * eye + wall
+    master = mass * s ** 2 + b * s * eye
+    if remote.position_force:  # the contact force on the slave, tau_b late
+        top = [master, wall * np.exp(-s * tau_b)]
+    else:  # -F_c, tau_b late: the master itself tau_f + tau_b late, the slave tau_b late
+        top = [master + c * np.exp(-s * (tau_f + tau_b)) * eye, -c * np.exp(-s * tau_b) * eye]
+    return np.block([top, [-c * np.exp(-s * tau_f) * eye, slave]])
+
+
+def singular(matrix: np.ndarray) -> float:
+    sv = np.linalg.svd(matrix, compute_uv=False)
+    return float(sv[-1] / sv[0])
+
+
+@pytest.mark.parametrize("architecture", ["position-force", "position-position"])
+@pytest.mark.parametrize("contact", [False, True])
+def test_cartesian_roots_zero_the_hand_written_characteristic_function(architecture, contact):
+    remote = bilateral.Remote(kind="mujoco", scene=remote3.SCENE, architecture=architecture)
+    setup = device3.Setup3("cartesian3")
+    n = remote3.plane_normal()
+    facts = remote3.loop_roots3(P, remote, setup, TAU_F, TAU_B, normal=n if contact else None)
+    assert facts["drift_mode"]  # free space, or the plane's tangents: s = 0 at every delay
+    s = complex(*facts["rightmost"])
+    m = characteristic_matrix(s, P.m * np.eye(3), P.b, remote, TAU_F, TAU_B, n if contact else None)
+    assert singular(m) < 1e-10
+    # the test tells a root from a near miss: 0.1 % off, the matrix is far from singular
+    assert singular(characteristic_matrix(s * 1.001, P.m * np.eye(3), P.b, remote, TAU_F, TAU_B,
+                                          n if contact else None)) > 1e-7
+
+
+def test_position_force_free_space_roots_are_the_slaves_and_the_masters_by_hand():
+    """Free space, position-force: nothing comes back, the slave is m_s s^2 + (d_s + b_c) s + k_c = 0 and the
+    master m s^2 + b s = 0 (s = 0, the drift, and -b/m): the rightmost root by the quadratic formula."""
+    remote = bilateral.Remote(kind="mujoco", scene=remote3.SCENE, architecture="position-force")
+    facts = remote3.loop_roots3(P, remote, device3.Setup3("cartesian3"), TAU_F, TAU_B)
+    a, b, c = remote.mass, remote.damping + remote.coupling_b, remote.coupling_k
+    slave = (-b + np.sqrt(complex(b * b - 4 * a * c))) / (2 * a)
+    expected = max([slave, complex(-P.b / P.m)], key=lambda r: r.real)
+    assert facts["rightmost"] == pytest.approx([expected.real, abs(expected.imag)], rel=1e-12)
+    assert facts["stable"] and facts["drift_mode"]
+
+
+def test_pressed_on_the_plane_the_contact_decays_at_the_exact_rate():
+    """Position-force pressed on the tilted plane (the run of test_the_tilted_plane_...): the contact force's
+    oscillation decays at the rightmost root's real part (measured -16.7 1/s against the exact -16.15)."""
+    from testbed.execution.runner import contact_stability
+
+    _, remote, result = run((0.3, -0.6, -0.8))
+    t, f = result.trace["t"], np.linalg.norm(result.trace["f_contact3"], axis=1)
+    assert np.all(f[np.argmax(f > 0):] > 0)  # pressed without leaving the plane: the contact loop is the linear one
+    measured = contact_stability(t, f, None)["decay_rate"]
+    exact = remote3.loop_roots3(P, remote, device3.Setup3("cartesian3"), TAU_F, TAU_B,
+                                normal=remote3.plane_normal())["rightmost"][0]
+    assert measured == pytest.approx(exact, rel=0.1)
+
+
+def test_phantom_coupled_plane_roots_zero_the_characteristic_function():
+    """The PHANToM at a pose where the plane's normal is no eigenvector of its tip inertia: the 12 coupled states
+    (position-force); its linearized loop's root makes the hand-written matrix with (J M^-1 J^T)^-1 singular."""
+    pose = (0.0, 0.2, 0.3)
+    setup = device3.Setup3("phantom_premium_1_5", pose=pose)
+    params = ImpedanceParams(1.0, 20.0, 800.0)
+    remote = bilateral.Remote(kind="mujoco", scene=remote3.SCENE, architecture="position-force")
+    n = remote3.plane_normal()
+    j = phantom.PAPER_TO_WORLD @ phantom.jacobian(pose)
+    mass = np.linalg.inv(j @ np.linalg.inv(phantom.mass_matrix(pose)) @ j.T)
+    facts = remote3.loop_roots3(params, remote, setup, 0.005, 0.01, normal=n)
+    assert facts["split"] is None  # coupled: solved as one 12-state loop
+    s = complex(*facts["rightmost"])
+    assert singular(characteristic_matrix(s, mass, params.b, remote, 0.005, 0.01, n)) < 1e-10
+    assert not facts["stable"]  # this light master chatters on the contact in position-force (see above)
+
+
+def test_the_summary_has_the_exact_roots_and_says_why_not_for_the_sphere_and_the_edge(tmp_path):
+    import json
+
+    assert main(["run", "experiments/cartesian3_contact.toml", "--out", str(tmp_path), "--set", "run.duration=0.2",
+                 "--set", "output.record=false"]) == 0
+    summary = json.loads((tmp_path / "cartesian3_contact.json").read_text())
+    summary = summary.get("summary", summary)
+    facts = summary["axes3"]["bilateral"]
+    exp = load_experiment("experiments/cartesian3_contact.toml").runs()[0]
+    plane = facts["roots_contact"]["plane"]
+    m = characteristic_matrix(complex(*plane["rightmost"]), exp.plant.m * np.eye(3), exp.plant.b, exp.remote, 0.01,
+                              0.02, plane["normal"])
+    assert singular(m) < 1e-10
+    assert facts["roots_free"]["stable"] is True
+    for name in ("ball", "block"):
+        assert facts["roots_contact"][name]["exact"] is None
+        assert "nonlinear contact geometry" in facts["roots_contact"][name]["reason"]
+    assert "contact_stability" in facts  # the measured verdict stays
+    assert summary["units"]["axes3.bilateral.roots_contact.plane.rightmost"] == "1/s"
