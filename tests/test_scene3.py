@@ -54,7 +54,7 @@ def test_phantom_bodies_are_mujocos_poses_of_the_recorded_angles(phantom_run):
     model = mujoco.MjModel.from_xml_path(str(scene_path("phantom_premium_1_5.xml")))
     data = mujoco.MjData(model)
     start = phantom.PAPER_TO_WORLD @ phantom.forward_kinematics(meta["config"]["device"]["pose"])
-    for body, pose in poses.items():
+    for pose in poses.values():
         assert np.array_equal(pose["step"], steps)  # one frame every SCENE_EVERY steps, none missing
     for f, k in enumerate(steps):
         q1, q2, q3 = trace["joint_angles"][k]

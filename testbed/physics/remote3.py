@@ -323,9 +323,9 @@ def loop_roots3(params: ImpedanceParams, remote: bilateral.Remote, setup: device
     says them: ``rightmost`` [re, im], ``stable``, ``drift_mode`` (free space, or the plane's tangents: nothing
     ties the positions to the ground, s = 0 is a root at every delay, left out of ``stable`` and ``rightmost``),
     ``split``: the loop's one-axis loops (``modal_masses``: each ``bilateral.loop_stability`` with that master
-    mass; ``masses`` kg and ``contact``), or None when it does not split (then the 12 coupled states of ``loop_matrices3``, position-force only:
-    its delay term is of rank one; a coupled position-position loop reads all 12 states late, too slow for a run's
-    summary: ``exact`` None and why)."""
+    mass; ``masses`` kg and ``contact``), or None when it does not split (then the 12 coupled states of
+    ``loop_matrices3``, position-force only: its delay term is of rank one; a coupled position-position loop
+    reads all 12 states late, too slow for a run's summary: ``exact`` None and why)."""
     mass = tip_mass(params, setup)
     modes = modal_masses(mass, normal)
     if modes is not None:
@@ -372,15 +372,13 @@ def exact_roots(params: ImpedanceParams, remote: bilateral.Remote, setup: device
     if reason is not None:
         return {f"roots_{case}": {"exact": None, "reason": reason} for case in ("free", "contact")}
     tau_b, tau_f = float(backward.hi), float(forward.hi) if forward is not None else 0.0
-    out: dict = {}
-    for case, normal in (("free", None), ("contact", plane_normal())):
+    def roots(normal: np.ndarray | None) -> dict:
         try:
-            facts = loop_roots3(params, remote, setup, tau_f, tau_b, normal=normal)
+            return loop_roots3(params, remote, setup, tau_f, tau_b, normal=normal)
         except ConvergenceError as err:  # an extra that cannot be computed never discards the run
-            facts = {"exact": None, "reason": f"not computed: {err}"}
-        if case == "free":
-            out["roots_free"] = facts
-        else:
-            out["roots_contact"] = {"plane": {**facts, "normal": normal.tolist()},
-                                    **{name: {"exact": None, "reason": why} for name, why in NONLINEAR.items()}}
-    return out
+            return {"exact": None, "reason": f"not computed: {err}"}
+
+    normal = plane_normal()
+    return {"roots_free": roots(None),
+            "roots_contact": {"plane": {**roots(normal), "normal": normal.tolist()},
+                              **{name: {"exact": None, "reason": why} for name, why in NONLINEAR.items()}}}

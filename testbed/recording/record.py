@@ -235,6 +235,7 @@ class RecordingWriter:
         """A three-axis scene's frames (the control steps ``pick`` of ``block``): each body's pose
         (``/scene/bodies/<body>``, MuJoCo's xpos and xquat of the recorded joints), the remote force as an arrow at
         the tip and the tip's path (one static strip per batch, joined to the previous one: the whole trail)."""
+        assert self.scene is not None
         view = self.scene["bodies"]
         frames = {source.series: np.asarray(block[source.series])[pick] for source in view.sources}
         xpos, xquat = view.poses(frames)
@@ -444,9 +445,9 @@ def load_packets(path: str | Path) -> dict[str, np.ndarray] | None:
 
 
 def load_body_poses(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
-    """A three-axis recording's bodies as the 3D view moves them: by body name (``/`` written ``_``), ``step`` (the frames' control
-    steps), ``translation`` (F x 3, m, world frame) and ``quaternion`` (F x 4, w, x, y, z); empty for a recording
-    without bodies (the slider's)."""
+    """A three-axis recording's bodies as the 3D view moves them: by body name (``/`` written ``_``), ``step``
+    (the frames' control steps), ``translation`` (F x 3, m, world frame) and ``quaternion`` (F x 4, w, x, y, z);
+    empty for a recording without bodies (the slider's)."""
     path = Path(path)
     parts: dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
     for chunk in _chunks(path):
