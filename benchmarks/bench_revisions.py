@@ -42,6 +42,7 @@ with tempfile.TemporaryDirectory() as out:
 
 def export(revision: str, into: Path) -> Path:
     """The tree of ``revision`` under ``into`` (git archive; nothing of the working tree)."""
+    into.mkdir(parents=True)
     archive = into / "tree.tar"
     with archive.open("wb") as handle:
         subprocess.run(["git", "-C", str(ROOT), "archive", revision], stdout=handle, check=True)
