@@ -35,7 +35,7 @@ exp = load_experiment(shipped_experiment("fig4_step_delays.toml"),
 with tempfile.TemporaryDirectory() as out:
     run_one(exp, out)
     wall, cpu = time.perf_counter(), time.process_time()
-    run_one(exp, out)
+    run_one(exp, out, overwrite=True)
     print(json.dumps([time.perf_counter() - wall, time.process_time() - cpu]))
 """
 
