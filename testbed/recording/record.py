@@ -4,8 +4,10 @@ Layout (version ``LAYOUT_VERSION``), on a ``sim_time`` timeline (s) and an integ
 every series of ``testbed.recording.trace.SERIES`` at its entity path (``/device/x``, ``/force/wall``,
 ``/delay/tau_hat``, ``/surrogate/x``, ...; a column series such as the TP weights at ``<entity>/<i>``, i = 1..R,
 and a three-axis device's own series at ``<entity>/1..3``, x, y, z),
-``/scene/handle`` and ``/scene/wall`` for the 3D view (true scale, m), and ``/meta`` (static: layout version,
-resolved config, summary, versions as JSON strings). A packet delay's log is on a ``packet`` timeline at
+``/scene/handle`` and ``/scene/wall`` for the 3D view (true scale, m; a three-axis device: its scene's geoms at
+``/scene/bodies/<body>/<geom>``, each body's pose per frame at ``/scene/bodies/<body>``, the fixed geoms and the
+environment at ``/scene/world/<name>``, ``/scene/force`` and ``/scene/trail/<i>``), and ``/meta`` (static: layout
+version, resolved config, summary, versions as JSON strings). A packet delay's log is on a ``packet`` timeline at
 ``/network/packets/<name>`` (``trace.PACKET_SERIES``), its arrivals and losses marked on the delay plot at
 ``/delay/packets/*``.
 

@@ -5,7 +5,9 @@ surrogate), ``<run>_error.png`` (device - surrogate), ``<run>_forces.png`` (oper
 ``<run>_delay.png`` (tau and tau_hat, and the histogram of tau_hat - tau), ``<run>_weights.png`` (the TP
 weights at tau_hat) and, for a packet delay, ``<run>_packets.png`` (the age of the held sample with every
 packet's arrival, loss and rejection marked); a bilateral run's slave beside the device in the position view, its
-contact and coupling forces in ``<run>_remote_forces.png`` and its forward delay in the delay view.
+contact and coupling forces in ``<run>_remote_forces.png`` and its forward delay in the delay view. A three-axis
+run instead: ``<run>_tip.png``, ``<run>_tip_forces.png`` and ``<run>_tip_error.png`` (one panel per axis x, y, z;
+``tip_panels``), the PHANToM's ``<run>_joint_angles.png`` and the delay view.
 """
 
 from __future__ import annotations
