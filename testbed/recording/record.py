@@ -133,8 +133,10 @@ class RecordingWriter:
     ``wall_center`` and ``wall_half_size`` (m) to draw the 3D view; a bilateral run has, instead of the wall, the
     slave's tip
     (``slave_center``, ``slave_radius``, moved by ``x_remote``) and the remote wall (``remote_wall_center``,
-    ``remote_wall_half_size``); a three-axis device's ``tip_start`` (m, workspace frame: where its (K, 3)
-    ``x_device``, a displacement, starts from; default the origin).
+    ``remote_wall_half_size``); a three-axis device has ``bodies`` (a ``devices3.BodyView``: its scene's shapes,
+    logged once under their bodies, and the kinematics that poses the bodies at each frame from the recorded joints)
+    and ``tip_start`` (m, workspace frame: where its (K, 3) ``x_device``, a displacement, starts from; default the
+    origin), for the force arrow and the trail.
     """
 
     def __init__(self, path: str | Path, *, name: str, control_dt: float, keys: set[str],
