@@ -291,8 +291,10 @@ def run_verdict(exp: Experiment, trace: _trace.Trace, stopped: str | None,
         return {**out, "class": "unstable", "reason": "diverged"}
     if contact is not None:
         if contact.get("reason") == "no contact":
-            return {**out, "reason": "no contact: the free-space loop drifts, no decay to judge; testbed "
-                                     "bilateral-roots gives the exact class", "judged_on": "f_contact"}
+            exact = ("the summary's axes3.bilateral.roots_free" if exp.device.model != "slider"
+                     else "testbed bilateral-roots")
+            return {**out, "reason": f"no contact: the free-space loop drifts, no decay to judge; {exact} gives the "
+                                     "exact class", "judged_on": "f_contact"}
         return {**out, "class": contact["class"], "reason": contact["reason"], "decay_rate": contact["decay_rate"],
                 "judged_on": "f_contact"}
     sampled_final = _sampled.settle_position(exp) if exp.device.servo(exp.environment) is not None else None
