@@ -154,3 +154,23 @@ def test_plot_writes_the_three_panel_pngs(bilateral_run, tmp_path):
     # figures.traces: 2.2 in per panel + 0.6 in at 100 dpi: three panels are 720 px high
     for name in ("tip", "tip_forces", "tip_error"):
         assert png_height(files[f"cartesian3_contact_{name}.png"].read_bytes()) == 720
+
+
+def views_of(container, out=None):
+    """(name, origin) of every view in a blueprint's container tree."""
+    out = [] if out is None else out
+    for child in getattr(container, "contents", None) or []:
+        views_of(child, out)
+    if hasattr(container, "origin"):
+        out.append((container.name, container.origin))
+    return out
+
+
+def test_the_default_blueprint_plots_the_phantoms_joint_angles():
+    from testbed.recording import trace
+
+    with_angles = views_of(record.blueprint(set(trace.DEVICE) | {"joint_angles"}).root_container)
+    assert ("Joint angles q1, q2, q3 (rad)", trace.BY_NAME["joint_angles"].entity) in with_angles
+    assert ("Device", "/scene") in with_angles  # the 3D view
+    slider = views_of(record.blueprint(set(trace.DEVICE)).root_container)
+    assert not any(origin == trace.BY_NAME["joint_angles"].entity for _, origin in slider)
