@@ -129,6 +129,9 @@ def summarize(exp: Experiment, dev: _device.DeviceRun, trace: _trace.Trace) -> d
         del summary["margin"]  # the one-axis loops' margins are not this loop's
         summary["axes3"] = _device3.summary3(setup, exp.plant, exp.delay, full, "mujoco")
         summary["axes3"]["bilateral"] = _remote3.summary(trace, exp.remote)
+        # the linear loop's exact roots: free space, and pressed on the plane along its normal
+        summary["axes3"]["bilateral"].update(_remote3.exact_roots(exp.plant, exp.remote, setup, exp.delay,
+                                                                  exp.delay_forward))
         force = np.linalg.norm(np.asarray(trace["f_contact3"]), axis=1)
         summary["axes3"]["bilateral"]["contact_stability"] = contact_stability(t, force, dev.stopped)
         return summary
@@ -230,6 +233,9 @@ SUMMARY_UNITS: dict[str, str] = {
     "axes3.bilateral.slave_final_displacement": "m", "axes3.bilateral.contact_stability.decay_rate": "1/s",
     "axes3.bilateral.contact_stability.late_from": "s", "axes3.bilateral.contact_stability.window": "s",
     "axes3.bilateral.contact_stability.dead_zone": "1/s",
+    "axes3.bilateral.roots_free.rightmost": "1/s", "axes3.bilateral.roots_free.split.masses": "kg",
+    "axes3.bilateral.roots_contact.plane.rightmost": "1/s", "axes3.bilateral.roots_contact.plane.split.masses": "kg",
+    "axes3.bilateral.roots_contact.plane.normal": "1",
     "axes3.linearized.tau": "s", "axes3.linearized.rightmost_real": "1/s", "axes3.linearized.rightmost_imag": "rad/s",
     "timings.device_loop_s": "s", "timings.per_physics_step_us": "us", "timings.real_time_factor": "1",
     "timings.run_s": "s", "timings.total_s": "s",
@@ -285,8 +291,10 @@ def run_verdict(exp: Experiment, trace: _trace.Trace, stopped: str | None,
         return {**out, "class": "unstable", "reason": "diverged"}
     if contact is not None:
         if contact.get("reason") == "no contact":
-            return {**out, "reason": "no contact: the free-space loop drifts, no decay to judge; testbed "
-                                     "bilateral-roots gives the exact class", "judged_on": "f_contact"}
+            exact = ("the summary's axes3.bilateral.roots_free" if exp.device.model != "slider"
+                     else "testbed bilateral-roots")
+            return {**out, "reason": f"no contact: the free-space loop drifts, no decay to judge; {exact} gives the "
+                                     "exact class", "judged_on": "f_contact"}
         return {**out, "class": contact["class"], "reason": contact["reason"], "decay_rate": contact["decay_rate"],
                 "judged_on": "f_contact"}
     sampled_final = _sampled.settle_position(exp) if exp.device.servo(exp.environment) is not None else None
@@ -337,10 +345,14 @@ def _scene_geometry(exp: Experiment, plan_: _device.PhysicsPlan) -> dict:
     """Handle and wall boxes for the 3D view, from the compiled scene (m)."""
     import mujoco
 
-    if exp.device.model != "slider":  # a three-axis device: its tip, drawn where it moves (no wall box)
-        start = (_device3.phantom_rest_tip(exp.device.pose).tolist() if exp.device.model == "phantom_premium_1_5"
-                 else [0.0, 0.0, 0.0])
-        return {"handle_half_size": [0.008, 0.008, 0.008], "tip_trail": True, "tip_start": start}
+    if exp.device.model != "slider":  # a three-axis device: its scene's own geoms, moved by the recorded joints
+        setup = _device3.setup_of(exp.device, exp.environment)
+        assert setup is not None
+        start = _device3.phantom_rest_tip(setup.pose) if setup.model == "phantom_premium_1_5" else np.zeros(3)
+        if exp.bilateral:
+            channels = _bilateral.plan_channels(exp.delay, exp.delay_forward, exp.remote, exp.device)
+            return {"bodies": _remote3.scene_view(exp.plant, exp.remote, setup, channels), "tip_start": start.tolist()}
+        return {"bodies": _device3.scene_view(exp.plant, exp.environment, setup), "tip_start": start.tolist()}
     if exp.bilateral:
         channels = _bilateral.plan_channels(exp.delay, exp.delay_forward, exp.remote, exp.device)
         model = _bilateral.build_model(exp.plant, exp.remote, exp.operator, channels, interp=exp.device.interp,
