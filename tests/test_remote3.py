@@ -115,6 +115,9 @@ def test_the_phantom_as_master_presses_the_plane_along_its_normal():
 @pytest.mark.parametrize("extra, key", [
     ("[remote]\nkind = 'mujoco'\n", "remote.scene"),
     ("[remote]\nkind = 'mujoco'\nscene = 'remote3.xml'\n[operator]\nkind = 'impedance'\n", "operator.kind"),
+    ("[remote]\nkind = 'mujoco'\nscene = 'remote3.xml'\narchitecture = 'wave'\n", "remote.architecture"),
+    ("[remote]\nkind = 'mujoco'\nscene = 'remote3.xml'\narchitecture = 'four-channel'\nc1 = 0.5\n",
+     "remote.architecture"),
 ])
 def test_bad_three_axis_bilateral_input_names_the_key(tmp_path, extra, key):
     from testbed import load_experiment

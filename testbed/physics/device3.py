@@ -166,6 +166,10 @@ def check_experiment(device: DeviceConfig, environment: Environment, profile: De
     if remote.kind == "mujoco" and Path(remote.scene).name != "remote3.xml":
         raise ConfigError("a three-axis device's remote side is the scene remote3.xml (a slave tip on three slides "
                           "among a plane, a sphere and a box)", key="remote.scene", value=remote.scene)
+    if remote.kind == "mujoco" and remote.architecture not in ("position-force", "position-position"):
+        raise ConfigError("the three-axis bilateral loop runs position-force and position-position only (the "
+                          "four-channel and wave laws are one-axis)", key="remote.architecture",
+                          value=remote.architecture)
     if forward is not None and getattr(forward, "network", False):
         raise ConfigError("packets are not carried by the three-axis loop yet", key="delay_forward.kind")
     for present, key in ((controller is not None, "controller"), (surrogate is not None, "surrogate"),
