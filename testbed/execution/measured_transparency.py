@@ -36,14 +36,17 @@ def loop_two_port(exp):
     loop = exact_loop(exp)
     if loop.reason is not None:
         raise ConfigError(f"{where}: no exact Z_t to measure against: {loop.reason}")
-    arch = exp.remote.architecture
-    if arch not in tr.ARCHITECTURES[:2]:
-        raise ConfigError(f"{where}: remote.architecture = {arch!r}: the measured transparency knows the exact "
-                          f"two-port of {' and '.join(tr.ARCHITECTURES[:2])} in the simulated loop")
+    remote = exp.remote
+    if remote.wave and remote.wave_drift_k != 0.0:
+        raise ConfigError(f"{where}: remote.wave_drift_k = {remote.wave_drift_k:g}: the simulated wave loop's exact "
+                          "two-port (transparency.wave_port) is the channel without drift correction; set it to 0")
+    # the simulated wave loop's slave is the channel's port itself (``wave_port``), the four-channel's gains its own
+    arch = "wave-port" if remote.wave else remote.architecture
     params = ImpedanceParams(m=exp.plant.m, b=exp.plant.b + loop.kv + loop.damping, k=exp.plant.k)
 
     def h_of(w):
-        return tr.hybrid(arch, params, exp.remote, w, loop.tau_f, loop.tau)
+        return tr.hybrid(arch, params, remote, w, loop.tau_f, loop.tau, gains=remote.gains,
+                         wave_impedance=remote.wave_b)
 
     return loop, h_of
 
@@ -61,6 +64,25 @@ def contact_state(f_contact: np.ndarray, where: str) -> str:
     raise ConfigError(f"{where}: the slave touched the wall in {touching.mean():.1%} of the analysed samples: the "
                       "contact was made or released, so the loop is not linear; press it all along (a multisine "
                       "offset, wall_x = 0) or keep the wall out of reach")
+
+
+def counted_decay(exp, loop, state: str) -> float:
+    """A certified decay rate (1/s) of the loops whose roots are counted, not located (four-channel, wave): the
+    largest sigma with no characteristic root at Re s >= -sigma (``dde.decay_margin`` on the loop's
+    quasi-polynomial, ``state`` "free" or "contact", the damping injection with it), up to DECAY_CAP. 0 for the
+    wave loop: its chain of roots approaches the imaginary axis (gain 1), so no rate bounds every mode; the
+    caller then skips half the recorded periods."""
+    from testbed.physics import bilateral as bl
+    from testbed.physics.dde import decay_margin
+
+    polynomials = bl.four_channel_quasi_polynomial if exp.remote.four_channel else bl.wave_quasi_polynomial
+    p0, p1 = polynomials(exp.plant, exp.remote, exp.operator, contact=state == "contact",
+                         damping=loop.kv + loop.damping)
+    return decay_margin(p0, p1, loop.tau_f + loop.tau, cap=DECAY_CAP)
+
+
+#: the largest decay rate ``counted_decay`` certifies (1/s): faster transients are gone within a period anyway
+DECAY_CAP = 200.0
 
 
 def settle_periods(rightmost: float, period: float) -> int:
@@ -124,7 +146,8 @@ def recording_transparency(path: str | Path, *, skip_periods: int | None = None)
         if not roots.get("stable", False):
             raise ConfigError(f"{where}: the loop {'in contact' if state0 == 'contact' else 'in free space'} is "
                               f"not stable at its delays (summary bilateral.roots_{state0}): no steady response")
-        skip_periods = settle_periods(float(roots["rightmost"][0]), n * dt)
+        rightmost = roots["rightmost"][0] if roots.get("rightmost") else -counted_decay(exp, loop, state0)
+        skip_periods = settle_periods(float(rightmost), n * dt) if rightmost < 0 else total // n // 2
     periods = total // n - skip_periods
     if periods < MIN_PERIODS:
         raise ConfigError(f"{where}: run.duration: {total} samples hold {total // n} whole period(s) of "

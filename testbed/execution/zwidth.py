@@ -37,11 +37,12 @@ def exact_stability(params: ImpedanceParams, remote: _bilateral.Remote, operator
     """The exact class of a cell: the loop in permanent contact (``bilateral.loop_stability``, its drift mode
     left out) with a damping injection ``damping`` (N s/m) at the master, u = -damping v, taken as continuous
     (the device holds it over the control step: a lag of half a step, felt only next to the boundary).
-    ``stable`` and ``rightmost`` (the rightmost root's real part, 1/s; None for the four-channel loop, whose roots
-    right of the axis are counted, ``bilateral.four_channel_stability``, not located)."""
-    if remote.four_channel:  # counted, not located: the neutral loop's roots in the right half plane
-        facts = _bilateral.four_channel_stability(params, remote, operator, tau_f, tau_b, contact=True,
-                                                  damping=damping)
+    ``stable`` and ``rightmost`` (the rightmost root's real part, 1/s; None for the four-channel and wave loops,
+    whose roots right of the axis are counted, ``bilateral.four_channel_stability``, ``bilateral.wave_stability``,
+    not located)."""
+    if remote.four_channel or remote.wave:  # counted, not located: the neutral loop's roots in the right half plane
+        counted = _bilateral.four_channel_stability if remote.four_channel else _bilateral.wave_stability
+        facts = counted(params, remote, operator, tau_f, tau_b, contact=True, damping=damping)
         return {"stable": facts["stable"], "rightmost": None}
     plant = ImpedanceParams(m=params.m, b=params.b + damping, k=params.k)
     facts = _bilateral.loop_stability(plant, remote, operator, tau_f, tau_b, contact=True, count=1)

@@ -305,14 +305,11 @@ def time_constant(remote: Remote) -> float:
     return min(stiff, remote.mass / drag) if drag > 0 else stiff
 
 
-#: why the wave loop has no exact roots here (docs/bilateral.md, "Wave variables"): said instead of roots by the
-#: summary, the margin and the Z-width maps; the four-channel loop's exact class is counted instead
-#: (``four_channel_stability``)
-NO_EXACT = {
-    "wave": "the wave loop is a neutral delay equation whose difference part has gain 1 (its waves reflect at both "
-            "ends, a chain of roots approaching the imaginary axis): its exact class is not computed here "
-            "(docs/bilateral.md); the measured verdict stands",
-}
+#: the architectures without an exact class, and why (said instead of roots by the summary, the margin and the
+#: Z-width maps): none now. The four-channel loop's class is counted (``four_channel_stability``); the wave loop's
+#: too (``wave_stability``): its difference part has gain 1, but the side of its chain of roots is decided at
+#: first order (``dde.unit_gain_chain``), and left of the axis the count has a certified radius
+NO_EXACT: dict[str, str] = {}
 #: the architectures whose exact answer is not ``loop_matrices``' DDE
 NOT_RETARDED = ("four-channel", "wave")
 
@@ -354,6 +351,53 @@ def four_channel_stability(params: ImpedanceParams, remote: Remote, operator: Op
     p0, p1 = four_channel_quasi_polynomial(params, remote, operator, contact=contact, damping=damping)
     count = right_half_plane_zeros(p0, p1, tau_f + tau_b)
     return {"roots": [], "rightmost": None, "stable": count == 0, "unstable_roots": count, "drift_mode": False}
+
+
+def wave_quasi_polynomial(params: ImpedanceParams, remote: Remote, operator: Operator, *, contact: bool,
+                          damping: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(P0, P1): the wave loop's characteristic function q(s) = P0(s) - P1(s) e^{-s T} (T = tau_f + tau_b;
+    coefficients, highest power first; docs/bilateral.md, "Wave variables"). With the master's impedance
+    Z_M = (m + m_h) s + b + damping + b_h + k_h / s (the hand's m_h, b_h, k_h; zero for a force operator), the
+    slave's Z_S = mass s + damping_s + wall_b + wall_k / s (the wall's terms zero in free space), the wave
+    impedance b and the drift spring K = wave_drift_k / s, the scattering at the two ends closes the loop:
+
+        (Z_M + b)(Z_S + b + K) - e^{-s T} ((Z_M + b)(Z_S + b + K) - 2 (b + K)(Z_S + Z_M)) = 0
+
+    (without drift: 1 = r_m r_s e^{-s T}, r = (Z - b) / (Z + b) each end's reflection), times s^2 and with the
+    factors s common to P0 and P1 taken out (drift modes: what the channel leaves untied). Its difference part has
+    gain 1: P0 and P1 share the lead (m + m_h) mass."""
+    hand = operator.impedance
+    m_h, b_h, k_h = (operator.mass, operator.damping, operator.stiffness) if hand else (0.0, 0.0, 0.0)
+    kw, bw = (remote.wall_k, remote.wall_b) if contact else (0.0, 0.0)
+    bv, kd = remote.wave_b, remote.wave_drift_k
+    zm = np.array([params.m + m_h, params.b + damping + b_h, k_h])  # s Z_M
+    zs = np.array([remote.mass, remote.damping + bw, kw])  # s Z_S
+    port = np.array([0.0, bv, 0.0])  # s b
+    drift = np.array([0.0, bv, kd])  # s (b + K)
+    p0 = np.polymul(np.polyadd(zm, port), np.polyadd(zs, drift))
+    p1 = np.polysub(p0, 2.0 * np.polymul(drift, np.polyadd(zs, zm)))
+    while p0.size > 1 and p0[-1] == 0.0 and p1[-1] == 0.0:
+        p0, p1 = p0[:-1], p1[:-1]
+    return p0, p1
+
+
+def wave_stability(params: ImpedanceParams, remote: Remote, operator: Operator, tau_f: float, tau_b: float, *,
+                   contact: bool, damping: float = 0.0) -> dict:
+    """The wave loop's exact class (docs/bilateral.md, "Wave variables"): its difference part has gain 1, so a chain
+    of roots approaches the imaginary axis; ``dde.unit_gain_chain`` says from which side. Left (every end passive:
+    positive damping at both), the roots in the closed right half plane are counted (``dde.right_half_plane_zeros``
+    inside the radius of ``dde._unit_gain_radius``); right (e.g. a drift spring too stiff for the ends' damping),
+    infinitely many are unstable (``unstable_roots`` None). ``stable`` (none right of the axis), ``rightmost`` None
+    (not located), ``drift_mode`` (a position the channel leaves untied: the master's without drift correction,
+    the common one in free space with a force operator; its s = 0 is taken out of q)."""
+    from testbed.physics.dde import right_half_plane_zeros, unit_gain_chain
+
+    p0, p1 = wave_quasi_polynomial(params, remote, operator, contact=contact, damping=damping)
+    drift = remote.wave_drift_k == 0.0 or (not contact and not operator.impedance)
+    if unit_gain_chain(p0, p1) < 0.0:
+        return {"roots": [], "rightmost": None, "stable": False, "unstable_roots": None, "drift_mode": drift}
+    count = right_half_plane_zeros(p0, p1, tau_f + tau_b)
+    return {"roots": [], "rightmost": None, "stable": count == 0, "unstable_roots": count, "drift_mode": drift}
 
 
 def neutral_gain(params: ImpedanceParams, remote: Remote, operator: Operator) -> float:
@@ -993,10 +1037,11 @@ def loop_matrices(params: ImpedanceParams, remote: Remote, operator: Operator, t
     (f_contact = wall_k delta + wall_b delta'), for constant delays tau_f, tau_b (s); see the module docstring.
     The four-channel and wave loops are neutral, not of this form: ConfigError naming ``remote.architecture``."""
     if remote.architecture in NOT_RETARDED:
-        raise ConfigError(NO_EXACT.get(remote.architecture, "the four-channel loop is a neutral delay equation (its "
-                                       "channels carry accelerations): its exact class is the count of its roots "
-                                       "right of the imaginary axis (the run summary's roots_contact, testbed "
-                                       "zwidth), not a located root"), key="remote.architecture",
+        carried = "accelerations" if remote.four_channel else "waves reflected at both ends"
+        raise ConfigError(NO_EXACT.get(remote.architecture, f"the {remote.architecture} loop is a neutral delay "
+                                       f"equation (its channels carry {carried}): its exact class is the count of "
+                                       "its roots right of the imaginary axis (the run summary's roots_contact, "
+                                       "testbed zwidth), not a located root"), key="remote.architecture",
                           value=remote.architecture)
     hand = operator.impedance
     m = params.m + (operator.mass if hand else 0.0)
@@ -1128,9 +1173,9 @@ def summary(trace, remote: Remote, operator: Operator, params: ImpedanceParams, 
         tau_f = float(forward.hi) if forward is not None else 0.0
         for case, contact in (("free", False), ("contact", True)):
             try:
-                if remote.four_channel:
-                    facts = four_channel_stability(params, remote, operator, tau_f, tau_b, contact=contact,
-                                                   damping=gains[1])
+                if remote.four_channel or remote.wave:
+                    counted = four_channel_stability if remote.four_channel else wave_stability
+                    facts = counted(params, remote, operator, tau_f, tau_b, contact=contact, damping=gains[1])
                 else:
                     facts = loop_stability(params, remote, operator, tau_f, tau_b, contact=contact, count=2,
                                            gains=gains)

@@ -764,9 +764,11 @@ def right_half_plane_zeros(p0: ArrayLike, p1: ArrayLike, delay: float) -> int:
     (deg P1 < deg P0) or a neutral equation whose difference part is stable (deg P1 = deg P0, |lead P1| <
     |lead P0|): where Re s >= 0, |e^{-s delay}| <= 1, so |q| >= |P0| - |P1| > 0 outside the radius R where
     (|a_n| - |b_n|) R^n = sum_{k<n} (|a_k| + |b_k|) R^k (a Cauchy bound), and the zeros are counted by the
-    winding of q along the rectangle [0, R] x [-R, R] (the argument principle, ``_zeros_inside``).
-    ConfigError for a quasi-polynomial outside that class; ConvergenceError when a zero lies on the imaginary axis
-    (a marginal loop: the winding cannot be followed there)."""
+    winding of q along the rectangle [0, R] x [-R, R] (the argument principle, ``_zeros_inside``). A difference
+    part of gain exactly 1 (|lead P1| = |lead P0|, the wave loop) is counted too when its chain of zeros lies
+    left of the axis (``unit_gain_chain`` > 0; R from ``_unit_gain_radius``). ConfigError for a quasi-polynomial
+    outside that class (gain above 1, or a chain on or right of the axis); ConvergenceError when a zero lies on
+    the imaginary axis (a marginal loop: the winding cannot be followed there)."""
     a = np.trim_zeros(np.atleast_1d(np.asarray(p0, dtype=float)), "f")
     b = np.trim_zeros(np.atleast_1d(np.asarray(p1, dtype=float)), "f")
     n = a.size - 1
@@ -775,13 +777,18 @@ def right_half_plane_zeros(p0: ArrayLike, p1: ArrayLike, delay: float) -> int:
                           "neutral equation)")
     b = np.concatenate([np.zeros(a.size - b.size), b])
     gap = abs(a[0]) - abs(b[0])
-    if gap <= 1e-12 * abs(a[0]):
+    if abs(gap) <= UNIT_GAIN * abs(a[0]) and n > 0:
+        side = unit_gain_chain(a, b)
+        if not side > 0.0:
+            where = "on" if side == 0.0 else "right of"
+            raise ConfigError(f"the quasi-polynomial's difference part has gain 1 and its chain of zeros lies {where} "
+                              f"the imaginary axis (kappa - 1/2 = {side:.6g}): infinitely many zeros there")
+        radius = 1.05 * max(_unit_gain_radius(a, b), 1.0)
+    elif gap <= UNIT_GAIN * abs(a[0]):
         raise ConfigError(f"the quasi-polynomial's difference part has gain |b_n / a_n| = {abs(b[0] / a[0]):.6g} "
                           ">= 1: a chain of zeros on or right of the imaginary axis")
-    bound = np.concatenate([[gap], -(np.abs(a[1:]) + np.abs(b[1:]))])
-    roots = np.roots(bound) if n > 0 else np.array([])
-    real = roots[np.abs(roots.imag) <= 1e-9 * np.maximum(1.0, np.abs(roots))].real
-    radius = 1.05 * max(float(real.max()) if real.size else 0.0, 1.0)
+    else:
+        radius = 1.05 * max(_positive_root(np.concatenate([[gap], -(np.abs(a[1:]) + np.abs(b[1:]))])), 1.0)
 
     def q(s: np.ndarray) -> np.ndarray:
         return np.polyval(a, s) - np.polyval(b, s) * np.exp(-s * delay)
@@ -791,3 +798,100 @@ def right_half_plane_zeros(p0: ArrayLike, p1: ArrayLike, delay: float) -> int:
         raise ConvergenceError("a characteristic root on (or within rounding of) the imaginary axis: the loop is "
                                "marginal, its zeros right of the axis cannot be counted")
     return count
+
+
+#: |lead P1| within this (relative) of |lead P0|: a difference part of gain 1 (``right_half_plane_zeros``)
+UNIT_GAIN = 1e-12
+
+
+def _positive_root(bound: np.ndarray) -> float:
+    """The largest positive real root of a Cauchy polynomial (a positive lead, the rest <= 0: one sign change, one
+    positive root), 0 when it has none (degree 0)."""
+    roots = np.roots(bound) if bound.size > 1 else np.array([])
+    real = roots[np.abs(roots.imag) <= 1e-9 * np.maximum(1.0, np.abs(roots))].real
+    return float(real.max()) if real.size else 0.0
+
+
+def _unit_gain_parts(p0: ArrayLike, p1: ArrayLike) -> tuple[np.ndarray, np.ndarray, float, float, np.ndarray]:
+    """(a, N, mu, kappa, R_m) of P0 - P1 e^{-s tau} with |lead P1| = |lead P0| (both of degree n): with eps the
+    sign of lead P1 / lead P0, N = P0 - eps P1 of degree n - 1 (its lead dropped), and P0 = N (mu s + kappa) +
+    R_m (deg R_m <= n - 2). ConfigError when N is of lower degree (the chain's side is decided past this order)."""
+    a = np.trim_zeros(np.atleast_1d(np.asarray(p0, dtype=float)), "f")
+    b = np.atleast_1d(np.asarray(p1, dtype=float))
+    b = np.concatenate([np.zeros(max(a.size - b.size, 0)), np.trim_zeros(b, "f")])
+    eps = math.copysign(1.0, b[0] / a[0])
+    full = a - eps * b
+    scale = float(np.max(np.abs(a)))
+    if a.size < 2 or abs(full[1]) <= 1e-12 * scale:
+        raise ConfigError("the quasi-polynomial's difference part has gain 1 and P0 - P1 drops two degrees: the side "
+                          "of its chain of zeros is not decided at first order")
+    n_poly = full[1:]
+    quotient, rest = np.polydiv(a, n_poly)
+    return a, n_poly, float(quotient[0]), float(quotient[1]), np.atleast_1d(rest)
+
+
+def unit_gain_chain(p0: ArrayLike, p1: ArrayLike) -> float:
+    """Which side of the imaginary axis the chain of zeros of q(s) = P0(s) - P1(s) e^{-s tau} lies on when its
+    difference part has gain 1 (|lead P1| = |lead P0|, degree n; 1): kappa - 1/2 from P0 / N = mu s + kappa +
+    O(1/s), N = P0 - eps P1 (``_unit_gain_parts``). Along the chain, e^{-s tau} = eps P0 / P1 = eps / (1 - N / P0)
+    puts the zeros at Re s ~ -(kappa - 1/2) / (tau mu^2 omega^2) (the log's first two terms at s ~ j omega): > 0
+    left of the axis (decaying, approaching it), < 0 right (infinitely many unstable zeros), 0 undecided at this
+    order (a lossless chain). A zero mu (N of degree n - 1 absent) raises ConfigError; a mu < 0 returns -inf
+    (the bound of ``_unit_gain_radius`` needs mu > 0: not certified, said as not left)."""
+    _, _, mu, kappa, _ = _unit_gain_parts(p0, p1)
+    return kappa - 0.5 if mu > 0.0 else -math.inf
+
+
+def _unit_gain_radius(p0: ArrayLike, p1: ArrayLike) -> float:
+    """R (rad/s) beyond which q(s) = P0(s) - P1(s) e^{-s tau} has no zero with Re s >= 0, for a difference part of
+    gain 1 whose chain lies left of the axis (``unit_gain_chain`` > 0). A zero there needs |P1| >= |P0| (as
+    |e^{-s tau}| <= 1); with N = P0 - eps P1, |P1| < |P0| is Re(P0 / N) > 1/2, and Re(P0 / N) = mu Re s + kappa
+    + Re(R_m / N) >= kappa - |R_m / N| for Re s >= 0 (mu > 0). For |s| = r, |R_m(s)| <= sum |r_k| r^k and
+    |N(s)| >= |c_lead| r^{n-1} - sum_{k<n-1} |c_k| r^k, so |R_m / N| < kappa - 1/2 beyond the positive root R of
+    (kappa - 1/2) |c_lead| r^{n-1} = sum_{k<n-1} ((kappa - 1/2) |c_k| + |r_k|) r^k (the ratio's bound falls
+    with r): no zero with |s| >= R there."""
+    _, n_poly, _, kappa, rest = _unit_gain_parts(p0, p1)
+    margin = kappa - 0.5
+    low = np.abs(n_poly[1:]) * margin
+    tail = np.concatenate([np.zeros(max(low.size - rest.size, 0)), np.abs(rest)])[-low.size:] if low.size else low
+    return _positive_root(np.concatenate([[margin * abs(n_poly[0])], -(low + tail)]))
+
+
+def shifted(p: ArrayLike, sigma: float) -> np.ndarray:
+    """The coefficients of P(s - sigma) (highest power first) from those of P: Horner on the binomial s - sigma."""
+    out = np.zeros(1)
+    for c in np.atleast_1d(np.asarray(p, dtype=float)):
+        out = np.polyadd(np.polymul(out, [1.0, -sigma]), [c])
+    return out
+
+
+def decay_margin(p0: ArrayLike, p1: ArrayLike, delay: float, *, cap: float, steps: int = 24) -> float:
+    """The largest sigma in [0, cap] (1/s) such that no zero of q(s) = P0(s) - P1(s) e^{-s delay} has Re s >= -sigma,
+    to a bisection's ``steps`` halvings (the lower end of the last interval: a certified decay rate); 0 when a zero
+    lies in the closed right half plane or the difference part's gain is 1 (a chain approaching the axis). Each
+    step counts the zeros of q(s - sigma) = P0(s - sigma) - P1(s - sigma) e^{sigma delay} e^{-s delay} right of the
+    axis (``right_half_plane_zeros``); its gain e^{sigma delay} |b_n / a_n| must stay below 1, which caps sigma."""
+    a = np.trim_zeros(np.atleast_1d(np.asarray(p0, dtype=float)), "f")
+    b = np.trim_zeros(np.atleast_1d(np.asarray(p1, dtype=float)), "f")
+    if b.size == a.size:
+        gain = abs(b[0] / a[0])
+        if gain >= 1.0 - UNIT_GAIN:
+            return 0.0
+        if delay > 0.0:
+            cap = min(cap, 0.999 * -math.log(gain) / delay)
+
+    def clear(sigma: float) -> bool:
+        try:
+            return right_half_plane_zeros(shifted(a, sigma), math.exp(sigma * delay) * shifted(b, sigma), delay) == 0
+        except ConvergenceError:  # a zero on the shifted axis: not clear of it
+            return False
+
+    if not clear(0.0):
+        return 0.0
+    lo, hi = 0.0, cap
+    if clear(hi):
+        return hi
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if clear(mid) else (lo, mid)
+    return lo
