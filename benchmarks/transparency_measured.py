@@ -1,7 +1,9 @@
 """The felt impedance measured on the device beside the exact: the shipped experiments/transparency_wall.toml
 (position-force pressed on its 1e4 N/m wall) and transparency_free.toml (position-position in free space), each
-also with the other architecture, at round trips of 10, 20, 40 and 100 ms (split equally), each run read back by
-``testbed transparency RUN.rrd`` (``execution.measured_transparency``). Figures, not speed.
+also with the other architecture, and transparency_four_channel.toml and transparency_wave.toml pressed on the wall
+and in free space (the wall out of reach, no offset), at round trips of 10, 20, 40 and 100 ms (split equally),
+each run read back by ``testbed transparency RUN.rrd`` (``execution.measured_transparency``); then the
+four-channel loop pressed at 40 ms over its physics step (first order in it). Figures, not speed.
 
     python benchmarks/transparency_measured.py
 
@@ -25,8 +27,15 @@ from testbed.execution.measured_transparency import recording_transparency  # no
 from testbed.execution.runner import run  # noqa: E402
 
 TRIPS = (0.01, 0.02, 0.04, 0.1)
-CASES = (("transparency_wall", "position-force"), ("transparency_wall", "position-position"),
-         ("transparency_free", "position-position"), ("transparency_free", "position-force"))
+FREE = (("remote.wall_x", 0.5), ("input.offset", 0.0))
+#: (experiment, architecture, extra --set pairs, label)
+CASES = (("transparency_wall", "position-force", (), ""), ("transparency_wall", "position-position", (), ""),
+         ("transparency_free", "position-position", (), ""), ("transparency_free", "position-force", (), ""),
+         ("transparency_four_channel", "four-channel", (), ""),
+         ("transparency_four_channel", "four-channel", FREE, " (free)"),
+         ("transparency_wave", "wave", (), ""), ("transparency_wave", "wave", FREE, " (free)"))
+#: the four-channel loop's physics steps per control step in the step study ("auto": the plan's rule)
+STEPS = ("auto", 8, 32, 64, 128)
 
 
 def main() -> None:
@@ -34,23 +43,35 @@ def main() -> None:
           "max std error (N s/m) | fit: mass (kg) | damping (N s/m) | stiffness (N/m) | exact fit |")
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     with tempfile.TemporaryDirectory() as out:
-        for name, arch in CASES:
+        for name, arch, extra, label in CASES:
             for trip in TRIPS:
-                sets = [("remote.architecture", arch), ("delay.value", trip / 2), ("delay_forward.value", trip / 2)]
-                exp = load_experiment(shipped_experiment(f"{name}.toml"), sets)
-                run(exp, out, overwrite=True)
-                try:
-                    m = recording_transparency(Path(out) / f"{name}.rrd")
-                except TestbedError as err:  # e.g. the contact released: not a linear loop
-                    print(f"| {name} | {arch} | {1e3 * trip:g} | {str(err).split(': ', 1)[1]} |||||||", flush=True)
-                    continue
-                s = m["summary"]
-                std = max(max(r["z_t_std"]) for r in m["frequencies"])
-                f, e = s["fit"], s["fit_exact"]
-                print(f"| {name} | {arch} | {1e3 * trip:g} | {s['periods']} | {s['max_relative_error']:.2e} | "
-                      f"{s['max_relative_error_sampled']:.2e} | {std:.1e} | {f['mass']:.4g} | {f['damping']:.4g} | "
-                      f"{f['stiffness']:.4g} | {e['mass']:.4g}, {e['damping']:.4g}, {e['stiffness']:.4g} |",
-                      flush=True)
+                sets = [("remote.architecture", arch), ("delay.value", trip / 2), ("delay_forward.value", trip / 2),
+                        *extra]
+                _row(out, name + label, arch, f"{1e3 * trip:g}", name, sets)
+        print()
+        print("| experiment | architecture | substeps | periods | max error vs exact Z_t | max error vs exact sampled |"
+              " max std error (N s/m) | fit: mass (kg) | damping (N s/m) | stiffness (N/m) | exact fit |")
+        print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+        for steps in STEPS:
+            sets = [("device.substeps", steps), ("delay.value", 0.02), ("delay_forward.value", 0.02)]
+            _row(out, "transparency_four_channel", "four-channel", str(steps), "transparency_four_channel", sets)
+
+
+def _row(out: str, label: str, arch: str, column: str, name: str, sets: list) -> None:
+    """Run ``name`` with ``sets`` into ``out``, measure its recording and print one table row."""
+    exp = load_experiment(shipped_experiment(f"{name}.toml"), sets)
+    run(exp, out, overwrite=True)
+    try:
+        m = recording_transparency(Path(out) / f"{name}.rrd")
+    except TestbedError as err:  # e.g. the contact released: not a linear loop
+        print(f"| {label} | {arch} | {column} | {str(err).split(': ', 1)[1]} |||||||", flush=True)
+        return
+    s = m["summary"]
+    std = max(max(r["z_t_std"]) for r in m["frequencies"])
+    f, e = s["fit"], s["fit_exact"]
+    print(f"| {label} | {arch} | {column} | {s['periods']} | {s['max_relative_error']:.2e} | "
+          f"{s['max_relative_error_sampled']:.2e} | {std:.1e} | {f['mass']:.4g} | {f['damping']:.4g} | "
+          f"{f['stiffness']:.4g} | {e['mass']:.4g}, {e['damping']:.4g}, {e['stiffness']:.4g} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -359,11 +359,11 @@ def test_right_half_plane_zeros_of_neutral_scalars_are_newtons(p0, p1):
 
 def test_right_half_plane_zeros_of_a_polynomial_and_a_marginal_chain():
     """Without the delayed part the count is the polynomial's own (three of numpy's roots right of the axis); a
-    difference part of gain 1 (a chain of zeros approaching the axis) is refused in one line."""
+    difference part of gain above 1 is refused in one line (gain 1: tests/test_wave_class.py)."""
     p = np.poly([1.0, -2.0, 3.0 + 4j, 3.0 - 4j, -1.0 + 1j, -1.0 - 1j]).real
     assert right_half_plane_zeros(p, [0.0], 0.3) == 3
     with pytest.raises(ConfigError, match="gain"):
-        right_half_plane_zeros([1.0, 1.0], [1.0, 0.0], 0.5)
+        right_half_plane_zeros([1.0, 1.0], [2.0, 0.0], 0.5)
 
 
 @pytest.mark.parametrize("tau_b, wall_k, wall_b, stable", [(0.001, 1e5, 0.0, False), (0.009, 1e5, 0.0, True),

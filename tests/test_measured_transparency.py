@@ -211,6 +211,65 @@ def test_measured_z_t_pressed_on_the_wall_agrees_with_the_exact_to_well_under_a_
     assert s["perceivable"]["stiffness"]["direction"] == "softer"
 
 
+@pytest.mark.parametrize("skip, duration, skipped", [
+    (["--skip-periods", "3"], 0.7, 3),
+    # the rule: the line's 57 Hz resonance at -6.41 1/s takes 2.16 s to fall by 1e-6: 22 periods of 0.1 s
+    ([], 2.6, 22)])
+def test_measured_z_t_of_a_free_wave_run_is_the_lines_input_impedance(tmp_path, capsys, skip, duration, skipped):
+    # in free space the wave loop's operator feels the master and the channel's input impedance, a lossless line
+    # of impedance b terminated by the slave body: Z_t = Z_m + b (1 + r E) / (1 - r E), r = (Z_s - b) / (Z_s + b),
+    # E = e^{-s T} (written here from the scattering at the slave's port); its chain of roots approaches the axis,
+    # so by default the transient is left out until the rightmost root up to 30 Hz and one chain spacing (50 Hz)
+    # more has decayed by 1e-6
+    body = FREE_PF.replace('architecture = "position-force"', 'architecture = "wave"\nwave_b = 100.0').replace(
+        "frequencies = [10, 20, 30, 50]", "frequencies = [10, 20, 30]").replace("value = 0.02", "value = 0.01")
+    rrd = _run(tmp_path, "ms_wave", body.replace("duration = 0.7", f"duration = {duration}"))
+    assert cli.main(["transparency", str(rrd), "--json", *skip]) == 0
+    out = json.loads(capsys.readouterr().out)
+    s = out["summary"]
+    assert s["contact"] == "free" and s["skipped_periods"] == skipped and s["periods"] == 4
+    w = np.array([r["omega"] for r in out["frequencies"]])
+    z = np.array([complex(*r["z_t"]) for r in out["frequencies"]])
+    exact = np.array([complex(*r["z_t_exact"]) for r in out["frequencies"]])
+    jw, b = 1j * w, 100.0
+    r = (1.0 * jw + 10.0 - b) / (1.0 * jw + 10.0 + b)
+    e = np.exp(-jw * 0.02)
+    line = 1.0 * jw + 100.0 + b * (1 + r * e) / (1 - r * e)
+    np.testing.assert_allclose(exact, line, rtol=1e-12)
+    # within the hold's aliasing (omega T)^2 / 12 (0.3 % at 30 Hz) of it, and of the sampled estimator's value
+    assert np.max(np.abs(z / line - 1)) < 0.005
+    assert s["max_relative_error_sampled"] < 1e-3
+
+
+FOUR = FREE_PF.replace('architecture = "position-force"', 'architecture = "four-channel"\nc1 = 0.5\nc4 = 0.8').replace(
+    "duration = 0.7", "duration = 1.2")
+
+
+def test_measured_z_t_of_a_free_four_channel_run_skips_its_counted_decay(tmp_path, capsys):
+    # the four-channel loop's roots are counted, not located: the transient is left out until its certified decay
+    # rate has done 1e-6; in free space the master's m s^2 + (b + b_c) s + k_c divides both P0 and P1, so its root
+    # -75 + sqrt(75^2 - 2000) = -14.79 1/s is a root at every delay, the rightmost: ceil(ln(1e6) / 14.79 / 0.1) = 10
+    rrd = _run(tmp_path, "ms_four", FOUR)
+    assert cli.main(["transparency", str(rrd), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    s = out["summary"]
+    assert s["contact"] == "free" and s["skipped_periods"] == 10 and s["periods"] == 2
+    # first order in the physics step (2 per control step here): within a few percent, not better
+    assert 0.005 < s["max_relative_error"] < 0.1
+
+
+@pytest.mark.slow
+def test_the_four_channel_measured_z_t_converges_at_first_order_in_the_physics_step(tmp_path, capsys):
+    # the channels carry the held operator force and the accelerations, which the delay buffer's cubic read spreads
+    # over a physics step: four times more physics steps, about four times closer to the estimator's exact value
+    errors = []
+    for substeps in (8, 32):
+        rrd = _run(tmp_path, f"ms_four_{substeps}", FOUR.replace("[run]", f"[device]\nsubsteps = {substeps}\n[run]"))
+        assert cli.main(["transparency", str(rrd), "--json"]) == 0
+        errors.append(json.loads(capsys.readouterr().out)["summary"]["max_relative_error_sampled"])
+    assert 2.5 < errors[0] / errors[1] < 6.0
+
+
 # ------------------------------------------------------------------------------------------------ bad input
 
 

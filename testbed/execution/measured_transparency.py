@@ -1,8 +1,10 @@
 """The felt impedance measured from a recording (``testbed transparency RUN.rrd``): a bilateral run driven by a
 multisine operator force, F_h / v_h at the excited frequencies from whole periods of the recorded series, the
 control step's zero-order hold corrected, averaged over periods with its spread, beside the exact Z_t of
-``physics.transparency`` and the exact value of the same estimator on the sampled loop; the perceived mass,
-damping and stiffness fitted from both; and whether a human could tell the difference (``physics.perception``).
+``physics.transparency`` (position-force, position-position, the four-channel scheme with the run's gains, the
+wave loop's own two-port ``wave_port``) and the exact value of the same estimator on the sampled loop; the
+perceived mass, damping and stiffness fitted from both; and whether a human could tell the difference
+(``physics.perception``).
 docs/transparency.md, "Measured"."""
 
 from __future__ import annotations
@@ -66,19 +68,19 @@ def contact_state(f_contact: np.ndarray, where: str) -> str:
                       "offset, wall_x = 0) or keep the wall out of reach")
 
 
-def counted_decay(exp, loop, state: str) -> float:
-    """A certified decay rate (1/s) of the loops whose roots are counted, not located (four-channel, wave): the
-    largest sigma with no characteristic root at Re s >= -sigma (``dde.decay_margin`` on the loop's
-    quasi-polynomial, ``state`` "free" or "contact", the damping injection with it), up to DECAY_CAP. 0 for the
-    wave loop: its chain of roots approaches the imaginary axis (gain 1), so no rate bounds every mode; the
-    caller then skips half the recorded periods."""
+def counted_decay(exp, loop, state: str, band: float) -> float:
+    """A decay rate (1/s) of the loops whose roots are counted, not located (four-channel, wave): the largest sigma
+    with no characteristic root at Re s >= -sigma and |Im s| <= ``band`` (rad/s; ``dde.decay_margin`` on the
+    loop's quasi-polynomial, ``state`` "free" or "contact", the damping injection with it), up to DECAY_CAP. The
+    band, not the whole plane: the wave loop's chain of roots approaches the imaginary axis (gain 1), so no rate
+    bounds every mode, and its modes far above the excited frequencies are barely excited."""
     from testbed.physics import bilateral as bl
     from testbed.physics.dde import decay_margin
 
     polynomials = bl.four_channel_quasi_polynomial if exp.remote.four_channel else bl.wave_quasi_polynomial
     p0, p1 = polynomials(exp.plant, exp.remote, exp.operator, contact=state == "contact",
                          damping=loop.kv + loop.damping)
-    return decay_margin(p0, p1, loop.tau_f + loop.tau, cap=DECAY_CAP)
+    return decay_margin(p0, p1, loop.tau_f + loop.tau, band=band, cap=DECAY_CAP)
 
 
 #: the largest decay rate ``counted_decay`` certifies (1/s): faster transients are gone within a period anyway
@@ -98,7 +100,9 @@ def recording_transparency(path: str | Path, *, skip_periods: int | None = None)
     The periods: the multisine's period 1 / f_0 (f_0 the frequencies' largest common divisor) must be a whole
     number N of control steps T; the first ``skip_periods`` are left out (the transient from rest; None: until
     the rightmost characteristic root of the run's case, free or in contact, from the recorded summary, has
-    decayed by SETTLE, ``settle_periods``) and the whole periods after them analysed (at least two).
+    decayed by SETTLE, ``settle_periods``; for the loops whose roots are counted, not located (four-channel,
+    wave), the rightmost root with |Im s| up to the highest excited omega plus 2 pi / T_round, one spacing of the
+    round trip's chain, ``counted_decay``) and the whole periods after them analysed (at least two).
 
     The estimate: Z_t(omega_k) = hold_transfer(omega_k) F[k] / V[k], F and V the period-averaged DFTs of
     ``f_operator`` and ``v_device`` at the excited bins; the hold's factor (1 - e^{-j omega T}) / (j omega T) turns
@@ -146,8 +150,16 @@ def recording_transparency(path: str | Path, *, skip_periods: int | None = None)
         if not roots.get("stable", False):
             raise ConfigError(f"{where}: the loop {'in contact' if state0 == 'contact' else 'in free space'} is "
                               f"not stable at its delays (summary bilateral.roots_{state0}): no steady response")
-        rightmost = roots["rightmost"][0] if roots.get("rightmost") else -counted_decay(exp, loop, state0)
-        skip_periods = settle_periods(float(rightmost), n * dt) if rightmost < 0 else total // n // 2
+        if roots.get("rightmost"):
+            rightmost = float(roots["rightmost"][0])
+        else:  # counted: the rightmost root up to the excitation's top and one more of the round trip's chain
+            trip = loop.tau_f + loop.tau
+            top = 2.0 * np.pi * max(exp.input.frequencies) + (2.0 * np.pi / trip if trip > 0 else 0.0)
+            rightmost = -counted_decay(exp, loop, state0, top)
+        if not rightmost < 0:
+            raise ConfigError(f"{where}: no decay rate of the loop's transient in the excited band: "
+                              "give --skip-periods")
+        skip_periods = settle_periods(rightmost, n * dt)
     periods = total // n - skip_periods
     if periods < MIN_PERIODS:
         raise ConfigError(f"{where}: run.duration: {total} samples hold {total // n} whole period(s) of "

@@ -84,9 +84,9 @@ class ZWidthMap:
     undefined), ``reasons``; ``exact`` (bool, stable) and ``rightmost`` (1/s) of the loop with the map's
     controller, or for TDPA (nonlinear: no exact map) those of the loop without a controller, the reference of
     what it adds (``exact_of``: "controller" or "no controller"); for an architecture without an exact class
-    (the wave loop: ``bilateral.NO_EXACT``) no exact map at all: ``exact_of`` "none", ``exact`` all False,
-    ``rightmost`` NaN, and the reason in the JSON and the printed line. The four-channel loop's exact classes are
-    counted, not located: its ``rightmost`` is NaN."""
+    (``bilateral.NO_EXACT``: none today) no exact map at all: ``exact_of`` "none", ``exact`` all False,
+    ``rightmost`` NaN, and the reason in the JSON and the printed line. The four-channel and wave loops' exact classes
+    are counted, not located: their ``rightmost`` is NaN."""
 
     architecture: str
     controller: str

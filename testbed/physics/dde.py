@@ -776,6 +776,22 @@ def right_half_plane_zeros(p0: ArrayLike, p1: ArrayLike, delay: float) -> int:
         raise ConfigError("the quasi-polynomial P0(s) - P1(s) e^{-s tau} needs deg P1 <= deg P0 (a retarded or "
                           "neutral equation)")
     b = np.concatenate([np.zeros(a.size - b.size), b])
+    radius = _right_radius(a, b)
+
+    def q(s: np.ndarray) -> np.ndarray:
+        return np.polyval(a, s) - np.polyval(b, s) * np.exp(-s * delay)
+
+    count = _zeros_inside(q, 0.0, radius, radius)
+    if count is None:
+        raise ConvergenceError("a characteristic root on (or within rounding of) the imaginary axis: the loop is "
+                               "marginal, its zeros right of the axis cannot be counted")
+    return count
+
+
+def _right_radius(a: np.ndarray, b: np.ndarray) -> float:
+    """The radius (rad/s) outside which P0 - P1 e^{-s tau} has no zero with Re s >= 0 (``right_half_plane_zeros``;
+    a, b the coefficients of P0 and P1 padded to one length), ConfigError where there is none."""
+    n = a.size - 1
     gap = abs(a[0]) - abs(b[0])
     if abs(gap) <= UNIT_GAIN * abs(a[0]) and n > 0:
         side = unit_gain_chain(a, b)
@@ -789,15 +805,7 @@ def right_half_plane_zeros(p0: ArrayLike, p1: ArrayLike, delay: float) -> int:
                           ">= 1: a chain of zeros on or right of the imaginary axis")
     else:
         radius = 1.05 * max(_positive_root(np.concatenate([[gap], -(np.abs(a[1:]) + np.abs(b[1:]))])), 1.0)
-
-    def q(s: np.ndarray) -> np.ndarray:
-        return np.polyval(a, s) - np.polyval(b, s) * np.exp(-s * delay)
-
-    count = _zeros_inside(q, 0.0, radius, radius)
-    if count is None:
-        raise ConvergenceError("a characteristic root on (or within rounding of) the imaginary axis: the loop is "
-                               "marginal, its zeros right of the axis cannot be counted")
-    return count
+    return radius
 
 
 #: |lead P1| within this (relative) of |lead P0|: a difference part of gain 1 (``right_half_plane_zeros``)
@@ -857,34 +865,29 @@ def _unit_gain_radius(p0: ArrayLike, p1: ArrayLike) -> float:
     return _positive_root(np.concatenate([[margin * abs(n_poly[0])], -(low + tail)]))
 
 
-def shifted(p: ArrayLike, sigma: float) -> np.ndarray:
-    """The coefficients of P(s - sigma) (highest power first) from those of P: Horner on the binomial s - sigma."""
-    out = np.zeros(1)
-    for c in np.atleast_1d(np.asarray(p, dtype=float)):
-        out = np.polyadd(np.polymul(out, [1.0, -sigma]), [c])
-    return out
 
-
-def decay_margin(p0: ArrayLike, p1: ArrayLike, delay: float, *, cap: float, steps: int = 24) -> float:
-    """The largest sigma in [0, cap] (1/s) such that no zero of q(s) = P0(s) - P1(s) e^{-s delay} has Re s >= -sigma,
-    to a bisection's ``steps`` halvings (the lower end of the last interval: a certified decay rate); 0 when a zero
-    lies in the closed right half plane or the difference part's gain is 1 (a chain approaching the axis). Each
-    step counts the zeros of q(s - sigma) = P0(s - sigma) - P1(s - sigma) e^{sigma delay} e^{-s delay} right of the
-    axis (``right_half_plane_zeros``); its gain e^{sigma delay} |b_n / a_n| must stay below 1, which caps sigma."""
+def decay_margin(p0: ArrayLike, p1: ArrayLike, delay: float, *, band: float, cap: float, steps: int = 24) -> float:
+    """The largest sigma in [0, cap] (1/s) such that no zero of q(s) = P0(s) - P1(s) e^{-s delay} with
+    |Im s| <= ``band`` (rad/s) has Re s >= -sigma, to a bisection's ``steps`` halvings (the lower end of the last
+    interval); 0 when a zero lies in the closed right half plane. Each step counts the zeros in the rectangle
+    [-sigma, R] x [-band, band] by the argument principle (``_zeros_inside``; R the radius of
+    ``right_half_plane_zeros``, past which no zero lies right of the axis), the band's edge nudged outward when
+    it passes too close to a zero. The band makes it defined for a difference part of gain 1 too, whose chain of
+    zeros approaches the axis (no rate bounds them all). ConfigError as ``right_half_plane_zeros``."""
     a = np.trim_zeros(np.atleast_1d(np.asarray(p0, dtype=float)), "f")
     b = np.trim_zeros(np.atleast_1d(np.asarray(p1, dtype=float)), "f")
-    if b.size == a.size:
-        gain = abs(b[0] / a[0])
-        if gain >= 1.0 - UNIT_GAIN:
-            return 0.0
-        if delay > 0.0:
-            cap = min(cap, 0.999 * -math.log(gain) / delay)
+    b = np.concatenate([np.zeros(a.size - b.size), b])
+    radius = _right_radius(a, b)
+
+    def q(s: np.ndarray) -> np.ndarray:
+        return np.polyval(a, s) - np.polyval(b, s) * np.exp(-s * delay)
 
     def clear(sigma: float) -> bool:
-        try:
-            return right_half_plane_zeros(shifted(a, sigma), math.exp(sigma * delay) * shifted(b, sigma), delay) == 0
-        except ConvergenceError:  # a zero on the shifted axis: not clear of it
-            return False
+        for grow in (1.0, 1.013, 1.031, 1.057):
+            count = _zeros_inside(q, -sigma, radius, grow * band)
+            if count is not None:
+                return count == 0
+        return False
 
     if not clear(0.0):
         return 0.0
