@@ -306,3 +306,11 @@ def test_a_tdpa_recording_has_no_exact_z_t_to_measure_against(tmp_path, capsys):
     assert cli.main(["transparency", str(rrd)]) == 2
     err = capsys.readouterr().err.strip()
     assert "no exact Z_t to measure against: TDPA is nonlinear" in err and "\n" not in err
+
+
+def test_a_wave_recording_with_drift_correction_has_no_exact_two_port_to_measure_against(tmp_path, capsys):
+    body = FREE_PF.replace('architecture = "position-force"', 'architecture = "wave"\nwave_drift_k = 500.0')
+    rrd = _run(tmp_path, "ms_drift", body.replace("duration = 0.7", "duration = 0.3"))
+    assert cli.main(["transparency", str(rrd)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "remote.wave_drift_k = 500" in err and "\n" not in err and "Traceback" not in err
