@@ -186,8 +186,7 @@ def run_pressing(remote, tau_f, tau_b, duration=2.0):
 
 
 @pytest.mark.parametrize("tau_b, wall_k, wall_b, stable", [
-    pytest.param(0.035, 1e3, 100.0, True, marks=pytest.mark.slow),
-    pytest.param(0.035, 1e5, 100.0, False, marks=pytest.mark.slow),
+    (0.035, 1e3, 100.0, True), (0.035, 1e5, 100.0, False),
     pytest.param(0.015, 1e5, 300.0, False, marks=pytest.mark.slow)])
 def test_wave_loop_with_drift_correction_exact_class_is_the_measured_one(tau_b, wall_k, wall_b, stable):
     """Cells of the shipped wave map with a stiff drift correction (k_d = 12000 N/m, b = 200 N s/m; 5 ms forward):
