@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from scipy.special import lambertw
 
-from testbed.errors import ConfigError
+from testbed.errors import ConfigError, ConvergenceError
 from testbed.execution.decay import contact_stability
 from testbed.physics import bilateral as bl
 from testbed.physics import device, inputs, profiles
@@ -198,3 +198,44 @@ def test_wave_loop_with_drift_correction_exact_class_is_the_measured_one(tau_b, 
     assert facts["drift_mode"] is False  # the drift spring ties the master to the slave, the wall the slave
     trace = run_pressing(remote, 0.005, tau_b)
     assert contact_stability(trace["t"], trace["f_contact"], None)["class"] == ("stable" if stable else "unstable")
+
+
+def test_a_known_zero_at_the_origin_is_left_out_of_the_count():
+    """q = F(s) (P(s) - Q(s) e^{-s T}) with F = s - 2, P = s^2 + 4 s + 3, Q = s^2 - s + 3: P(0) = Q(0), so s = 0 is a
+    zero (the plain count refuses it, on the axis); with ``origin`` it is left out, and the count right of the
+    axis is Newton's (among them F's 2), the chain left (kappa = 4 / 5 > 1/2)."""
+    p, q = np.array([1.0, 4.0, 3.0]), np.array([1.0, -1.0, 3.0])
+    assert np.polyval(p, 0.0) == np.polyval(q, 0.0)
+    p0, p1 = np.polymul([1.0, -2.0], p), np.polymul([1.0, -2.0], q)
+    with pytest.raises(ConvergenceError, match="imaginary axis"), np.errstate(all="ignore"):
+        right_half_plane_zeros(p0, p1, 0.2)  # q = 0 exactly at a corner of the contour
+    count = right_half_plane_zeros(p0, p1, 0.2, origin=True)
+    # Newton over the half disk finds the zeros right of the axis (0 excluded) independently
+    import warnings
+
+    from scipy.optimize import fsolve
+
+    def f(z):
+        return np.polyval(p0, z) - np.polyval(p1, z) * np.exp(-0.2 * z)
+
+    found = set()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for re in np.linspace(0.05, 30.0, 8):
+            for im in np.linspace(0.0, 30.0, 12):
+                z = complex(*fsolve(lambda v: [f(complex(*v)).real, f(complex(*v)).imag], [re, im], xtol=1e-13))
+                if abs(f(z)) < 1e-8 and z.real > 1e-6:
+                    found.add((round(z.real, 6), round(abs(z.imag), 6)))
+    assert count == sum(2 if im > 1e-6 else 1 for _, im in found) and (2.0, 0.0) in found
+
+
+def test_a_hand_pressing_the_wall_through_the_wave_channel_has_its_force_level_drift_left_out():
+    """Both ends hold a spring (the hand's k_h, the wall's): a constant wave is an equilibrium for every force
+    level, s = 0 is a zero of q itself (P0(0) = P1(0) = k_h wall_k); it is reported as the drift mode and left out,
+    and the passive ends count 0 right of the axis."""
+    hand = bl.Operator(kind="impedance")
+    remote = dataclasses.replace(WAVE, wall_k=1e4, wall_b=10.0)
+    p0, p1 = bl.wave_quasi_polynomial(P, remote, hand, contact=True)
+    assert p0[-1] == p1[-1] == pytest.approx(hand.stiffness * 1e4)
+    facts = bl.wave_stability(P, remote, hand, 0.005, 0.015, contact=True)
+    assert facts["stable"] and facts["unstable_roots"] == 0 and facts["drift_mode"]

@@ -389,14 +389,17 @@ def wave_stability(params: ImpedanceParams, remote: Remote, operator: Operator, 
     inside the radius of ``dde._unit_gain_radius``); right (e.g. a drift spring too stiff for the ends' damping),
     infinitely many are unstable (``unstable_roots`` None). ``stable`` (none right of the axis), ``rightmost`` None
     (not located), ``drift_mode`` (a position the channel leaves untied: the master's without drift correction,
-    the common one in free space with a force operator; its s = 0 is taken out of q)."""
+    the common one in free space with a force operator; its s = 0 is taken out of q; or, a hand pressing the wall
+    without drift correction, the force level both springs hold: s = 0 is a zero of q itself, left out of the
+    count, ``right_half_plane_zeros``' ``origin``)."""
     from testbed.physics.dde import right_half_plane_zeros, unit_gain_chain
 
     p0, p1 = wave_quasi_polynomial(params, remote, operator, contact=contact, damping=damping)
-    drift = remote.wave_drift_k == 0.0 or (not contact and not operator.impedance)
+    level = bool(p0[-1] == p1[-1])  # q(0) = 0: both ends hold a spring, the force level drifts
+    drift = remote.wave_drift_k == 0.0 or (not contact and not operator.impedance) or level
     if unit_gain_chain(p0, p1) < 0.0:
         return {"roots": [], "rightmost": None, "stable": False, "unstable_roots": None, "drift_mode": drift}
-    count = right_half_plane_zeros(p0, p1, tau_f + tau_b)
+    count = right_half_plane_zeros(p0, p1, tau_f + tau_b, origin=level)
     return {"roots": [], "rightmost": None, "stable": count == 0, "unstable_roots": count, "drift_mode": drift}
 
 

@@ -758,7 +758,7 @@ def _accept(system: _System, count: int, small: _Level, big: _Level, mu: float):
     return full[:count], 0, full.size
 
 
-def right_half_plane_zeros(p0: ArrayLike, p1: ArrayLike, delay: float) -> int:
+def right_half_plane_zeros(p0: ArrayLike, p1: ArrayLike, delay: float, *, origin: bool = False) -> int:
     """How many zeros (with multiplicity) q(s) = P0(s) - P1(s) e^{-s delay} has in the closed right half plane:
     P0, P1 polynomials (coefficients, highest power first), delay >= 0 (s). The quasi-polynomial of a retarded
     (deg P1 < deg P0) or a neutral equation whose difference part is stable (deg P1 = deg P0, |lead P1| <
@@ -768,7 +768,9 @@ def right_half_plane_zeros(p0: ArrayLike, p1: ArrayLike, delay: float) -> int:
     part of gain exactly 1 (|lead P1| = |lead P0|, the wave loop) is counted too when its chain of zeros lies
     left of the axis (``unit_gain_chain`` > 0; R from ``_unit_gain_radius``). ConfigError for a quasi-polynomial
     outside that class (gain above 1, or a chain on or right of the axis); ConvergenceError when a zero lies on
-    the imaginary axis (a marginal loop: the winding cannot be followed there)."""
+    the imaginary axis (a marginal loop: the winding cannot be followed there). ``origin``: s = 0 is a known zero
+    (P0(0) = P1(0), a drift mode) left out of the count: the rectangle less the square of side ORIGIN_SIDE / max(1,
+    delay, 1 / R) about 0 (three rectangles: above, below and right of it)."""
     a = np.trim_zeros(np.atleast_1d(np.asarray(p0, dtype=float)), "f")
     b = np.trim_zeros(np.atleast_1d(np.asarray(p1, dtype=float)), "f")
     n = a.size - 1
@@ -781,7 +783,14 @@ def right_half_plane_zeros(p0: ArrayLike, p1: ArrayLike, delay: float) -> int:
     def q(s: np.ndarray) -> np.ndarray:
         return np.polyval(a, s) - np.polyval(b, s) * np.exp(-s * delay)
 
-    count = _zeros_inside(q, 0.0, radius, radius)
+    if origin:
+        side = ORIGIN_SIDE / max(1.0, delay, 1.0 / radius)
+        centre, half = 0.5 * (radius + side), 0.5 * (radius - side)
+        parts = [_zeros_inside(lambda s, c=c: q(s + 1j * c), 0.0, radius, half) for c in (centre, -centre)]
+        parts.append(_zeros_inside(q, side, radius, side))
+        count = None if any(p is None for p in parts) else sum(p for p in parts if p is not None)
+    else:
+        count = _zeros_inside(q, 0.0, radius, radius)
     if count is None:
         raise ConvergenceError("a characteristic root on (or within rounding of) the imaginary axis: the loop is "
                                "marginal, its zeros right of the axis cannot be counted")
@@ -808,6 +817,8 @@ def _right_radius(a: np.ndarray, b: np.ndarray) -> float:
     return radius
 
 
+#: the side (rad/s, divided by max(1, delay, 1 / R)) of the square about s = 0 a known zero there is left out by
+ORIGIN_SIDE = 1e-3
 #: |lead P1| within this (relative) of |lead P0|: a difference part of gain 1 (``right_half_plane_zeros``)
 UNIT_GAIN = 1e-12
 
