@@ -213,7 +213,7 @@ def test_measured_z_t_pressed_on_the_wall_agrees_with_the_exact_to_well_under_a_
 
 @pytest.mark.parametrize("skip, duration, skipped", [
     (["--skip-periods", "3"], 0.7, 3),
-    # the rule: the line's 57 Hz resonance at -6.41 1/s takes 2.16 s to fall by 1e-6: 22 periods of 0.1 s
+    # the rule: the line's 58 Hz resonance at -6.41 1/s takes 2.16 s to fall by 1e-6: 22 periods of 0.1 s
     ([], 2.6, 22)])
 def test_measured_z_t_of_a_free_wave_run_is_the_lines_input_impedance(tmp_path, capsys, skip, duration, skipped):
     # in free space the wave loop's operator feels the master and the channel's input impedance, a lossless line
