@@ -1,8 +1,10 @@
 """The felt impedance measured from a recording (``testbed transparency RUN.rrd``): a bilateral run driven by a
 multisine operator force, F_h / v_h at the excited frequencies from whole periods of the recorded series, the
 control step's zero-order hold corrected, averaged over periods with its spread, beside the exact Z_t of
-``physics.transparency`` and the exact value of the same estimator on the sampled loop; the perceived mass,
-damping and stiffness fitted from both; and whether a human could tell the difference (``physics.perception``).
+``physics.transparency`` (position-force, position-position, the four-channel scheme with the run's gains, the
+wave loop's own two-port ``wave_port``) and the exact value of the same estimator on the sampled loop; the
+perceived mass, damping and stiffness fitted from both; and whether a human could tell the difference
+(``physics.perception``).
 docs/transparency.md, "Measured"."""
 
 from __future__ import annotations
@@ -36,14 +38,17 @@ def loop_two_port(exp):
     loop = exact_loop(exp)
     if loop.reason is not None:
         raise ConfigError(f"{where}: no exact Z_t to measure against: {loop.reason}")
-    arch = exp.remote.architecture
-    if arch not in tr.ARCHITECTURES[:2]:
-        raise ConfigError(f"{where}: remote.architecture = {arch!r}: the measured transparency knows the exact "
-                          f"two-port of {' and '.join(tr.ARCHITECTURES[:2])} in the simulated loop")
+    remote = exp.remote
+    if remote.wave and remote.wave_drift_k != 0.0:
+        raise ConfigError(f"{where}: remote.wave_drift_k = {remote.wave_drift_k:g}: the simulated wave loop's exact "
+                          "two-port (transparency.wave_port) is the channel without drift correction; set it to 0")
+    # the simulated wave loop's slave is the channel's port itself (``wave_port``), the four-channel's gains its own
+    arch = "wave-port" if remote.wave else remote.architecture
     params = ImpedanceParams(m=exp.plant.m, b=exp.plant.b + loop.kv + loop.damping, k=exp.plant.k)
 
     def h_of(w):
-        return tr.hybrid(arch, params, exp.remote, w, loop.tau_f, loop.tau)
+        return tr.hybrid(arch, params, remote, w, loop.tau_f, loop.tau, gains=remote.gains,
+                         wave_impedance=remote.wave_b)
 
     return loop, h_of
 
@@ -63,6 +68,25 @@ def contact_state(f_contact: np.ndarray, where: str) -> str:
                       "offset, wall_x = 0) or keep the wall out of reach")
 
 
+def counted_decay(exp, loop, state: str, band: float) -> float:
+    """A decay rate (1/s) of the loops whose roots are counted, not located (four-channel, wave): the largest sigma
+    with no characteristic root at Re s >= -sigma and |Im s| <= ``band`` (rad/s; ``dde.decay_margin`` on the
+    loop's quasi-polynomial, ``state`` "free" or "contact", the damping injection with it), up to DECAY_CAP. The
+    band, not the whole plane: the wave loop's chain of roots approaches the imaginary axis (gain 1), so no rate
+    bounds every mode, and its modes far above the excited frequencies are barely excited."""
+    from testbed.physics import bilateral as bl
+    from testbed.physics.dde import decay_margin
+
+    polynomials = bl.four_channel_quasi_polynomial if exp.remote.four_channel else bl.wave_quasi_polynomial
+    p0, p1 = polynomials(exp.plant, exp.remote, exp.operator, contact=state == "contact",
+                         damping=loop.kv + loop.damping)
+    return decay_margin(p0, p1, loop.tau_f + loop.tau, band=band, cap=DECAY_CAP)
+
+
+#: the largest decay rate ``counted_decay`` certifies (1/s): faster transients are gone within a period anyway
+DECAY_CAP = 200.0
+
+
 def settle_periods(rightmost: float, period: float) -> int:
     """Whole periods (s) until a transient decaying at ``rightmost`` (Re s of the loop's rightmost root, 1/s,
     < 0) is below SETTLE of its start: ceil(ln(1 / SETTLE) / -rightmost / period), at least 1."""
@@ -76,7 +100,9 @@ def recording_transparency(path: str | Path, *, skip_periods: int | None = None)
     The periods: the multisine's period 1 / f_0 (f_0 the frequencies' largest common divisor) must be a whole
     number N of control steps T; the first ``skip_periods`` are left out (the transient from rest; None: until
     the rightmost characteristic root of the run's case, free or in contact, from the recorded summary, has
-    decayed by SETTLE, ``settle_periods``) and the whole periods after them analysed (at least two).
+    decayed by SETTLE, ``settle_periods``; for the loops whose roots are counted, not located (four-channel,
+    wave), the rightmost root with |Im s| up to the highest excited omega plus 2 pi / T_round, one spacing of the
+    round trip's chain, ``counted_decay``) and the whole periods after them analysed (at least two).
 
     The estimate: Z_t(omega_k) = hold_transfer(omega_k) F[k] / V[k], F and V the period-averaged DFTs of
     ``f_operator`` and ``v_device`` at the excited bins; the hold's factor (1 - e^{-j omega T}) / (j omega T) turns
@@ -124,7 +150,16 @@ def recording_transparency(path: str | Path, *, skip_periods: int | None = None)
         if not roots.get("stable", False):
             raise ConfigError(f"{where}: the loop {'in contact' if state0 == 'contact' else 'in free space'} is "
                               f"not stable at its delays (summary bilateral.roots_{state0}): no steady response")
-        skip_periods = settle_periods(float(roots["rightmost"][0]), n * dt)
+        if roots.get("rightmost"):
+            rightmost = float(roots["rightmost"][0])
+        else:  # counted: the rightmost root up to the excitation's top and one more of the round trip's chain
+            trip = loop.tau_f + loop.tau
+            top = 2.0 * np.pi * max(exp.input.frequencies) + (2.0 * np.pi / trip if trip > 0 else 0.0)
+            rightmost = -counted_decay(exp, loop, state0, top)
+        if not rightmost < 0:
+            raise ConfigError(f"{where}: no decay rate of the loop's transient in the excited band: "
+                              "give --skip-periods")
+        skip_periods = settle_periods(rightmost, n * dt)
     periods = total // n - skip_periods
     if periods < MIN_PERIODS:
         raise ConfigError(f"{where}: run.duration: {total} samples hold {total // n} whole period(s) of "

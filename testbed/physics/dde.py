@@ -758,15 +758,19 @@ def _accept(system: _System, count: int, small: _Level, big: _Level, mu: float):
     return full[:count], 0, full.size
 
 
-def right_half_plane_zeros(p0: ArrayLike, p1: ArrayLike, delay: float) -> int:
+def right_half_plane_zeros(p0: ArrayLike, p1: ArrayLike, delay: float, *, origin: bool = False) -> int:
     """How many zeros (with multiplicity) q(s) = P0(s) - P1(s) e^{-s delay} has in the closed right half plane:
     P0, P1 polynomials (coefficients, highest power first), delay >= 0 (s). The quasi-polynomial of a retarded
     (deg P1 < deg P0) or a neutral equation whose difference part is stable (deg P1 = deg P0, |lead P1| <
     |lead P0|): where Re s >= 0, |e^{-s delay}| <= 1, so |q| >= |P0| - |P1| > 0 outside the radius R where
     (|a_n| - |b_n|) R^n = sum_{k<n} (|a_k| + |b_k|) R^k (a Cauchy bound), and the zeros are counted by the
-    winding of q along the rectangle [0, R] x [-R, R] (the argument principle, ``_zeros_inside``).
-    ConfigError for a quasi-polynomial outside that class; ConvergenceError when a zero lies on the imaginary axis
-    (a marginal loop: the winding cannot be followed there)."""
+    winding of q along the rectangle [0, R] x [-R, R] (the argument principle, ``_zeros_inside``). A difference
+    part of gain exactly 1 (|lead P1| = |lead P0|, the wave loop) is counted too when its chain of zeros lies
+    left of the axis (``unit_gain_chain`` > 0; R from ``_unit_gain_radius``). ConfigError for a quasi-polynomial
+    outside that class (gain above 1, or a chain on or right of the axis); ConvergenceError when a zero lies on
+    the imaginary axis (a marginal loop: the winding cannot be followed there). ``origin``: s = 0 is a known zero
+    (P0(0) = P1(0), a drift mode) left out of the count: the rectangle less the square of side ORIGIN_SIDE / max(1,
+    delay, 1 / R) about 0 (three rectangles: above, below and right of it)."""
     a = np.trim_zeros(np.atleast_1d(np.asarray(p0, dtype=float)), "f")
     b = np.trim_zeros(np.atleast_1d(np.asarray(p1, dtype=float)), "f")
     n = a.size - 1
@@ -774,20 +778,134 @@ def right_half_plane_zeros(p0: ArrayLike, p1: ArrayLike, delay: float) -> int:
         raise ConfigError("the quasi-polynomial P0(s) - P1(s) e^{-s tau} needs deg P1 <= deg P0 (a retarded or "
                           "neutral equation)")
     b = np.concatenate([np.zeros(a.size - b.size), b])
-    gap = abs(a[0]) - abs(b[0])
-    if gap <= 1e-12 * abs(a[0]):
-        raise ConfigError(f"the quasi-polynomial's difference part has gain |b_n / a_n| = {abs(b[0] / a[0]):.6g} "
-                          ">= 1: a chain of zeros on or right of the imaginary axis")
-    bound = np.concatenate([[gap], -(np.abs(a[1:]) + np.abs(b[1:]))])
-    roots = np.roots(bound) if n > 0 else np.array([])
-    real = roots[np.abs(roots.imag) <= 1e-9 * np.maximum(1.0, np.abs(roots))].real
-    radius = 1.05 * max(float(real.max()) if real.size else 0.0, 1.0)
+    radius = _right_radius(a, b)
 
     def q(s: np.ndarray) -> np.ndarray:
         return np.polyval(a, s) - np.polyval(b, s) * np.exp(-s * delay)
 
-    count = _zeros_inside(q, 0.0, radius, radius)
+    if origin:
+        side = ORIGIN_SIDE / max(1.0, delay, 1.0 / radius)
+        centre, half = 0.5 * (radius + side), 0.5 * (radius - side)
+        parts = [_zeros_inside(lambda s, c=c: q(s + 1j * c), 0.0, radius, half) for c in (centre, -centre)]
+        parts.append(_zeros_inside(q, side, radius, side))
+        count = None if any(p is None for p in parts) else sum(p for p in parts if p is not None)
+    else:
+        count = _zeros_inside(q, 0.0, radius, radius)
     if count is None:
         raise ConvergenceError("a characteristic root on (or within rounding of) the imaginary axis: the loop is "
                                "marginal, its zeros right of the axis cannot be counted")
     return count
+
+
+def _right_radius(a: np.ndarray, b: np.ndarray) -> float:
+    """The radius (rad/s) outside which P0 - P1 e^{-s tau} has no zero with Re s >= 0 (``right_half_plane_zeros``;
+    a, b the coefficients of P0 and P1 padded to one length), ConfigError where there is none."""
+    n = a.size - 1
+    gap = abs(a[0]) - abs(b[0])
+    if abs(gap) <= UNIT_GAIN * abs(a[0]) and n > 0:
+        side = unit_gain_chain(a, b)
+        if not side > 0.0:
+            where = "on" if side == 0.0 else "right of"
+            raise ConfigError(f"the quasi-polynomial's difference part has gain 1 and its chain of zeros lies {where} "
+                              f"the imaginary axis (kappa - 1/2 = {side:.6g}): infinitely many zeros there")
+        radius = 1.05 * max(_unit_gain_radius(a, b), 1.0)
+    elif gap <= UNIT_GAIN * abs(a[0]):
+        raise ConfigError(f"the quasi-polynomial's difference part has gain |b_n / a_n| = {abs(b[0] / a[0]):.6g} "
+                          ">= 1: a chain of zeros on or right of the imaginary axis")
+    else:
+        radius = 1.05 * max(_positive_root(np.concatenate([[gap], -(np.abs(a[1:]) + np.abs(b[1:]))])), 1.0)
+    return radius
+
+
+#: the side (rad/s, divided by max(1, delay, 1 / R)) of the square about s = 0 a known zero there is left out by
+ORIGIN_SIDE = 1e-3
+#: |lead P1| within this (relative) of |lead P0|: a difference part of gain 1 (``right_half_plane_zeros``)
+UNIT_GAIN = 1e-12
+
+
+def _positive_root(bound: np.ndarray) -> float:
+    """The largest positive real root of a Cauchy polynomial (a positive lead, the rest <= 0: one sign change, one
+    positive root), 0 when it has none (degree 0)."""
+    roots = np.roots(bound) if bound.size > 1 else np.array([])
+    real = roots[np.abs(roots.imag) <= 1e-9 * np.maximum(1.0, np.abs(roots))].real
+    return float(real.max()) if real.size else 0.0
+
+
+def _unit_gain_parts(p0: ArrayLike, p1: ArrayLike) -> tuple[np.ndarray, np.ndarray, float, float, np.ndarray]:
+    """(a, N, mu, kappa, R_m) of P0 - P1 e^{-s tau} with |lead P1| = |lead P0| (both of degree n): with eps the
+    sign of lead P1 / lead P0, N = P0 - eps P1 of degree n - 1 (its lead dropped), and P0 = N (mu s + kappa) +
+    R_m (deg R_m <= n - 2). ConfigError when N is of lower degree (the chain's side is decided past this order)."""
+    a = np.trim_zeros(np.atleast_1d(np.asarray(p0, dtype=float)), "f")
+    b = np.atleast_1d(np.asarray(p1, dtype=float))
+    b = np.concatenate([np.zeros(max(a.size - b.size, 0)), np.trim_zeros(b, "f")])
+    eps = math.copysign(1.0, b[0] / a[0])
+    full = a - eps * b
+    scale = float(np.max(np.abs(a)))
+    if a.size < 2 or abs(full[1]) <= 1e-12 * scale:
+        raise ConfigError("the quasi-polynomial's difference part has gain 1 and P0 - P1 drops two degrees: the side "
+                          "of its chain of zeros is not decided at first order")
+    n_poly = full[1:]
+    quotient, rest = np.polydiv(a, n_poly)
+    return a, n_poly, float(quotient[0]), float(quotient[1]), np.atleast_1d(rest)
+
+
+def unit_gain_chain(p0: ArrayLike, p1: ArrayLike) -> float:
+    """Which side of the imaginary axis the chain of zeros of q(s) = P0(s) - P1(s) e^{-s tau} lies on when its
+    difference part has gain 1 (|lead P1| = |lead P0|, degree n; 1): kappa - 1/2 from P0 / N = mu s + kappa +
+    O(1/s), N = P0 - eps P1 (``_unit_gain_parts``). Along the chain, e^{-s tau} = eps P0 / P1 = eps / (1 - N / P0)
+    puts the zeros at Re s ~ -(kappa - 1/2) / (tau mu^2 omega^2) (the log's first two terms at s ~ j omega): > 0
+    left of the axis (decaying, approaching it), < 0 right (infinitely many unstable zeros), 0 undecided at this
+    order (a lossless chain). A zero mu (N of degree n - 1 absent) raises ConfigError; a mu < 0 returns -inf
+    (the bound of ``_unit_gain_radius`` needs mu > 0: not certified, said as not left)."""
+    _, _, mu, kappa, _ = _unit_gain_parts(p0, p1)
+    return kappa - 0.5 if mu > 0.0 else -math.inf
+
+
+def _unit_gain_radius(p0: ArrayLike, p1: ArrayLike) -> float:
+    """R (rad/s) beyond which q(s) = P0(s) - P1(s) e^{-s tau} has no zero with Re s >= 0, for a difference part of
+    gain 1 whose chain lies left of the axis (``unit_gain_chain`` > 0). A zero there needs |P1| >= |P0| (as
+    |e^{-s tau}| <= 1); with N = P0 - eps P1, |P1| < |P0| is Re(P0 / N) > 1/2, and Re(P0 / N) = mu Re s + kappa
+    + Re(R_m / N) >= kappa - |R_m / N| for Re s >= 0 (mu > 0). For |s| = r, |R_m(s)| <= sum |r_k| r^k and
+    |N(s)| >= |c_lead| r^{n-1} - sum_{k<n-1} |c_k| r^k, so |R_m / N| < kappa - 1/2 beyond the positive root R of
+    (kappa - 1/2) |c_lead| r^{n-1} = sum_{k<n-1} ((kappa - 1/2) |c_k| + |r_k|) r^k (the ratio's bound falls
+    with r): no zero with |s| >= R there."""
+    _, n_poly, _, kappa, rest = _unit_gain_parts(p0, p1)
+    margin = kappa - 0.5
+    low = np.abs(n_poly[1:]) * margin
+    tail = np.concatenate([np.zeros(max(low.size - rest.size, 0)), np.abs(rest)])[-low.size:] if low.size else low
+    return _positive_root(np.concatenate([[margin * abs(n_poly[0])], -(low + tail)]))
+
+
+
+def decay_margin(p0: ArrayLike, p1: ArrayLike, delay: float, *, band: float, cap: float, steps: int = 24) -> float:
+    """The largest sigma in [0, cap] (1/s) such that no zero of q(s) = P0(s) - P1(s) e^{-s delay} with
+    |Im s| <= ``band`` (rad/s) has Re s >= -sigma, to a bisection's ``steps`` halvings (the lower end of the last
+    interval); 0 when a zero lies in the closed right half plane. Each step counts the zeros in the rectangle
+    [-sigma, R] x [-band, band] by the argument principle (``_zeros_inside``; R the radius of
+    ``right_half_plane_zeros``, past which no zero lies right of the axis), the band's edge nudged outward when
+    it passes too close to a zero. The band makes it defined for a difference part of gain 1 too, whose chain of
+    zeros approaches the axis (no rate bounds them all). ConfigError as ``right_half_plane_zeros``."""
+    a = np.trim_zeros(np.atleast_1d(np.asarray(p0, dtype=float)), "f")
+    b = np.trim_zeros(np.atleast_1d(np.asarray(p1, dtype=float)), "f")
+    b = np.concatenate([np.zeros(a.size - b.size), b])
+    radius = _right_radius(a, b)
+
+    def q(s: np.ndarray) -> np.ndarray:
+        return np.polyval(a, s) - np.polyval(b, s) * np.exp(-s * delay)
+
+    def clear(sigma: float) -> bool:
+        for grow in (1.0, 1.013, 1.031, 1.057):
+            count = _zeros_inside(q, -sigma, radius, grow * band)
+            if count is not None:
+                return count == 0
+        return False
+
+    if not clear(0.0):
+        return 0.0
+    lo, hi = 0.0, cap
+    if clear(hi):
+        return hi
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if clear(mid) else (lo, mid)
+    return lo
