@@ -244,10 +244,146 @@ def test_llewellyn_eta_of_a_lossless_line_is_one_and_of_a_lossy_passive_two_port
     r, q = 3.0, 0.2
     lossy = tr.matrix(r, 1.0, -1.0, q)[None]
     assert tr.llewellyn_eta(lossy)[0] == pytest.approx(2 * r * q + 1)
-    facts = tr.absolute_stability([1.0], lossy)
-    assert facts["absolutely_stable"] and facts["re_h11_min"] == r and facts["re_h22_min"] == q
+    constants = {name: {"count": 0, "free": True, "method": "constant", "reason": None} for name in ("h11", "h22")}
+    facts = tr.absolute_stability([1.0], lossy, constants)  # constant parameters: no poles
+    assert facts["absolutely_stable"] is True and facts["re_h11_min"] == r and facts["re_h22_min"] == q
+    assert tr.absolute_stability([1.0], lossy)["absolutely_stable"] is None  # the poles not checked: undecided
     active = tr.matrix(-r, 1.0, -1.0, q)[None]
-    assert not tr.absolute_stability([1.0], active)["absolutely_stable"]
+    facts = tr.absolute_stability([1.0], active, constants)
+    assert facts["absolutely_stable"] is False and facts["first_failing"] == "re_h11"
+
+
+def test_position_force_real_parts_of_h11_and_h22_in_closed_form():
+    """Position-force with a mass-damper master and slave: h11 = Z_m = m s + b, so Re h11 = b at every omega;
+    h22 = 1 / (Z_s + C) = s / q_s with q_s = mass s^2 + (damping + coupling_b) s + coupling_k, so on the axis
+    Re h22 = (damping + coupling_b) omega^2 / ((coupling_k - mass omega^2)^2 + (damping + coupling_b)^2 omega^2)
+    (> 0): neither depends on the delay. Both are at their minimum at the grid's ends (Re h22 rises to the slave
+    loop's resonance and falls after it)."""
+    d = R.damping + R.coupling_b
+    for w in (0.7, np.sqrt(R.coupling_k / R.mass), 2500.0):
+        h = tr.position_force(P, R, [w], 0.013, 0.021)
+        poles = tr.pole_conditions("position-force", P, R, 0.013, 0.021)
+        facts = tr.absolute_stability([w], h, poles)
+        ref = d * w ** 2 / ((R.coupling_k - R.mass * w ** 2) ** 2 + d ** 2 * w ** 2)
+        assert facts["re_h11_min"] == pytest.approx(P.b, rel=1e-12)
+        assert facts["re_h22_min"] == pytest.approx(ref, rel=1e-10)
+        assert facts["conditions"]["re_h11"] and facts["conditions"]["re_h22"]
+        assert facts["h11_rhp_poles"] == 0 and facts["h22_rhp_poles"] == 0  # Z_m: none; q_s: left for d > 0
+
+
+def test_a_two_port_with_known_right_half_plane_poles_fails_on_its_poles_first():
+    """A slave with negative net damping, q_s = 0.7 s^2 - 10 s + 3000: roots (10 +- sqrt(100 - 8400)) / 1.4, a
+    pair with Re s = 10 / 1.4 > 0, so h22 = s / q_s (position-force's, built by hand) has two poles right of the
+    axis while Re h11 = 40 > 0. And a retarded denominator with one: s + 1 - 2 e^{-s} is s - 1 at zero delay (a
+    root at 1) and its roots cross the axis only where |j omega + 1| = 2, omega = sqrt(3), at the delays
+    (2 pi k - pi / 3) / sqrt(3) >= 3.02 s: at 1 s exactly one root is right of the axis, the real one of
+    r + 1 = 2 e^{-r}."""
+    from scipy.optimize import brentq
+
+    pair = tr.Denominator((0.7, -10.0, 3000.0), (0.0,), 0.02)
+    facts = tr.closed_rhp_zeros(pair)
+    assert facts["count"] == 2 and facts["free"] is False
+    w = np.geomspace(0.1, 1e3, 50)
+    s = 1j * w
+    h = tr.matrix(P.m * s + P.b, np.exp(-0.01 * s), -np.exp(-0.01 * s), s / (0.7 * s ** 2 - 10.0 * s + 3000.0))
+    poles = {"h11": {"count": 0, "free": True, "method": "polynomial", "reason": None}, "h22": facts}
+    out = tr.absolute_stability(w, h, poles)
+    assert out["first_failing"] == "h22_poles" and out["absolutely_stable"] is False and out["h22_rhp_poles"] == 2
+    retarded = tr.Denominator((1.0, 1.0), (2.0,), 1.0)
+    assert tr.closed_rhp_zeros(retarded) == {"count": 1, "free": False, "method": "argument principle",
+                                             "reason": None}
+    root = brentq(lambda r: r + 1.0 - 2.0 * np.exp(-r), 0.0, 1.0)
+    assert 0.0 < root < 1.0  # the one right of the axis, real
+
+
+def test_the_denominators_leave_entire_numerators():
+    """At complex s, h22 times its denominator is the numerator derived by hand: position-force s / q_s -> s;
+    the simulated wave loop H22 = h22 / (1 + h22 Z_s) with the channel's h22 = (1 - E) / (b (1 + E)) is
+    (1 - E) / ((b + Z_s) + (b - Z_s) E) -> 1 - E. And the channel's poles (E = -1, s = j pi / T) cancel in the
+    terminated wave loops: H11 stays finite there."""
+    s = np.array([0.3 + 40.0j, -2.0 + 410.0j, 5.0 - 77.0j])
+    omega = s / 1j
+    den = tr.denominators("position-force", P, R, 0.01, 0.02)["h22"]
+    q = np.polyval(den.p0, s) - np.polyval(den.p1, s) * np.exp(-s * den.delay)
+    np.testing.assert_allclose(tr.position_force(P, R, omega, 0.01, 0.02)[:, 1, 1] * q, s, rtol=1e-12)
+    b, trip = 80.0, 0.03
+    den = tr.denominators("wave-port", P, R, trip / 2, trip / 2, wave_impedance=b)["h22"]
+    e = np.exp(-s * trip)
+    q = np.polyval(den.p0, s) - np.polyval(den.p1, s) * e
+    h = tr.wave_port(P, R, omega, trip / 2, trip / 2, b)
+    np.testing.assert_allclose(h[:, 1, 1] * q, 1.0 - e, rtol=1e-12)
+    near = np.pi / trip * (1.0 + np.array([1e-6, -1e-6]))  # around the channel's first pole
+    for arch in ("wave-port", "wave"):
+        h11 = tr.hybrid(arch, P, R, near, trip / 2, trip / 2, wave_impedance=b)[:, 0, 0]
+        assert np.all(np.abs(h11) < 1e4)
+    # the channel alone: b tanh(s T / 2) ~ 2 b / (T (s - s_0)) = 160 / (0.03 pi / 0.03 1e-6) ~ 5e7 there
+    assert np.abs(tr.wave_channel(b, near, trip / 2, trip / 2)[:, 0, 0]).min() > 1e7
+
+
+def test_wave_port_poles_by_the_delay_independent_bound_and_on_the_axis_without_slave_damping():
+    """The simulated wave loop's denominator (b + Z_s) + (b - Z_s) E has a difference part of gain 1. By hand:
+    |mass s + damping + b|^2 - |mass s + damping - b|^2 = 4 b (mass Re s + damping) > 0 for Re s >= 0 and damping
+    > 0, so |(b - Z_s) E / (b + Z_s)| < 1 there: no pole in the closed right half plane. Without slave damping the
+    difference is 0 on the axis, where e^{-j omega T} = -(b + j mass omega) / (b - j mass omega) has unit modulus
+    and a root at every turn: the poles sit on the axis (undecided: their residues are not checked)."""
+    facts = tr.pole_conditions("wave-port", P, R, 0.02, 0.02, wave_impedance=60.0)
+    assert facts["h11"] == facts["h22"] and facts["h22"]["count"] == 0 and facts["h22"]["free"] is True
+    assert facts["h22"]["method"] == "delay-independent bound"
+    lossless = bl.Remote(kind="mujoco", mass=0.7, damping=0.0, coupling_k=3000.0, coupling_b=45.0)
+    facts = tr.pole_conditions("wave-port", P, lossless, 0.02, 0.02, wave_impedance=60.0)["h22"]
+    assert facts["free"] is None and "imaginary axis" in facts["reason"]
+    # one such pole by hand: -(b + j mass omega) / (b - j mass omega) = e^{j (pi + 2 atan(mass omega / b))}, so
+    # e^{-j omega T} equals it where omega T + 2 atan(mass omega / b) = pi (the first turn), solved by bisection
+    from scipy.optimize import brentq
+
+    w0 = brentq(lambda w: w * 0.04 + 2.0 * np.arctan(0.7 * w / 60.0) - np.pi, 0.0, 100.0)
+    den = tr.denominators("wave-port", P, lossless, 0.02, 0.02, wave_impedance=60.0)["h22"]
+    s0 = 1j * w0
+    assert abs(np.polyval(den.p0, s0) - np.polyval(den.p1, s0) * np.exp(-s0 * 0.04)) < 1e-9 * abs(
+        np.polyval(den.p0, s0))
+
+
+def test_four_channel_poles_a_chain_on_the_side_its_dampings_put_it():
+    """The four-channel denominator s D = (1 + c6) q_s + c3 c4 s Z_cm E with the transparent gains and equal masses
+    (1 kg) and stiffnesses (2000 N/m) is neutral of gain 1; on the axis |P0|^2 - |P1|^2 = ((damping + coupling_b)^2
+    - (b + master_b)^2) omega^2 by hand: the shipped 60 against 150 N s/m put the chain right of the axis
+    (infinitely many poles; one found here by Newton from the asymptote), a master without damping (0 N s/m against
+    60) left of it, where the delay-independent bound counts none."""
+    r = bl.Remote(kind="mujoco", architecture="four-channel")
+    p = ImpedanceParams(1.0, 100.0, 2000.0)
+    trip = 0.04
+    facts = tr.pole_conditions("four-channel", p, r, trip / 2, trip / 2, gains=r.gains)["h11"]
+    assert facts["free"] is False and "infinitely many" in facts["reason"]
+    den = tr.denominators("four-channel", p, r, trip / 2, trip / 2, gains=r.gains)["h11"]
+
+    def q(s):
+        return np.polyval(den.p0, s) - np.polyval(den.p1, s) * np.exp(-s * trip)
+
+    def dq(s):
+        e = np.exp(-s * trip)
+        return np.polyval(np.polyder(den.p0), s) - (np.polyval(np.polyder(den.p1), s) - trip
+                                                      * np.polyval(den.p1, s)) * e
+
+    s = 1j * (2 * np.pi * 40 + np.pi) / trip  # e^{-s T} = P0 / P1 -> -1 at large |s|
+    for _ in range(50):
+        s = s - q(s) / dq(s)
+    assert abs(q(s)) < 1e-6 * abs(np.polyval(den.p0, s)) and s.real > 0
+    soft = ImpedanceParams(1.0, 0.0, 2000.0)
+    gains = bl.FourChannel(master_k=2000.0, master_b=0.0)
+    facts = tr.pole_conditions("four-channel", soft, r, trip / 2, trip / 2, gains=gains)["h11"]
+    assert facts["count"] == 0 and facts["method"] == "delay-independent bound"
+
+
+def test_the_transparency_command_reports_each_llewellyn_condition(capsys):
+    """bilateral_contact (position-force, 40 ms): h11 = Z_m has no pole, h22 = s / q_s none (q_s's roots left),
+    Re h11 = 100 N s/m, Re h22 > 0, and eta below 1 at the grid's top: eta is the first condition to fail."""
+    exp = str(shipped_experiment("bilateral_contact.toml"))
+    assert cli.main(["transparency", exp, "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)["summary"]
+    assert s["h11_rhp_poles"] == 0 and s["h22_rhp_poles"] == 0
+    assert s["conditions"] == {"h11_poles": True, "h22_poles": True, "re_h11": True, "re_h22": True, "eta": False}
+    assert s["first_failing"] == "eta" and s["absolutely_stable"] is False and s["re_h11_min"] == pytest.approx(100)
+    assert s["omega_first_fails"]["eta"] is not None and s["omega_first_fails"]["re_h11"] is None
 
 
 # ------------------------------------------------------------------------------------------------ the fit

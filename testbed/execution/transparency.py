@@ -49,7 +49,8 @@ def experiment_transparency(exp, omega: Sequence[float] | None = None, *, archit
     the channel through the PD coupling, ``transparency.wave``)). Returns
     ``frequencies`` (per omega: ``z_t``, ``z_e``, ``z_t_min``, ``z_t_max`` as [re, im] N s/m, ``z_width``,
     ``transparency_error``, ``eta``) and ``summary`` (``z_t``, ``z_t_min``, ``z_t_max``: mass kg, damping
-    N s/m, stiffness N/m fitted over ``fit_band``; ``eta_min`` and the rest of ``absolute_stability``; the
+    N s/m, stiffness N/m fitted over ``fit_band``; ``eta_min`` and the rest of ``absolute_stability``, with the
+    poles of h11 and h22 in the closed right half plane (``transparency.pole_conditions``); the
     transparency error per decade). Raises ConfigError (one line naming the key) for a sweep, a spring loop,
     a varying delay, TDPA, a bad omega or wave impedance, a three-axis device."""
     from testbed.config.schema import number
@@ -109,7 +110,8 @@ def experiment_transparency(exp, omega: Sequence[float] | None = None, *, archit
         fits = {"z_t": tr.perceived(lambda x: tr.felt_impedance(h_of(x), tr.wall(remote.wall_k, remote.wall_b, x))),
                 "z_t_min": tr.perceived(lambda x: tr.z_t_min(h_of(x))),
                 "z_t_max": tr.perceived(lambda x: tr.z_t_max(h_of(x)))}
-        stability = tr.absolute_stability(w, h)
+        poles = tr.pole_conditions(kind, params, remote, loop.tau_f, loop.tau, gains=gains, wave_impedance=b_wave)
+        stability = tr.absolute_stability(w, h, poles)
     rows = [{"omega": float(w[i]), "z_t": _pair(z_t[i]), "z_e": _pair(z_e[i]), "z_t_min": _pair(lo[i]),
              "z_t_max": _pair(hi[i]), "z_width": _finite(ratio[i]), "transparency_error": _finite(err[i]),
              "eta": _finite(eta[i])} for i in range(w.size)]

@@ -286,16 +286,183 @@ def llewellyn_eta(h: np.ndarray) -> np.ndarray:
     return (2.0 * h[..., 0, 0].real * h[..., 1, 1].real - p.real) / np.abs(p)
 
 
-def absolute_stability(omega, h: np.ndarray) -> dict[str, Any]:
-    """Llewellyn's criterion in Hashtrudi-Zaad and Salcudean's form on the grid ``omega`` (rad/s): h11 and h22
-    without right-half-plane poles (not checked here: for position-force and position-position their poles are
-    the slave loop's, mass s^2 + (damping + coupling_b) s + coupling_k = 0, left for positive parameters),
-    Re h11 >= 0, Re h22 >= 0 and eta >= 1 at every omega. ``eta_min``, ``omega_eta_min`` (rad/s),
-    ``re_h11_min``, ``re_h22_min`` (N s/m, m/(N s)) and ``absolutely_stable`` (all three on the grid)."""
+@dataclass(frozen=True)
+class Denominator:
+    """The denominator of a hybrid parameter as a quasi-polynomial q(s) = P0(s) - P1(s) e^{-s delay}: P0, P1 real
+    polynomials (coefficients, highest power first), ``delay`` (s). Its zeros are the parameter's poles (counted
+    as such: a zero the numerator shares would cancel; none does for the architectures here)."""
+
+    p0: tuple[float, ...]
+    p1: tuple[float, ...]
+    delay: float
+
+
+def _poly(*coefficients: float) -> tuple[float, ...]:
+    return tuple(float(c) for c in coefficients)
+
+
+def denominators(architecture: str, params: ImpedanceParams, remote: Remote, tau_f: float, tau_b: float, *,
+                 gains: FourChannel = TRANSPARENT,
+                 wave_impedance: float | None = None) -> dict[str, Denominator | None]:
+    """The denominators of h11 and h22 (None: a polynomial, no finite pole) of ``hybrid``'s two-port, cleared of
+    s (the coupling's k / s) and of common factors (docs/transparency.md, "Llewellyn's absolute stability"). With
+    q_s = mass s^2 + (damping + coupling_b) s + coupling_k (the slave's PD loop), E = e^{-s T}:
+
+    - position-force: h11 = Z_m (none), h22 = s / q_s; position-position: h11 = Z_m + E (s C Z_s) / q_s, h22 as
+      position-force: both q_s;
+    - four-channel: s D = (1 + C_6) s Z_cs + C_3 c4 s Z_cm E, for both;
+    - wave (the PD-tracked slave): the channel's tanh(s T / 2) poles cancel in the terminated loop (the numerator
+      of H11 vanishes where E = -1), leaving s b G' = (b q_s + r) + (b q_s - r) E with r = s C Z_s;
+    - wave-port (the slave on the port): b G' = (b + Z_s) + (b - Z_s) E."""
+    q_s = _poly(remote.mass, remote.damping + remote.coupling_b, remote.coupling_k)
+    sc = _poly(remote.coupling_b, remote.coupling_k)
+    trip = tau_f + tau_b
+    if architecture == "position-force":
+        return {"h11": None, "h22": Denominator(q_s, (0.0,), trip)}
+    if architecture == "position-position":
+        return {"h11": Denominator(q_s, (0.0,), trip), "h22": Denominator(q_s, (0.0,), trip)}
+    if architecture == "four-channel":
+        s_zcm = _poly(params.m, params.b + gains.master_b, gains.master_k)
+        d = Denominator(tuple((1.0 + gains.c6) * c for c in q_s),
+                        tuple(-gains.force_forward * gains.c4 * c for c in s_zcm), trip)
+        return {"h11": d, "h22": d}
+    if architecture in ("wave", "wave-port"):
+        if wave_impedance is None:
+            raise ValueError("the wave architecture needs its wave impedance b")
+        b = wave_impedance
+        if architecture == "wave-port":
+            d = Denominator(_poly(remote.mass, remote.damping + b), _poly(remote.mass, remote.damping - b), trip)
+        else:
+            r = np.polymul(sc, _poly(remote.mass, remote.damping))
+            bq = b * np.asarray(q_s)
+            d = Denominator(tuple(float(c) for c in bq + r), tuple(float(c) for c in r - bq), trip)
+        return {"h11": d, "h22": d}
+    raise ValueError(f"architecture {architecture!r}: one of {', '.join(ARCHITECTURES)}")
+
+
+def _on_axis_squared(p: np.ndarray) -> np.ndarray:
+    """|P(j omega)|^2 as a polynomial in omega (coefficients, highest first; real): P(j omega) has the coefficients
+    a_k j^k in omega, times its conjugate's."""
+    n = p.size - 1
+    c = p * (1j ** np.arange(n, -1, -1))
+    return np.real(np.polymul(c, np.conj(c)))
+
+
+def closed_rhp_zeros(q: Denominator) -> dict[str, Any]:
+    """The zeros of q(s) = P0(s) - P1(s) e^{-s delay} in the closed right half plane (Re s >= 0): ``count`` (an int;
+    None: infinitely many or undecided), ``free`` (none there: true; some: false; None: undecided, or zeros on the
+    axis, whose residues are not checked), ``method`` and ``reason`` (why not counted; None when counted). In turn:
+
+    - P1 = 0: the polynomial P0's roots;
+    - deg P1 < deg P0, or equal with |lead P1| < |lead P0|: the argument principle (``dde.right_half_plane_zeros``);
+    - |lead P1| > |lead P0|: a neutral equation whose difference part is unstable: infinitely many;
+    - |lead P1| = |lead P0| (the difference part of gain 1, its chain of zeros approaching the axis): on the axis
+      |e^{-s delay}| = 1, so the side of the chain is the sign of W(omega) = |P0(j omega)|^2 - |P1(j omega)|^2 at
+      large omega (zeros where e^{-s delay} = P0 / P1: Re s > 0 when |P0 / P1| < 1): W < 0 there, infinitely many
+      right of the axis; W > 0 for every omega > 0 and P0 without zeros in the closed right half plane: none (the
+      delay-independent bound: |P1 e^{-s delay} / P0| < 1 in the open right half plane and on the axis, q != 0 at
+      the zeros of W checked directly); W = 0 identically: zeros on the axis (a lossless termination); else
+      undecided."""
+    from testbed.errors import ConfigError, ConvergenceError
+    from testbed.physics.dde import right_half_plane_zeros
+
+    a = np.trim_zeros(np.asarray(q.p0, dtype=float), "f")
+    b = np.trim_zeros(np.asarray(q.p1, dtype=float), "f")
+    if b.size == 0 or q.delay == 0.0:
+        poly = a if b.size == 0 else np.polysub(a, b)
+        roots = np.roots(poly)
+        tol = 1e-9 * max(1.0, float(np.max(np.abs(roots)))) if roots.size else 0.0
+        n = int(np.sum(roots.real >= -tol))
+        return {"count": n, "free": n == 0, "method": "polynomial roots", "reason": None}
+    if b.size < a.size or abs(b[0]) < abs(a[0]) * (1.0 - 1e-12):
+        try:
+            n = right_half_plane_zeros(a, b, q.delay)
+            return {"count": n, "free": n == 0, "method": "argument principle", "reason": None}
+        except ConvergenceError:
+            return {"count": None, "free": None, "method": "argument principle",
+                    "reason": "a zero on the imaginary axis (its residue not checked)"}
+        except ConfigError as e:  # not expected here: the class was checked above
+            return {"count": None, "free": None, "method": "argument principle", "reason": str(e)}
+    if abs(b[0]) > abs(a[0]) * (1.0 + 1e-12):
+        return {"count": None, "free": False, "method": "neutral chain",
+                "reason": f"infinitely many: the difference part has gain |lead P1 / lead P0| = "
+                          f"{abs(b[0] / a[0]):.6g} > 1"}
+    w = np.trim_zeros(np.polysub(_on_axis_squared(a), _on_axis_squared(b)), "f")
+    scale = float(np.max(np.abs(_on_axis_squared(a))))
+    w[np.abs(w) <= 1e-12 * scale] = 0.0
+    w = np.trim_zeros(w, "f")
+    if w.size == 0:
+        return {"count": None, "free": None, "method": "neutral chain", "reason": "zeros on the imaginary axis: "
+                "|P0| = |P1| all along it (a lossless termination; their residues not checked)"}
+    if w[0] < 0:
+        return {"count": None, "free": False, "method": "neutral chain",
+                "reason": "infinitely many: the chain of the difference part of gain 1 approaches the imaginary "
+                          "axis from the right (|P1| > |P0| at large omega)"}
+    p0_free = not np.any(np.roots(a).real >= 0.0) if a.size > 1 else True
+    crossings = np.sort(np.roots(w))
+    real = np.unique(crossings[(np.abs(crossings.imag) <= 1e-9 * np.maximum(1.0, np.abs(crossings)))
+                               & (crossings.real >= 0.0)].real)
+    probes = np.concatenate([[0.5 * real[0]] if real.size and real[0] > 0 else [], 0.5 * (real[:-1] + real[1:]),
+                             [2.0 * real[-1] + 1.0] if real.size else [1.0]])
+    positive = bool(np.all(np.polyval(w, probes) > 0.0))
+
+    def q_at(x: np.ndarray) -> np.ndarray:
+        s = 1j * x
+        return np.polyval(a, s) - np.polyval(b, s) * np.exp(-s * q.delay)
+
+    touch = bool(real.size and np.any(np.abs(q_at(real)) <= 1e-9 * np.abs(np.polyval(a, 1j * real)) + 1e-300))
+    if p0_free and positive and not touch:
+        return {"count": 0, "free": True, "method": "delay-independent bound", "reason": None}
+    return {"count": None, "free": None, "method": "neutral chain",
+            "reason": "undecided: the difference part has gain 1 and |P1| reaches |P0| on the axis"}
+
+
+def pole_conditions(architecture: str, params: ImpedanceParams, remote: Remote, tau_f: float, tau_b: float, *,
+                    gains: FourChannel = TRANSPARENT, wave_impedance: float | None = None) -> dict[str, Any]:
+    """The poles of h11 and h22 in the closed right half plane (``denominators``, ``closed_rhp_zeros``): per
+    parameter ``count`` (0 for a polynomial), ``free``, ``method``, ``reason``."""
+    out = {}
+    for name, q in denominators(architecture, params, remote, tau_f, tau_b, gains=gains,
+                                wave_impedance=wave_impedance).items():
+        out[name] = {"count": 0, "free": True, "method": "polynomial (no finite pole)", "reason": None} if q is None \
+            else closed_rhp_zeros(q)
+    return out
+
+
+#: Llewellyn's conditions in the order they are checked (``absolute_stability``'s ``first_failing``)
+CONDITIONS = ("h11_poles", "h22_poles", "re_h11", "re_h22", "eta")
+
+
+def absolute_stability(omega, h: np.ndarray, poles: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Llewellyn's criterion in Hashtrudi-Zaad and Salcudean's form: h11 and h22 without poles in the closed right
+    half plane (``poles``: ``pole_conditions``' answer; None: not checked), Re h11 >= 0, Re h22 >= 0 and eta >= 1
+    at every omega of the grid ``omega`` (rad/s). ``eta_min``, ``omega_eta_min`` (rad/s), ``re_h11_min``,
+    ``re_h22_min`` (N s/m, m/(N s)); ``h11_rhp_poles``, ``h22_rhp_poles`` (counts, None where not counted) with
+    ``h11_poles_reason``, ``h22_poles_reason``; ``conditions`` (per CONDITIONS: true, false, or None where
+    undecided or not checked) and ``first_failing`` (the first of CONDITIONS that is false, else the first
+    undecided, else None), ``omega_first_fails`` (per frequency condition, the lowest omega where it fails, rad/s;
+    None where it holds); ``absolutely_stable`` (every condition true; None when only undecided ones remain)."""
     w = np.atleast_1d(np.asarray(omega, dtype=float))
     eta = llewellyn_eta(h)
     i = int(np.argmin(eta))
-    re11, re22 = float(np.min(h[..., 0, 0].real)), float(np.min(h[..., 1, 1].real))
+    re11, re22 = h[..., 0, 0].real, h[..., 1, 1].real
     tol = 1e-12
-    return {"eta_min": float(eta[i]), "omega_eta_min": float(w[i]), "re_h11_min": re11, "re_h22_min": re22,
-            "absolutely_stable": bool(eta[i] >= 1.0 - tol and re11 >= -tol and re22 >= -tol)}
+    fails = {"re_h11": re11 < -tol, "re_h22": re22 < -tol, "eta": eta < 1.0 - tol}
+    conditions: dict[str, bool | None] = {}
+    out: dict[str, Any] = {"eta_min": float(eta[i]), "omega_eta_min": float(w[i]),
+                           "re_h11_min": float(np.min(re11)), "re_h22_min": float(np.min(re22))}
+    for name in ("h11", "h22"):
+        facts = (poles or {}).get(name)
+        count = None if facts is None else facts["count"]
+        out[f"{name}_rhp_poles"] = count
+        out[f"{name}_poles_reason"] = "not checked" if facts is None else facts["reason"]
+        conditions[f"{name}_poles"] = None if facts is None else facts["free"]
+    for name, bad in fails.items():
+        conditions[name] = not bool(np.any(bad))
+    out["conditions"] = conditions
+    out["omega_first_fails"] = {name: float(w[np.argmax(bad)]) if np.any(bad) else None for name, bad in fails.items()}
+    failing = [c for c in CONDITIONS if conditions[c] is False]
+    undecided = [c for c in CONDITIONS if conditions[c] is None]
+    out["first_failing"] = failing[0] if failing else undecided[0] if undecided else None
+    out["absolutely_stable"] = False if failing else None if undecided else True
+    return out
