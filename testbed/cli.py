@@ -251,7 +251,9 @@ def _transparency(args) -> int:
         f = {k: "none" if v is None else f"{v:.6g}" for k, v in s[key].items()}
         print(f"  {label}: mass {f['mass']} kg, damping {f['damping']} N s/m, stiffness {f['stiffness']} N/m")
     print(f"  eta_min = {s['eta_min']:.6g} at {s['omega_eta_min']:.6g} rad/s: "
-          + ("absolutely stable" if s["absolutely_stable"] else "not absolutely stable") + " on the grid")
+          + ("absolutely stable" if s["absolutely_stable"] else "not absolutely stable" if s["absolutely_stable"]
+             is False else "absolute stability undecided") + " on the grid"
+          + (f" (first failing condition: {s['first_failing']})" if s.get("first_failing") else ""))
     return 0
 
 
@@ -266,7 +268,7 @@ def _frontier(args) -> int:
         from testbed.execution.plan import check_destination
 
         check_destination(out_dir, "--out")
-    numbers = frontier()
+    numbers = frontier(measured=args.measured)
     if out_dir is not None:
         from testbed.report import frontier as report_frontier
         from testbed.store.provenance import write_atomic
@@ -282,7 +284,8 @@ def _frontier(args) -> int:
         print(f"{1e3 * p['round_trip']:5g} ms  {p['architecture']:17s} {p['controller']:8s} coupling "
               f"{p['coupling_k']:7g} N/m: transparency error {p['transparency_error']['max']:8.4g}, felt stiffness "
               f"{p['transparency_error']['stiffness']:8.4g} N/m, largest stable wall "
-              + ("not computed" if p["stability"] != "exact" else "unstable" if k is None else f"{k:.5g} N/m"))
+              + ("not computed" if not p["stability"].startswith(("exact", "measured")) else "unstable" if k is None
+                 else f"{k:.5g} N/m") + (" (measured)" if p["stability"].startswith("measured") else ""))
     if out_dir is not None:
         print(f"wrote {out_dir / 'frontier.json'} and {out_dir / 'frontier_transparency.png'}")
     return 0
@@ -939,6 +942,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "band beside the largest stable wall stiffness (docs/transparency.md, \"The "
                                    "frontier\").")
     p.add_argument("--out", default=None, metavar="DIR", help="also write DIR/frontier.json and its figure")
+    p.add_argument("--measured", action="store_true",
+                   help="also TDPA and the simulated wave loop, their largest stable wall measured by pressing runs "
+                        "(about a minute)")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(handler=_frontier)
 

@@ -3,8 +3,10 @@ architecture, controller and round trip, the coupling gain swept, each gain one 
 |Z_t / Z_e - 1| over the operator's band against a reference wall (exact, ``physics.transparency``) beside the
 largest wall stiffness the loop renders stably (exact: the D-subdivision boundary of ``execution.zwidth``, the
 loop's stability at its lowest stiffness counted by the argument principle, ``unstable_roots``; the four-channel
-loop's by a bisection on its argument-principle count with the hand on the handle; none for the wave loop). A stiffer
-coupling renders the wall more faithfully and stably up to a lower stiffness: the trade-off, per delay.
+loop's by a bisection on its argument-principle count with the hand on the handle; none for the wave loop's formulas).
+On request (``measured``) the loops without an exact class, measured: TDPA on the two-channel loops and the simulated
+wave loop, their largest stable wall stiffness a bisection over pressing runs on the device (``measured_point``).
+A stiffer coupling renders the wall more faithfully and stably up to a lower stiffness: the trade-off, per delay.
 """
 
 from __future__ import annotations
@@ -47,6 +49,28 @@ HAND = _bilateral.Operator(kind="impedance")
 #: why the wave rows have no largest stable wall stiffness
 WAVE_STABILITY = ("not computed: the wave loop is neutral with a difference part of gain 1, its roots approach the "
                   "imaginary axis (no exact count); passive for every passive wall at constant delay")
+#: the loops whose largest stable wall stiffness is measured by pressing runs (``frontier(measured=True)``): TDPA's
+#: one-port observer on the two-channel loops (nonlinear: no exact class) and the simulated wave loop (its slave on
+#: the channel's port, wave impedance = the row's coupling damping: no exact count)
+MEASURED_LOOPS = (("position-force", "tdpa"), ("position-position", "tdpa"), ("wave-port", "none"))
+#: the coupling stiffnesses of the measured rows (N/m): every other one of COUPLING_K (the shipped 2000 N/m among them)
+MEASURED_COUPLING_K = COUPLING_K[::2]
+#: the measured edge: a geometric scan of MEASURED_POINTS stiffnesses of [LO, HI], bisected in log to MEASURED_RTOL
+MEASURED_POINTS = 8
+MEASURED_RTOL = 0.1
+#: the pressing run (docs/bilateral.md, "Z-width maps"): the operator's step force (N) from t = 0 with the slave at
+#: the wall's face, for PRESS_DURATION s, classified by ``execution.decay.contact_stability``
+PRESS_FORCE = 1.0
+PRESS_DURATION = 2.0
+#: why the TP-designed controller has no row
+TP = ("the tp controller is designed on the TP model of the paper's one-axis impedance loop (the spring behind one "
+      "delayed channel) and the bilateral loop refuses it (controller.kind = 'tp'): no row; its transparency is that "
+      "loop's (docs/control.md)")
+#: how TDPA's transparency error is taken
+TDPA_ERROR = ("TDPA's transparency error is its energy-free region's: while the observed energy stays >= 0 the "
+              "passivity controller does nothing and the loop is the linear loop without a controller, so its Z_t is "
+              "that loop's exactly; 'controller_idle' says whether it stayed idle in the pressing run at the "
+              "reference wall (where it acts, the error given is the loop's without it, TDPA's own is not linear)")
 
 
 def coupling_damping(remote: _bilateral.Remote, coupling_k: float) -> float:
@@ -142,6 +166,59 @@ def four_channel_largest_stable(params: ImpedanceParams, remote: _bilateral.Remo
     return bisect_stiffness(params, r, HAND, round_trip / 2, round_trip / 2, damping=damping, lo=lo, hi=hi)
 
 
+def pressing_config(params: ImpedanceParams, remote: _bilateral.Remote, architecture: str, controller: str,
+                    round_trip: float, wall_k: float, duration: float = PRESS_DURATION) -> dict[str, Any]:
+    """The configuration of one pressing run (docs/bilateral.md, "Z-width maps"): the master ``params`` (m, b),
+    ``remote``'s slave, coupling and wall damping with the wall stiffness ``wall_k`` (N/m), its face at the slave
+    (wall_x = 0), the operator's PRESS_FORCE N from t = 0, the round trip (s) split equally between two constant
+    delays, ``controller`` ("none" or "tdpa", the one-port observer), ``duration`` s, no recording.
+    ``architecture`` "wave-port" is the simulated wave loop with wave impedance ``remote.coupling_b``."""
+    arch = "wave" if architecture == "wave-port" else architecture
+    table: dict[str, Any] = {"kind": "mujoco", "architecture": arch, "mass": remote.mass, "damping": remote.damping,
+                             "coupling_k": remote.coupling_k, "coupling_b": remote.coupling_b, "wall_x": 0.0,
+                             "wall_k": float(wall_k), "wall_b": remote.wall_b}
+    if arch == "wave":
+        table["wave_b"] = remote.coupling_b
+    return {"name": "frontier_press", "plant": {"m": params.m, "b": params.b}, "remote": table,
+            "input": {"kind": "step", "amplitude": PRESS_FORCE, "time": 0.0},
+            "delay_forward": {"kind": "constant", "value": round_trip / 2},
+            "delay": {"kind": "constant", "value": round_trip / 2},
+            "controller": {"kind": controller}, "run": {"duration": duration}, "output": {"record": False}}
+
+
+def pressing_run(config: dict[str, Any]) -> dict[str, Any]:
+    """One pressing run of ``config`` (``pressing_config``) on the device: its measured class
+    (``bilateral.contact_stability`` of the summary: ``class``, ``reason``) and the controller's largest force
+    ``max_abs_u`` (N; None without a controller)."""
+    from testbed.execution.experiment import from_config
+    from testbed.execution.runner import run_one
+
+    summary = run_one(from_config(config)).summary
+    facts = summary["bilateral"]["contact_stability"]
+    return {"class": facts["class"], "reason": facts["reason"],
+            "max_abs_u": (summary.get("control") or {}).get("max_abs_u")}
+
+
+def measured_largest_stable(params: ImpedanceParams, remote: _bilateral.Remote, architecture: str, controller: str,
+                            round_trip: float, *, lo: float = LO, hi: float = HI, points: int = MEASURED_POINTS,
+                            rtol: float = MEASURED_RTOL) -> dict[str, Any]:
+    """The largest wall stiffness (N/m) the loop renders stably from ``lo`` on at ``remote``'s wall_b, measured:
+    ``zwidth.first_unstable_edge`` over pressing runs (``pressing_run``; a run is stable when its measured class
+    is "stable", an undecided one counts as not), a geometric scan of ``points`` stiffnesses bisected to
+    ``rtol``. ``largest_stable_wall_k`` (None: not stable at ``lo``; ``hi``: stable over the scan) and ``runs``
+    (how many pressing runs it took)."""
+    from testbed.execution.zwidth import first_unstable_edge
+
+    runs = []
+
+    def stable(k: float) -> bool:
+        runs.append(pressing_run(pressing_config(params, remote, architecture, controller, round_trip, k)))
+        return runs[-1]["class"] == "stable"
+
+    edge = first_unstable_edge(stable, lo=lo, hi=hi, points=points, rtol=rtol)
+    return {"largest_stable_wall_k": edge, "runs": len(runs)}
+
+
 def band_error(architecture: str, params: ImpedanceParams, remote: _bilateral.Remote, round_trip: float,
                wall: tuple[float, float] = REFERENCE_WALL, band: tuple[float, float] = OPERATOR_BAND,
                points: int = BAND_POINTS) -> dict[str, float]:
@@ -151,7 +228,7 @@ def band_error(architecture: str, params: ImpedanceParams, remote: _bilateral.Re
     from testbed.physics import transparency as tr
 
     w = 2.0 * np.pi * np.geomspace(band[0], band[1], points)
-    b_wave = remote.coupling_b if architecture == "wave" else None
+    b_wave = remote.coupling_b if architecture in ("wave", "wave-port") else None
     gains = tr.FourChannel(master_k=remote.coupling_k, master_b=remote.coupling_b)
 
     def z_t(x):
@@ -166,14 +243,49 @@ def band_error(architecture: str, params: ImpedanceParams, remote: _bilateral.Re
             "stiffness_error": (felt.stiffness - wall[0]) / wall[0]}
 
 
+def measured_point(params: ImpedanceParams, remote: _bilateral.Remote, architecture: str, controller: str,
+                   round_trip: float, wall: tuple[float, float] = REFERENCE_WALL) -> dict[str, Any]:
+    """One measured row of the frontier (``MEASURED_LOOPS``) at ``remote``'s coupling, the reference wall's
+    damping: the largest stable wall stiffness by pressing runs (``measured_largest_stable``) and the transparency
+    error over the operator's band: the simulated wave loop's exact two-port (``transparency.wave_port``, b =
+    coupling_b); TDPA's energy-free region (``TDPA_ERROR``: the loop's without a controller, with
+    ``controller_idle``, whether the passivity controller stayed idle in the pressing run at the reference wall)."""
+    from testbed.physics import perception as pc
+
+    r = dataclasses.replace(remote, architecture=architecture) if architecture != "wave-port" else remote
+    edge = measured_largest_stable(params, r, architecture, controller, round_trip)
+    err = band_error(architecture, params, r, round_trip, wall)
+    row: dict[str, Any] = {"round_trip": float(round_trip), "architecture": architecture, "controller": controller,
+                           "coupling_k": remote.coupling_k, "coupling_b": remote.coupling_b,
+                           "transparency_error": err,
+                           "stiffness_perceivable": (bool(abs(err["stiffness_error"]) > pc.WEBER["stiffness"].value)
+                                                     if math.isfinite(err["stiffness_error"]) else None),
+                           "largest_stable_wall_k": edge["largest_stable_wall_k"], "pressing_runs": edge["runs"],
+                           "stability": f"measured: pressing runs ({PRESS_DURATION:g} s, the decay of the contact "
+                                        f"force), a {MEASURED_POINTS}-point scan bisected to {MEASURED_RTOL:g}"}
+    k_max = edge["largest_stable_wall_k"]
+    row["reference_stable"] = bool(k_max is not None and k_max > wall[0])
+    if controller == "tdpa":
+        at_wall = pressing_run(pressing_config(params, dataclasses.replace(r, wall_b=wall[1]), architecture,
+                                               controller, round_trip, wall[0]))
+        row["controller_idle"] = bool(at_wall["max_abs_u"] == 0.0)
+        row["transparency_of"] = "energy-free region: the loop without a controller"
+    else:
+        row["transparency_of"] = "exact: the simulated loop's two-port (the slave on the port)"
+    return row
+
+
 def frontier(params: ImpedanceParams | None = None, remote: _bilateral.Remote | None = None, *,
              round_trips: Sequence[float] = ROUND_TRIPS, coupling_k: Sequence[float] = COUPLING_K,
-             wall: tuple[float, float] = REFERENCE_WALL, damping: float = DAMPING) -> dict[str, Any]:
+             wall: tuple[float, float] = REFERENCE_WALL, damping: float = DAMPING,
+             measured: bool = False) -> dict[str, Any]:
     """The frontier's points: per round trip (s), architecture, controller and coupling stiffness (N/m), the
     transparency error over the operator's band (``band_error``) and, for the loops of ``LOOPS``, the largest
     stable wall stiffness (N/m; None: unstable from LO; HI: stable to it) at the reference wall's damping, and
     whether the reference wall itself is rendered stably. Defaults: the shipped experiments' master (the paper's
-    1 kg, 100 N s/m) and slave. Also the setup and the Weber fraction of stiffness the errors compare with."""
+    1 kg, 100 N s/m) and slave. Also the setup and the Weber fraction of stiffness the errors compare with.
+    ``measured``: also the rows of ``MEASURED_LOOPS`` at the couplings of ``MEASURED_COUPLING_K`` among
+    ``coupling_k`` (``measured_point``: pressing runs on the device, about a minute of one core)."""
     from testbed.physics import perception as pc
 
     params = params or ImpedanceParams(1.0, 100.0, 2000.0)
@@ -207,10 +319,19 @@ def frontier(params: ImpedanceParams | None = None, remote: _bilateral.Remote | 
                     row["stability"] = "exact"
                     row["reference_stable"] = bool(k_max is not None and k_max > wall[0])
                 points.append(row)
+        if measured:
+            for ck in (k for k in coupling_k if float(k) in MEASURED_COUPLING_K):
+                r = dataclasses.replace(base, coupling_k=float(ck), coupling_b=coupling_damping(base, float(ck)),
+                                        wall_k=wall[0], wall_b=wall[1])
+                points += [measured_point(params, r, arch, controller, trip, wall)
+                           for arch, controller in MEASURED_LOOPS]
     return {"round_trips": [float(t) for t in round_trips], "coupling_k": [float(k) for k in coupling_k],
             "reference_wall": {"stiffness": wall[0], "damping": wall[1]}, "band_hz": list(OPERATOR_BAND),
             "damping_injection": damping, "stiffness_range": [LO, HI],
             "plant": {"m": params.m, "b": params.b}, "slave": {"mass": base.mass, "damping": base.damping},
             "weber_fraction": pc.WEBER["stiffness"].value, "weber_source": pc.WEBER["stiffness"].source,
-            "tdpa": "TDPA is nonlinear: no exact transparency or stability answer; left out",
-            "points": points}
+            "tdpa": ("TDPA is nonlinear: no exact stability answer; its rows measured by pressing runs "
+                     "(testbed frontier --measured)" + ("" if measured else ", not computed here")),
+            "tdpa_transparency": TDPA_ERROR, "tp": TP, "measured": bool(measured),
+            "measured_coupling_k": [float(k) for k in coupling_k if float(k) in MEASURED_COUPLING_K] if measured
+            else [], "points": points}

@@ -212,6 +212,15 @@ def largest_stable_stiffness(params: ImpedanceParams, remote: _bilateral.Remote,
         return exact_stability(params, dataclasses.replace(remote, wall_k=float(k)), operator, tau_f, tau_b,
                                damping)["stable"]
 
+    return first_unstable_edge(stable, lo=lo, hi=hi, points=points, rtol=rtol)
+
+
+def first_unstable_edge(stable: Callable[[float], bool], *, lo: float, hi: float, points: int,
+                        rtol: float) -> float | None:
+    """The largest stiffness (N/m) up to which ``stable`` (stiffness -> stable?) holds from ``lo`` on: the first
+    stable-to-unstable change of a geometric scan of ``points`` stiffnesses in [lo, hi], bisected (in log) to
+    ``rtol``. ``hi`` if stable over the whole scan, None if unstable at ``lo``. Shared by the exact bisection
+    (``largest_stable_stiffness``) and the measured one on pressing runs (``execution.frontier``)."""
     scan = np.geomspace(lo, hi, points)
     if not stable(scan[0]):
         return None

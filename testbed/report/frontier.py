@@ -18,7 +18,10 @@ FIGURE = "frontier_transparency.png"
 LABELS = {("position-force", "none"): "position-force", ("position-force", "damping"): "position-force, damping",
           ("position-position", "none"): "position-position",
           ("position-position", "damping"): "position-position, damping",
-          ("four-channel", "none"): "four-channel (the hand)", ("wave", "none"): "wave (error only)"}
+          ("four-channel", "none"): "four-channel (the hand)", ("wave", "none"): "wave (error only)",
+          ("position-force", "tdpa"): "position-force, TDPA (measured)",
+          ("position-position", "tdpa"): "position-position, TDPA (measured)",
+          ("wave-port", "none"): "wave, simulated loop (measured)"}
 
 
 def frontier_section() -> dict[str, Any]:
@@ -39,7 +42,7 @@ def figure(section: Mapping[str, Any]) -> bytes:
                              sharex=True, sharey="row")
     hi = f["stiffness_range"][1]
     loops = list(dict.fromkeys((p["architecture"], p["controller"]) for p in f["points"]
-                               if p["stability"].startswith("exact")))
+                               if p["stability"].startswith(("exact", "measured"))))
     for j, trip in enumerate(trips):
         for i, loop in enumerate(loops):
             pts = [p for p in f["points"] if p["round_trip"] == trip and (p["architecture"], p["controller"]) == loop]
@@ -47,11 +50,13 @@ def figure(section: Mapping[str, Any]) -> bytes:
             band = np.array([p["transparency_error"]["max"] for p in pts])
             stiff = np.array([abs(p["transparency_error"]["stiffness_error"]) for p in pts])
             capped = x >= hi * (1 - 1e-9)
+            measured = bool(pts) and pts[0]["stability"].startswith("measured")
+            line, mark = ("--", "s") if measured else ("-", "o")
             for row, y in ((0, band), (1, stiff)):
                 ax = axes[row, j]
-                ax.plot(x, y, "-", color=f"C{i}", label=LABELS[loop] if (row, j) == (0, 0) else None)
-                ax.plot(x[~capped], y[~capped], "o", color=f"C{i}", ms=4)
-                ax.plot(x[capped], y[capped], "o", mfc="none", color=f"C{i}", ms=6)
+                ax.plot(x, y, line, color=f"C{i}", label=LABELS[loop] if (row, j) == (0, 0) else None)
+                ax.plot(x[~capped], y[~capped], mark, color=f"C{i}", ms=4)
+                ax.plot(x[capped], y[capped], mark, mfc="none", color=f"C{i}", ms=6)
         axes[1, j].axhline(f["weber_fraction"], color="k", ls=":", lw=1)
         axes[0, j].set_title(f"round trip {1e3 * trip:g} ms", fontsize="medium")
         axes[1, j].set_xlabel("largest stable wall stiffness (N/m)")
@@ -83,7 +88,9 @@ def caption(file: str, n: Mapping[str, Any]) -> str:
             "felt stiffness's error at low frequency (bottom; dotted: the stiffness Weber fraction "
             f"{f['weber_fraction']:g}, below it a human cannot tell the rendered spring from the wall). A stiffer "
             "coupling feels stiffer and renders a lower stiffness stably; the delay moves every curve left; damping "
-            f"injection ({f['damping_injection']:g} N s/m) moves it right at the price of the band error.")
+            f"injection ({f['damping_injection']:g} N s/m) moves it right at the price of the band error."
+            + (" Dashed, squares: measured by pressing runs (TDPA, whose error is its energy-free region's, the loop "
+               "without a controller; the simulated wave loop)." if f.get("measured") else ""))
 
 
 def _k(value: float | None, hi: float) -> str:
@@ -109,20 +116,28 @@ def markdown(n: Mapping[str, Any]) -> list[str]:
              f"{w['stiffness']:g} N/m, {w['damping']:g} N s/m wall. The four-channel rows' stability is with the "
              "shipped hand on the handle (a force operator makes the transparent loop improper), by a bisection on "
              "its argument-principle count; the wave rows have the error only (its roots approach the imaginary "
-             f"axis: no exact count). {f['tdpa']}.", "",
+             f"axis: no exact count). {f['tdpa']}. The TP-designed controller: {f['tp']}.", "",
              "| round trip (ms) | loop | " + " | ".join(f"{k:g} N/m" for k in ks) + " |",
              "|---:|---|" + "---:|" * len(ks)]
     for trip in f["round_trips"]:
         for loop, label in LABELS.items():
             pts = {p["coupling_k"]: p for p in f["points"] if p["round_trip"] == trip
                    and (p["architecture"], p["controller"]) == loop}
+            if not pts:
+                continue
             cells = []
             for k in ks:
-                p = pts[k]
-                err = f"{p['transparency_error']['max']:.3g}"
-                exact = p["stability"].startswith("exact")
-                cells.append(f"{_k(p['largest_stable_wall_k'], hi)} / {err}" if exact else err)
+                p = pts.get(k)
+                if p is None:
+                    cells.append("-")
+                    continue
+                err = f"{p['transparency_error']['max']:.3g}" + ("" if p.get("controller_idle", True) else "*")
+                edge = p["stability"].startswith(("exact", "measured"))
+                cells.append(f"{_k(p['largest_stable_wall_k'], hi)} / {err}" if edge else err)
             lines.append(f"| {1e3 * trip:g} | {label} | " + " | ".join(cells) + " |")
+    if f.get("measured"):
+        lines += ["", "The measured rows (pressing runs on the device, at every other coupling: '-' where not run): "
+                  f"{f['tdpa_transparency']}; * marks a TDPA cell whose controller acted at the reference wall."]
     first = [p for p in f["points"] if p["round_trip"] == f["round_trips"][0] and p["architecture"] ==
              "position-force" and p["controller"] == "none"]
     lines += ["", "The felt stiffness at low frequency (the wall in series with the coupling, the same for both "
