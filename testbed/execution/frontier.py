@@ -330,8 +330,9 @@ def frontier(params: ImpedanceParams | None = None, remote: _bilateral.Remote | 
             "damping_injection": damping, "stiffness_range": [LO, HI],
             "plant": {"m": params.m, "b": params.b}, "slave": {"mass": base.mass, "damping": base.damping},
             "weber_fraction": pc.WEBER["stiffness"].value, "weber_source": pc.WEBER["stiffness"].source,
-            "tdpa": ("TDPA is nonlinear: no exact stability answer; its rows measured by pressing runs "
-                     "(testbed frontier --measured)" + ("" if measured else ", not computed here")),
+            "tdpa": ("TDPA is nonlinear: no exact stability answer; its rows, and the simulated wave loop's, are "
+                     "measured by pressing runs" + ("" if measured else " with `testbed frontier --measured`, not "
+                                                    "here (about 40 s of one core: past the report's time target)")),
             "tdpa_transparency": TDPA_ERROR, "tp": TP, "measured": bool(measured),
             "measured_coupling_k": [float(k) for k in coupling_k if float(k) in MEASURED_COUPLING_K] if measured
             else [], "points": points}
