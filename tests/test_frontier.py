@@ -161,10 +161,94 @@ def test_an_absolutely_stable_two_port_renders_every_passive_wall_tried():
 
     r = bl.Remote(kind="mujoco", architecture="position-position")
     w = np.geomspace(0.1, 1e4, 4000)
-    assert tr.absolute_stability(w, tr.hybrid("position-position", P, r, w, 0.02, 0.02))["absolutely_stable"]
+    poles = tr.pole_conditions("position-position", P, r, 0.02, 0.02)
+    assert tr.absolute_stability(w, tr.hybrid("position-position", P, r, w, 0.02, 0.02), poles)["absolutely_stable"]
     for wall_k in (1e2, 1e4, 1e6):
         for wall_b in (0.0, 300.0):
             wall = dataclasses.replace(r, wall_k=wall_k, wall_b=wall_b)
             roots = bl.loop_roots(P, wall, bl.Operator(), 0.02, 0.02, contact=True, count=6)
             assert np.all(roots.real < 0.0), (wall_k, wall_b, roots[:2])
     assert fr.largest_stable_stiffness(P, dataclasses.replace(r, wall_b=0.0), 0.04) == fr.HI
+
+
+# ------------------------------------------------------------------------------------------------ measured rows
+
+
+@pytest.mark.parametrize("edge, expected", [(3000.0, 3000.0), (50.0, None), (2e5, fr.HI)])
+def test_the_scan_and_bisection_finds_a_known_threshold(edge, expected):
+    """A stability verdict that flips at a known stiffness: the edge within the bisection's tolerance below it;
+    None when unstable at the range's bottom, the top when stable over it."""
+    from testbed.execution.zwidth import first_unstable_edge
+
+    got = first_unstable_edge(lambda k: k < edge, lo=fr.LO, hi=fr.HI, points=8, rtol=0.1)
+    if expected is None or expected == fr.HI:
+        assert got == expected
+    else:
+        assert expected / 1.1 <= got < expected
+
+
+@pytest.mark.slow  # about 15 pressing runs on the device and 10 root computations
+def test_the_measured_edge_of_the_loop_without_a_controller_lies_where_its_decay_leaves_the_dead_zone():
+    """The pressing runs' bisection (``measured_largest_stable``) on position-force at 100 ms with the shipped
+    coupling, against the exact roots of the same loop: a run is "stable" when its contact force decays faster than
+    the classifier's dead zone (0.5 1/s), so the measured edge lies between the stiffness where the exact rightmost
+    root reaches -0.5 1/s (bisected here on ``zwidth.exact_stability``'s roots) and the exact edge (the
+    D-subdivision, ``largest_stable_stiffness``), to the bisection's 10 %."""
+    from scipy.optimize import brentq
+
+    from testbed.execution import zwidth
+    from testbed.execution.decay import CLASSIFIER
+
+    r = _remote("position-force", 2000.0, 1e3)
+    exact = fr.largest_stable_stiffness(P, r, 0.1)
+    assert exact is not None and fr.LO < exact < fr.HI
+
+    def rightmost(k):
+        return zwidth.exact_stability(P, dataclasses.replace(r, wall_k=k), bl.Operator(), 0.05, 0.05)["rightmost"]
+
+    dead = brentq(lambda k: rightmost(k) + CLASSIFIER.dead_zone, 0.5 * exact, exact, rtol=1e-3)
+    got = fr.measured_largest_stable(P, r, "position-force", "none", 0.1)
+    assert dead / (1 + fr.MEASURED_RTOL) <= got["largest_stable_wall_k"] <= exact
+    assert got["runs"] > fr.MEASURED_POINTS // 2
+
+
+@pytest.mark.slow  # 17 pressing runs on the device
+def test_tdpa_rows_measured_and_the_wave_loop_passive():
+    """TDPA at 10 ms with the shipped coupling: its passivity controller stays idle pressing the reference wall
+    (the loop without it is stable there: the energy-free region), so its transparency error is the loop's without
+    a controller, exactly; it renders every wall of the range. The simulated wave loop is passive for every
+    passive wall: stable to the range's top, its error from the port's two-port (b = the coupling damping)."""
+    r = _remote("position-force", 2000.0, 1e3)
+    tdpa = fr.measured_point(P, r, "position-force", "tdpa", 0.01)
+    assert tdpa["controller_idle"] is True and tdpa["stability"].startswith("measured")
+    assert tdpa["transparency_error"] == fr.band_error("position-force", P, r, 0.01)
+    assert tdpa["largest_stable_wall_k"] == fr.HI
+    wave = fr.measured_point(P, r, "wave-port", "none", 0.01)
+    assert wave["largest_stable_wall_k"] == fr.HI and wave["pressing_runs"] == fr.MEASURED_POINTS
+    # the port's felt stiffness at low frequency by hand: the wall in series with the channel's T_1 / b
+    assert wave["transparency_error"]["stiffness"] == pytest.approx(1.0 / (1e-3 + 0.005 / 50.0), rel=1e-3)
+    out = fr.frontier(round_trips=(0.01,), coupling_k=(), measured=True)  # no gain: the setup's lines only
+    assert out["measured"] and "bilateral loop refuses it" in out["tp"] and "energy-free" in out["tdpa_transparency"]
+
+
+@pytest.mark.slow  # matplotlib
+def test_the_report_table_marks_the_measured_rows_and_the_couplings_not_run():
+    from testbed.report import frontier as report
+
+    def point(arch, controller, k, **extra):
+        return {"round_trip": 0.01, "architecture": arch, "controller": controller, "coupling_k": k,
+                "largest_stable_wall_k": 1e5, "stability": "measured: pressing runs" if controller == "tdpa" else
+                "exact", "transparency_error": {"max": 5.0, "stiffness": 800.0, "stiffness_error": -0.2},
+                "stiffness_perceivable": False, **extra}
+
+    f = {"round_trips": [0.01], "coupling_k": [500.0, 1000.0], "stiffness_range": [fr.LO, fr.HI],
+         "reference_wall": {"stiffness": 1e3, "damping": 10.0}, "band_hz": [0.1, 10.0], "tdpa": "TDPA line",
+         "tp": "TP line", "measured": True, "tdpa_transparency": "energy-free", "weber_fraction": 0.23,
+         "weber_source": "Jones and Hunter",
+         "points": [point("position-force", "none", 500.0), point("position-force", "none", 1000.0),
+                    point("position-force", "tdpa", 500.0, controller_idle=False)]}
+    lines = report.markdown({"frontier": f})
+    rows = [line for line in lines if line.startswith("| 10 |")]
+    assert rows == ["| 10 | position-force | >= 100k / 5 | >= 100k / 5 |",
+                    "| 10 | position-force, TDPA (measured) | >= 100k / 5* | - |"]
+    assert any("TP line" in line for line in lines)

@@ -275,6 +275,11 @@ def measured_point(params: ImpedanceParams, remote: _bilateral.Remote, architect
     return row
 
 
+def measured_gain(coupling_k: float) -> bool:
+    """Whether a coupling stiffness (N/m) is one of MEASURED_COUPLING_K (to rounding: they are a geometric grid)."""
+    return any(math.isclose(float(coupling_k), k, rel_tol=1e-9) for k in MEASURED_COUPLING_K)
+
+
 def frontier(params: ImpedanceParams | None = None, remote: _bilateral.Remote | None = None, *,
              round_trips: Sequence[float] = ROUND_TRIPS, coupling_k: Sequence[float] = COUPLING_K,
              wall: tuple[float, float] = REFERENCE_WALL, damping: float = DAMPING,
@@ -320,7 +325,7 @@ def frontier(params: ImpedanceParams | None = None, remote: _bilateral.Remote | 
                     row["reference_stable"] = bool(k_max is not None and k_max > wall[0])
                 points.append(row)
         if measured:
-            for ck in (k for k in coupling_k if float(k) in MEASURED_COUPLING_K):
+            for ck in (k for k in coupling_k if measured_gain(k)):
                 r = dataclasses.replace(base, coupling_k=float(ck), coupling_b=coupling_damping(base, float(ck)),
                                         wall_k=wall[0], wall_b=wall[1])
                 points += [measured_point(params, r, arch, controller, trip, wall)
@@ -334,5 +339,5 @@ def frontier(params: ImpedanceParams | None = None, remote: _bilateral.Remote | 
                      "measured by pressing runs" + ("" if measured else " with `testbed frontier --measured`, not "
                                                     "here (about 40 s of one core: past the report's time target)")),
             "tdpa_transparency": TDPA_ERROR, "tp": TP, "measured": bool(measured),
-            "measured_coupling_k": [float(k) for k in coupling_k if float(k) in MEASURED_COUPLING_K] if measured
-            else [], "points": points}
+            "measured_coupling_k": [float(k) for k in coupling_k if measured_gain(k)] if measured else [],
+            "points": points}
