@@ -48,7 +48,8 @@ FORMULAS_ONLY = ("four-channel", "wave")
 HAND = _bilateral.Operator(kind="impedance")
 #: why the wave rows have no largest stable wall stiffness
 WAVE_STABILITY = ("not computed: the wave loop is neutral with a difference part of gain 1, its roots approach the "
-                  "imaginary axis (no exact count); passive for every passive wall at constant delay")
+                  "imaginary axis (no exact count); passive for every passive wall at constant delay; the simulated "
+                  "wave loop's edge is measured by pressing runs (testbed frontier --measured)")
 #: the loops whose largest stable wall stiffness is measured by pressing runs (``frontier(measured=True)``): TDPA's
 #: one-port observer on the two-channel loops (nonlinear: no exact class) and the simulated wave loop (its slave on
 #: the channel's port, wave impedance = the row's coupling damping: no exact count)
