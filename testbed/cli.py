@@ -276,6 +276,7 @@ def _frontier(args) -> int:
         out_dir.mkdir(parents=True, exist_ok=True)
         write_atomic(out_dir / "frontier.json", json.dumps(numbers, indent=1))
         write_atomic(out_dir / report_frontier.FIGURE, report_frontier.figure({"frontier": numbers}))
+        write_atomic(out_dir / "frontier.md", "\n".join(report_frontier.markdown({"frontier": numbers})) + "\n")
     if args.json:
         print(json.dumps(numbers))
         return 0
@@ -287,7 +288,8 @@ def _frontier(args) -> int:
               + ("not computed" if not p["stability"].startswith(("exact", "measured")) else "unstable" if k is None
                  else f"{k:.5g} N/m") + (" (measured)" if p["stability"].startswith("measured") else ""))
     if out_dir is not None:
-        print(f"wrote {out_dir / 'frontier.json'} and {out_dir / 'frontier_transparency.png'}")
+        print(f"wrote {out_dir / 'frontier.json'}, {out_dir / 'frontier.md'} and "
+              f"{out_dir / 'frontier_transparency.png'}")
     return 0
 
 
@@ -941,7 +943,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "stiffness swept: the transparency error against a 1 kN/m wall over the operator's "
                                    "band beside the largest stable wall stiffness (docs/transparency.md, \"The "
                                    "frontier\").")
-    p.add_argument("--out", default=None, metavar="DIR", help="also write DIR/frontier.json and its figure")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="also write DIR/frontier.json, its table DIR/frontier.md and its figure")
     p.add_argument("--measured", action="store_true",
                    help="also TDPA and the simulated wave loop, their largest stable wall measured by pressing runs "
                         "(about a minute)")
