@@ -607,7 +607,8 @@ ENVIRONMENT = Table("environment", "The remote environment whose force comes bac
           Rule("normal", "applies to kind = 'wall' only", lambda v: v["normal"] is None or v["kind"] == "wall")))
 
 DEVICE_MODELS = ("slider", "cartesian3", "phantom_premium_1_5")
-"""The devices of ``[device] model`` (``testbed.physics.device3.MODELS``)."""
+"""The shipped devices of ``[device] model`` (``testbed.physics.device3.MODELS``); the key also takes the path of
+a user's device file (``.xml``, ``testbed.physics.devices3.user_device``)."""
 
 VELOCITY_ESTIMATES = ("exact", "backward", "filtered")
 """The sampled device's velocity estimates (``testbed.physics.servo``)."""
@@ -646,22 +647,28 @@ DEVICE = Table("device", "How the device is simulated (MuJoCo RK4 behind its nat
         "`forcedimension` or `haply` (the vendors' Python packages, optional extras)", "mujoco",
         choices=("mujoco", "udp", "forcedimension", "haply")),
     Key("model", "str", "the device: `slider` (the one-axis handle of docs/device.md), `cartesian3` (a handle on "
-        "three slide joints, the plant's m and b per axis) or `phantom_premium_1_5` (the PHANToM Premium 1.5 "
-        "linkage, gravity compensated, the plant's b as a tip damper): docs/devices.md, \"In the loop\"",
-        "slider", choices=DEVICE_MODELS),
+        "three slide joints, the plant's m and b per axis), `phantom_premium_1_5` (the PHANToM Premium 1.5 "
+        "linkage, gravity compensated, the plant's b as a tip damper): docs/devices.md, \"In the loop\"; or the "
+        "path of an MJCF file ending in `.xml` (relative to the experiment file's folder; a bare name also from "
+        "the shipped scenes, e.g. `arm3.xml`): a three-axis device of your own with a site `tip` and three hinge "
+        "or slide joints `j1`, `j2`, `j3`, run like the PHANToM (docs/devices.md, \"A device of your own\")",
+        "slider"),
     Key("direction", "floats", "the direction (x, y, z) of the operator's force `[input]` in the workspace frame "
         "(x toward the operator, y right, z up; normalized: F_h(t) d), three-axis models only", (1.0, 0.0, 0.0)),
-    Key("pose", "floats", "the PHANToM's joint angles (q1, q2, q3) where a run starts at rest", (0.0, 0.0, 0.0),
-        "rad"),
+    Key("pose", "floats", "the PHANToM's joint angles (q1, q2, q3) where a run starts at rest (a device file: "
+        "its joints j1, j2, j3, rad for a hinge, m for a slide)", (0.0, 0.0, 0.0), "rad"),
     Key("joint_encoders", "bool", "the PHANToM's sampled servo reads its joints through its own encoders (1024 "
         "counts per motor revolution through the cable ratios; count 0 at `pose`); false: the exact angles", False),
-), rules=(Rule("direction", "must hold 3 numbers (x, y, z), not all zero ({direction!r} given)",
+), rules=(Rule("model", f"must be one of {', '.join(DEVICE_MODELS)} or the path of an MJCF device file ending in "
+               "'.xml'", lambda v: v["model"] in DEVICE_MODELS or v["model"].lower().endswith(".xml")),
+          Rule("direction", "must hold 3 numbers (x, y, z), not all zero ({direction!r} given)",
                lambda v: len(v["direction"]) == 3 and any(v["direction"])),
           Rule("direction", "applies to a three-axis model only (device.model = {model!r})",
                lambda v: v["model"] != "slider" or tuple(v["direction"]) == (1.0, 0.0, 0.0)),
           Rule("pose", "must hold the 3 joint angles (q1, q2, q3) ({pose!r} given)", lambda v: len(v["pose"]) == 3),
-          Rule("pose", "applies to model = 'phantom_premium_1_5' only (device.model = {model!r})",
-               lambda v: v["model"] == "phantom_premium_1_5" or tuple(v["pose"]) == (0.0, 0.0, 0.0)),
+          Rule("pose", "applies to model = 'phantom_premium_1_5' or a device file only (device.model = {model!r})",
+               lambda v: v["model"] == "phantom_premium_1_5" or v["model"].lower().endswith(".xml")
+               or tuple(v["pose"]) == (0.0, 0.0, 0.0)),
           Rule("joint_encoders", "needs model = 'phantom_premium_1_5' and sampled = true (the PHANToM's joint servo)",
                lambda v: not v["joint_encoders"] or (v["model"] == "phantom_premium_1_5" and v["sampled"])),
           Rule("velocity_cutoff", "needs velocity = 'filtered' and 0 < velocity_cutoff < 1 / (2 control_dt) ("

@@ -396,6 +396,8 @@ def _single(raw: dict, source: str, *, resolve: bool,
     if environment.kind == "virtual_wall" and environment.k is None:  # resolved: the plant's k, written out
         environment = dataclasses.replace(environment, k=plant.k)
     device = build_dataclass(DeviceConfig, _section(raw, "device"), "device")
+    if device.model.lower().endswith(".xml"):  # a device file: found as a remote scene is (read by device3)
+        device = dataclasses.replace(device, model=_scene_file(device.model, source, "device.model")[0])
     run = build_dataclass(RunConfig, _section(raw, "run"), "run")
     for required in ("input", "delay"):
         if required not in raw:
@@ -553,16 +555,16 @@ def _remote(raw: dict, source: str, seeds: dict, top_seed: int | None, environme
     return dataclasses.replace(remote, scene=kept), forward, hand, scene
 
 
-def _scene_file(name: str, source: str) -> tuple[str, Path]:
-    """(the value ``remote.scene`` keeps in the configuration, the file) of a remote scene: found here, read and
-    compiled by the planning step. A shipped scene keeps its name; a user's scene the resolved file, so that the
-    configuration finds it again."""
+def _scene_file(name: str, source: str, key: str = "remote.scene") -> tuple[str, Path]:
+    """(the value ``remote.scene`` (or ``key``: ``device.model``'s device file) keeps in the configuration, the
+    file) of a remote scene: found here, read and compiled by the planning step. A shipped scene keeps its name; a
+    user's scene the resolved file, so that the configuration finds it again."""
     base = Path(source).parent if Path(source).is_file() else None
-    scene = _bilateral.resolve_scene(name, base)
+    scene = _bilateral.resolve_scene(name, base, key)
     shipped = None
     if Path(name).name == name:
         try:
-            shipped = _bilateral.resolve_scene(name, None)
+            shipped = _bilateral.resolve_scene(name, None, key)
         except ConfigError:  # no shipped scene of that name: the user's own
             pass
     return (name if shipped == scene else str(scene)), scene

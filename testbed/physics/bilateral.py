@@ -161,9 +161,10 @@ class Operator:
 # ------------------------------------------------------------------------------------------------ the scene
 
 
-def resolve_scene(scene: str, base: Path | None) -> Path:
+def resolve_scene(scene: str, base: Path | None, key: str = "remote.scene") -> Path:
     """The remote scene's file: ``scene`` itself if absolute, else relative to ``base`` (the experiment's folder)
-    if there, else a shipped scene (``assets/mjcf/``); ConfigError naming ``remote.scene`` if none is found."""
+    if there, else a shipped scene (``assets/mjcf/``); ConfigError naming ``key`` if none is found (a device
+    file of ``[device] model`` is found the same way)."""
     path = Path(scene)
     if path.is_absolute():
         candidates = [path]
@@ -176,7 +177,7 @@ def resolve_scene(scene: str, base: Path | None) -> Path:
         if candidate.is_file():
             return candidate.resolve()
     where = f" (looked in {base} and the shipped scenes)" if base is not None else ""
-    raise ConfigError(f"no such file{where}", key="remote.scene", value=scene)
+    raise ConfigError(f"no such file{where}", key=key, value=scene)
 
 
 def check_scene(path: Path) -> None:

@@ -87,8 +87,10 @@ def unit_direction(direction: Sequence[float], key: str = "device.direction") ->
 
 @dataclass(frozen=True)
 class Setup3:
-    """What a three-axis run needs beside the one-axis experiment: the model (``MODELS[1:]``), the operator's
-    direction (unit 3-vector), the PHANToM's start pose q0 (rad), and the plane's unit normal (``wall`` only)."""
+    """What a three-axis run needs beside the one-axis experiment: the model (``MODELS[1:]``, or a device file of
+    the user's: ``devices3.is_device_file``, its file resolved and checked here), the operator's direction (unit
+    3-vector), the start pose q0 (the PHANToM's angles, rad; a device file's j1, j2, j3), and the plane's unit
+    normal (``wall`` only)."""
 
     model: str
     direction: tuple[float, ...] = (1.0, 0.0, 0.0)
@@ -96,8 +98,10 @@ class Setup3:
     normal: tuple[float, ...] = (1.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
-        if self.model not in MODELS[1:]:
-            raise ConfigError(f"not a three-axis model {MODELS[1:]}", key="device.model", value=self.model)
+        user = devices3.is_device_file(self.model)
+        if self.model not in MODELS[1:] and not user:
+            raise ConfigError(f"not a three-axis model {MODELS[1:]} nor a device file (.xml)", key="device.model",
+                              value=self.model)
         object.__setattr__(self, "direction", tuple(float(v) for v in unit_direction(self.direction)))
         object.__setattr__(self, "normal", tuple(float(v) for v in unit_direction(self.normal,
                                                                                    "environment.normal")))
@@ -108,7 +112,14 @@ class Setup3:
         if self.model == "phantom_premium_1_5" and not phantom.within_limits(pose):
             raise ConfigError("outside the PHANToM's joint limits (docs/devices.md)", key="device.pose",
                               value=list(self.pose))
+        if user:  # the file read and checked (once per file and version), the pose within its joints' ranges
+            pose = np.asarray(devices3.user_device(self.model).check_pose(pose))
         object.__setattr__(self, "pose", tuple(float(v) for v in pose))
+
+    @property
+    def user(self) -> bool:
+        """The device is a user's file (``devices3.user_device``), run as a linkage like the PHANToM."""
+        return devices3.is_device_file(self.model)
 
 
 def setup_of(device: DeviceConfig, environment: Environment) -> Setup3 | None:
@@ -140,8 +151,8 @@ def check_servo(setup: Setup3, environment: Environment, device: DeviceConfig, p
     servo keys it takes (``compute_delay``; ``encoder``, ``velocity``, ``force_limit``, ``coulomb`` are the slider's:
     the PHANToM reads ``joint_encoders`` and its motors limit their current)."""
     if setup.model != "phantom_premium_1_5":
-        raise ConfigError("the joint servo is the PHANToM's; the Cartesian device runs the continuous loop",
-                          key="device.sampled")
+        raise ConfigError("the joint servo is the PHANToM's; the other three-axis devices run the continuous "
+                          "loop", key="device.sampled")
     if environment.kind != "spring":
         raise ConfigError("the PHANToM's servo renders the paper's spring per axis only (yet)",
                           key="environment.kind", value=environment.kind)
@@ -164,6 +175,9 @@ def check_experiment(device: DeviceConfig, environment: Environment, profile: De
     setup = setup_of(device, environment)
     assert setup is not None
     check3(setup, environment, device, profile)
+    if remote.kind == "mujoco" and setup.user:
+        raise ConfigError("a device file runs the three-axis loop against the spring or a plane, not the bilateral "
+                          "loop yet", key="remote.kind", value=remote.kind)
     if remote.kind == "mujoco" and Path(remote.scene).name != "remote3.xml":
         raise ConfigError("a three-axis device's remote side is the scene remote3.xml (a slave tip on three slides "
                           "among a plane, a sphere and a box)", key="remote.scene", value=remote.scene)
@@ -197,11 +211,11 @@ def loop_spec(params: ImpedanceParams, environment: Environment, plan: PhysicsPl
     if setup.model == "cartesian3":
         spec = devices3.cartesian_spec(devices3.cartesian_from_plant(params, timestep=plan.dt))
         spec.worldbody.add_site(name="frame", pos=[0.0, 0.0, 0.0])
-    else:
-        spec = devices3.phantom_spec()
+    else:  # a linkage: the PHANToM, or a device file (its own bodies, weight compensated: ``devices3.user_spec``)
+        spec = devices3.user_spec(setup.model) if setup.user else devices3.phantom_spec()
         spec.option.timestep = plan.dt
         spec.worldbody.add_site(name="frame", pos=[0.0, 0.0, 0.0])
-        for name in ("base", "be", "a", "df", "c"):
+        for name in (() if setup.user else ("base", "be", "a", "df", "c")):
             spec.body(name).gravcomp = 1.0
         eye = np.eye(3)
         for i, axis in enumerate(AXES):
@@ -328,6 +342,8 @@ def simulate3(params: ImpedanceParams, environment: Environment, device: DeviceC
     joints = devices3.PhantomJoints.of(model) if is_phantom else None
     if joints is not None:
         joints.set_pose(data, setup.pose)
+    if setup.user:  # a device file: its joints j1, j2, j3 start at the pose
+        data.qpos[[model.jnt_qposadr[model.joint(name).id] for name in devices3.USER_JOINTS]] = setup.pose
     mujoco.mj_forward(model, data)
     tip_id = model.site("tip").id
     x0 = data.site_xpos[tip_id].copy()
@@ -352,7 +368,7 @@ def simulate3(params: ImpedanceParams, environment: Environment, device: DeviceC
         """The true tip now (displacement from x0, m) and its velocity (m/s) on demand: after a step MuJoCo's
         kinematics are those of its last RK4 stage, so they are computed from the current qpos here (the
         Cartesian handle: its joints themselves)."""
-        if not is_phantom:
+        if not is_phantom and not setup.user:
             return qpos[:3], lambda: qvel[:3]
         mujoco.mj_kinematics(model, data)
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass
 from functools import lru_cache
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -33,6 +34,7 @@ from testbed.errors import ConfigError
 from testbed.physics.device import scene_path
 from testbed.physics.phantom import PAPER, PhantomParams
 from testbed.physics.plant import ImpedanceParams
+from testbed.store.provenance import package_file
 
 CARTESIAN_SCENE = "cartesian3.xml"
 PHANTOM_SCENE = "phantom_premium_1_5.xml"
@@ -245,3 +247,212 @@ class PhantomJoints:
     def pose(self, data: mujoco.MjData) -> np.ndarray:
         """The paper's angles (rad) in ``data``."""
         return np.asarray(data.qpos[list(self.qpos[:3])], dtype=float)
+
+
+# ------------------------------------------------------------------------------------------- a user's device
+
+#: the names a user's device file must have (docs/devices.md, "A device of your own"): the site whose position is
+#: the tip, and its three joints (hinge or slide), the joint vector's order
+USER_SITE = "tip"
+USER_JOINTS = ("j1", "j2", "j3")
+#: the names the loop adds to a device's scene (``device3.loop_spec``): a user's file must not use them
+LOOP_NAMES = {"site": ("frame",),
+              "actuator": tuple(f"{kind}_{a}" for kind in ("operator", "damper", "remote") for a in AXES)
+              + ("remote_n",),
+              "sensor": ("loop_tip", "loop_tip_velocity", *(f"loop_remote_{a}" for a in (*AXES, "n")))}
+
+
+def is_device_file(model: str) -> bool:
+    """Whether ``[device] model`` names an MJCF file of the user's (a path ending in ``.xml``) rather than a
+    shipped device."""
+    return isinstance(model, str) and model.lower().endswith(".xml")
+
+
+def device_file(model: str) -> Path:
+    """The file of a user's device: ``model`` itself when absolute (the experiment loader resolves a relative path
+    against the experiment file's folder), a bare name of a shipped scene (``assets/mjcf/``: the example
+    ``arm3.xml``), else relative to the current folder; ConfigError naming ``device.model`` when there is none."""
+    path = Path(model).expanduser()
+    if not path.is_absolute():
+        shipped = package_file("testbed.mjcf", "assets/mjcf", model) if path.name == model else None
+        path = Path(shipped) if shipped is not None else path
+    if not path.is_file():
+        raise ConfigError("no such device file (a relative path is read from the experiment file's folder, a bare "
+                          "name also from the shipped scenes)", key="device.model", value=model)
+    return path.resolve()
+
+
+@dataclass(frozen=True)
+class UserDevice:
+    """A user's three-axis device as checked: its file, the kind of each of ``USER_JOINTS`` ("hinge": rad, or
+    "slide": m) and each one's range (None: unlimited), in the joints' order."""
+
+    path: str
+    kinds: tuple[str, str, str]
+    ranges: tuple[tuple[float, float] | None, ...]
+
+    def check_pose(self, pose) -> tuple[float, ...]:
+        """``pose`` (the joints' start values: rad for a hinge, m for a slide) as 3 floats, or ConfigError naming
+        ``device.pose``, the file and the joint outside its range."""
+        q = np.asarray(pose, dtype=float)
+        if q.shape != (3,) or not np.all(np.isfinite(q)):
+            raise ConfigError(f"expected the 3 start values of {', '.join(USER_JOINTS)} of {self.path}",
+                              key="device.pose", value=list(pose))
+        for name, kind, span, value in zip(USER_JOINTS, self.kinds, self.ranges, q, strict=True):
+            if span is not None and not span[0] <= value <= span[1]:
+                unit = "rad" if kind == "hinge" else "m"
+                raise ConfigError(f"joint {name!r} of {self.path} starts at {value:g} {unit}, outside its range "
+                                  f"[{span[0]:g}, {span[1]:g}] {unit}", key="device.pose", value=list(pose))
+        return tuple(float(v) for v in q)
+
+
+def user_device(model: str) -> UserDevice:
+    """The user's device file of ``model`` read, compiled and checked (once per file and version): ConfigError in
+    one line naming ``device.model``, the file and what is wrong (unreadable, not MJCF, does not compile, a missing
+    name of ``USER_SITE`` / ``USER_JOINTS``, a joint that is not a hinge or a slide, other degrees of freedom, an
+    equality constraint, a name the loop adds)."""
+    path = device_file(model)
+    stat = path.stat()
+    return _user_device(str(path), stat.st_mtime_ns, stat.st_size)
+
+
+def _user_error(path: str, reason: str) -> ConfigError:
+    return ConfigError(f"{path}: {reason}", key="device.model")
+
+
+@lru_cache(maxsize=64)
+def _user_device(path: str, mtime_ns: int, size: int) -> UserDevice:
+    del mtime_ns, size  # the cache key: a changed file is read again
+    spec = _read_user_spec(path)
+    try:
+        model = spec.compile()
+    except Exception as err:  # noqa: BLE001 - MuJoCo's own message, on one line
+        raise _user_error(path, f"not a valid MJCF model: {_one_line(err)}") from None
+    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, USER_SITE) < 0:
+        raise _user_error(path, f"no site named {USER_SITE!r} (a device file needs the site 'tip' at the tip and "
+                          f"its three joints {', '.join(USER_JOINTS)}: docs/devices.md)")
+    kinds, ranges = [], []
+    for name in USER_JOINTS:
+        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        if jid < 0:
+            raise _user_error(path, f"no joint named {name!r} (a device file needs the site 'tip' at the tip and "
+                              f"its three joints {', '.join(USER_JOINTS)}: docs/devices.md)")
+        kind = {mujoco.mjtJoint.mjJNT_HINGE: "hinge", mujoco.mjtJoint.mjJNT_SLIDE: "slide"}.get(
+            mujoco.mjtJoint(int(model.jnt_type[jid])))
+        if kind is None:
+            raise _user_error(path, f"joint {name!r} is not a hinge or a slide joint")
+        kinds.append(kind)
+        ranges.append((float(model.jnt_range[jid][0]), float(model.jnt_range[jid][1]))
+                      if model.jnt_limited[jid] else None)
+    if model.nv != 3:
+        raise _user_error(path, f"{model.nv} degrees of freedom: a device file's only joints are "
+                          f"{', '.join(USER_JOINTS)}")
+    if model.neq:
+        raise _user_error(path, "has equality constraints: a device file is an open chain (its joints are its "
+                          "coordinates)")
+    for kind, names in LOOP_NAMES.items():
+        for name in names:
+            if mujoco.mj_name2id(model, getattr(mujoco.mjtObj, f"mjOBJ_{kind.upper()}"), name) >= 0:
+                raise _user_error(path, f"the {kind} name {name!r} is one the loop adds: rename it")
+    return UserDevice(path, (kinds[0], kinds[1], kinds[2]), tuple(ranges))
+
+
+def _read_user_spec(path: str) -> mujoco.MjSpec:
+    try:
+        return mujoco.MjSpec.from_file(path)
+    except Exception as err:  # noqa: BLE001 - MuJoCo's own message, on one line
+        raise _user_error(path, f"not a valid MJCF file: {_one_line(err)}") from None
+
+
+def _one_line(err: BaseException) -> str:
+    return " ".join(str(err).split()) or type(err).__name__
+
+
+def user_spec(model: str) -> mujoco.MjSpec:
+    """A user's device file (checked: ``user_device``) as an mjSpec, RK4, its weight compensated (``gravcomp`` on
+    every body, as the PHANToM's in the loop)."""
+    device = user_device(model)
+    spec = _read_user_spec(device.path)
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
+    for body in spec.bodies:
+        if body.name != "world":
+            body.gravcomp = 1.0
+    return spec
+
+
+# ------------------------------------------------------------------------------- joint-space inertia
+
+#: the one-axis slider's joint (``assets/mjcf/haptic_slider.xml``) and the Cartesian device's
+SLIDER_JOINTS = ("slide",)
+CARTESIAN_JOINTS = AXES
+
+
+def _named_model(name: str) -> mujoco.MjModel:
+    """A device by name, with its default parameters: the slider (``ImpedanceParams()``'s mass), the Cartesian
+    device (``CartesianParams()``), the PHANToM (``PAPER``), or a user's device file."""
+    if name == "slider":
+        spec = mujoco.MjSpec.from_file(str(scene_path()))
+        spec.body("handle").mass = ImpedanceParams().m
+        return spec.compile()
+    if name == "cartesian3":
+        return build_cartesian()
+    if name == "phantom_premium_1_5":
+        return build_phantom()
+    if is_device_file(name):
+        return user_spec(name).compile()
+    raise ConfigError(f"not a device: one of {', '.join(schema.DEVICE_MODELS)} or a device file (.xml)",
+                      key="model", value=name)
+
+
+def _has_joints(model: mujoco.MjModel, names: tuple[str, ...]) -> bool:
+    return all(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n) >= 0 for n in names)
+
+
+def _device_coordinates(model: mujoco.MjModel) -> tuple[list[int], list[int], np.ndarray]:
+    """(qpos addresses, dof addresses, G) of a compiled device model's joints (qvel = G q' in the device's
+    coordinates): the PHANToM's closed chain (``PhantomJoints``), else the Cartesian device's x, y, z, a user's
+    j1, j2, j3, or the slider's slide joint (G = I)."""
+    if _has_joints(model, PHANTOM_JOINTS):
+        joints = PhantomJoints.of(model)
+        return list(joints.qpos), list(joints.dofs), joints.G[list(joints.dofs)]
+    for names in (CARTESIAN_JOINTS, USER_JOINTS, SLIDER_JOINTS):
+        if _has_joints(model, names):
+            ids = [model.joint(n).id for n in names]
+            return ([int(model.jnt_qposadr[i]) for i in ids], [int(model.jnt_dofadr[i]) for i in ids],
+                    np.eye(len(ids)))
+    raise ConfigError("not a device model: it has none of the joints of the PHANToM, the Cartesian device (x, y, "
+                      "z), a device file (j1, j2, j3) or the slider (slide)", key="model")
+
+
+def mass_matrix(model: str | mujoco.MjModel, q) -> np.ndarray:
+    """The joint-space inertia (n x n) of a device model at the joint vector q, from MuJoCo (``mj_fullM``): kg m^2
+    between hinges, kg between slides (kg m between a hinge and a slide).
+
+    model: a device's name (``slider``, ``cartesian3``, ``phantom_premium_1_5``: their default parameters), the
+    path of a device file (``device_file``), or a compiled MjModel of one of them. q: the device's documented
+    coordinates: the slider's x (m); the Cartesian device's x, y, z (m); the PHANToM's paper angles q1, q2, q3
+    (rad: its closed chain's five hinges are set from them, and the inertia is G^T M_MuJoCo G); a device file's
+    j1, j2, j3. ConfigError naming ``q`` when it has the wrong length or lies outside the joint limits."""
+    compiled = _named_model(model) if isinstance(model, str) else model
+    qpos, dofs, g = _device_coordinates(compiled)
+    try:
+        values = np.atleast_1d(np.asarray(q, dtype=float))
+    except (TypeError, ValueError):
+        values = np.full(0, np.nan)
+    if values.shape != (g.shape[1],) or not np.all(np.isfinite(values)):
+        raise ConfigError(f"expected {g.shape[1]} finite joint values", key="q",
+                          value=q.tolist() if isinstance(q, np.ndarray) else q)
+    positions = g @ values  # the joints' positions: G is constant, so it maps angles as it maps velocities
+    for adr, value in zip(qpos, positions, strict=True):
+        jid = int(np.flatnonzero(compiled.jnt_qposadr == adr)[0])
+        lo, hi = compiled.jnt_range[jid]
+        if compiled.jnt_limited[jid] and not lo - 1e-12 <= value <= hi + 1e-12:
+            raise ConfigError(f"joint {compiled.joint(jid).name!r} at {value:g}, outside its range [{lo:g}, {hi:g}]",
+                              key="q", value=values.tolist())
+    data = mujoco.MjData(compiled)
+    data.qpos[qpos] = positions
+    mujoco.mj_forward(compiled, data)
+    full = np.zeros((compiled.nv, compiled.nv))
+    mujoco.mj_fullM(compiled, data, full)
+    sub = full[np.ix_(dofs, dofs)]
+    return g.T @ sub @ g
