@@ -117,10 +117,10 @@ def test_a_device_file_equivalent_to_cartesian3_gives_its_trace(environment):
     mine, shipped = _run(str(STAGE), environment), _run("cartesian3", environment)
     assert set(mine) == set(shipped)
     peak = float(np.abs(shipped["tip_position"]).max())
-    assert peak > 1e-4  # it moved
+    assert peak > 1e-4 and float(np.abs(shipped["tip_force_remote"]).max()) > 0.1  # it moved, the remote pushed
     for key in ("tip_position", "tip_velocity", "tip_force_remote", "x_device", "f_wall"):
         scale = float(np.abs(shipped[key]).max())
-        assert float(np.abs(mine[key] - shipped[key]).max()) <= 1e-11 * scale, key
+        assert float(np.abs(mine[key] - shipped[key]).max()) <= 1e-13 * scale, key  # measured <= 4e-16
 
 
 def test_a_device_file_starts_at_its_pose_and_its_weight_is_compensated():
