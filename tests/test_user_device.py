@@ -116,26 +116,40 @@ def test_a_device_file_equivalent_to_cartesian3_gives_its_trace(environment):
     cartesian3 (the plant's b as joint damping), under a varying delay, against the spring and a tilted plane."""
     mine, shipped = _run(str(STAGE), environment), _run("cartesian3", environment)
     assert set(mine) == set(shipped)
-    peak = float(np.abs(shipped["tip_position"]).max())
-    assert peak > 1e-4 and float(np.abs(shipped["tip_force_remote"]).max()) > 0.1  # it moved, the remote pushed
-    for key in ("tip_position", "tip_velocity", "tip_force_remote", "x_device", "f_wall"):
+    peak = float(np.abs(shipped["x_device"]).max())
+    assert peak > 1e-4 and float(np.abs(shipped["f_wall"]).max()) > 0.1  # it moved, the remote side pushed
+    for key in ("x_device", "v_device", "f_operator", "f_wall"):
         scale = float(np.abs(shipped[key]).max())
         assert float(np.abs(mine[key] - shipped[key]).max()) <= 1e-13 * scale, key  # measured <= 4e-16
 
 
-def test_a_device_file_starts_at_its_pose_and_its_weight_is_compensated():
-    """The arm at rest at a bent pose with no push stays there (gravity on in its file, gravcomp on every body),
-    and its tip starts where the joints put it (hand-computed from the file's lengths)."""
-    pose = (0.2, 0.4, -1.2)
-    params = ImpedanceParams(1.0, 20.0, 800.0)
-    setup = device3.Setup3("arm3.xml", pose=pose)
-    trace = device3.simulate3(params, device.Environment(), device.DeviceConfig(), profiles.Constant(0.01),
-                              inputs.Step(0.0, 0.0), 0.3, setup).trace
-    reach = 0.2 * math.cos(0.4) + 0.18 * math.cos(0.4 - 1.2)
-    tip = np.array([-0.2 + reach * math.cos(0.2), reach * math.sin(0.2),
-                    0.1 + 0.2 * math.sin(0.4) + 0.18 * math.sin(0.4 - 1.2)])
-    assert np.allclose(trace["tip_position"][0], tip, rtol=0, atol=1e-15)
-    assert float(np.abs(trace["tip_position"] - tip).max()) < 1e-12
+def _arm_jacobian(q):
+    """d tip / dq (m/rad) of the arm by hand: the tip at the shoulder plus (r cos j1, r sin j1, h), with
+    r = l2 cos j2 + l3 cos(j2 + j3), h = l2 sin j2 + l3 sin(j2 + j3)."""
+    q1, q2, q3 = q
+    l2, l3 = 0.2, 0.18
+    r = l2 * math.cos(q2) + l3 * math.cos(q2 + q3)
+    dr2, dh2 = -l2 * math.sin(q2) - l3 * math.sin(q2 + q3), l2 * math.cos(q2) + l3 * math.cos(q2 + q3)
+    dr3, dh3 = -l3 * math.sin(q2 + q3), l3 * math.cos(q2 + q3)
+    c, s = math.cos(q1), math.sin(q1)
+    return np.array([[-r * s, dr2 * c, dr3 * c], [r * c, dr2 * s, dr3 * s], [0.0, dh2, dh3]])
+
+
+@pytest.mark.parametrize("pose", [(0.2, 0.4, -1.2), (-0.6, 1.0, -2.0)])
+def test_a_device_file_starts_at_its_pose_and_its_weight_is_compensated(pose):
+    """The arm (gravity on in its file) at rest with no push stays where it starts (its weight compensated), and
+    pushed from rest without damping, before the delayed spring arrives, its tip starts off with the acceleration
+    J M^-1 J^T F of that pose (J by hand, M the closed form): x = a0 t^2 / 2 to second order."""
+    setup = device3.Setup3("arm3.xml", direction=(0.5, 0.3, -1.0), pose=pose)
+    rest = device3.simulate3(ImpedanceParams(1.0, 20.0, 800.0), device.Environment(), device.DeviceConfig(),
+                             profiles.Constant(0.01), inputs.Step(0.0, 0.0), 0.3, setup).trace
+    assert float(np.abs(rest["x_device"]).max()) < 1e-12
+    pushed = device3.simulate3(ImpedanceParams(1.0, 0.0, 800.0), device.Environment(), device.DeviceConfig(),
+                               profiles.Constant(0.01), inputs.Step(0.5, 0.0), 0.003, setup).trace
+    j = _arm_jacobian(pose)
+    a0 = j @ np.linalg.solve(_arm_inertia(pose), j.T @ (0.5 * np.array(setup.direction)))
+    t = pushed["t"][2]
+    assert _rel(pushed["x_device"][2], 0.5 * a0 * t ** 2) < 1e-4  # measured 2e-6, 6e-6; 0.4 at another pose
 
 
 def test_the_shipped_user_device_experiment_settles_at_the_static_gain(tmp_path):
