@@ -173,6 +173,24 @@ def test_a_relative_device_file_is_read_from_the_experiments_folder(tmp_path, mo
     assert load_experiment(ROOT / "experiments" / "arm3_spring.toml").device.model == "arm3.xml"  # shipped: its name
 
 
+def test_a_device_file_on_the_command_line_is_the_current_folders(tmp_path, monkeypatch, capsys):
+    """``--set device.model=mine.xml``: found in the folder the command runs in (as ``--set remote.scene``), not
+    beside the experiment file; a device's name stays a name."""
+    (tmp_path / "here").mkdir()
+    (tmp_path / "here" / "mine.xml").write_text(STAGE.read_text())
+    (tmp_path / "exp").mkdir()
+    path = tmp_path / "exp" / "e.toml"
+    path.write_text(_text(""))
+    monkeypatch.chdir(tmp_path / "here")
+    assert main(["run", str(path), "--out", str(tmp_path / "out"), "--set", "device.model=mine.xml",
+                 "--set", "output.record=false"]) == 0
+    config = json.loads((tmp_path / "out" / "probe.json").read_text())["config"]
+    assert config["device"]["model"] == str((tmp_path / "here" / "mine.xml").resolve())
+    assert main(["run", str(path), "--out", str(tmp_path / "out2"), "--set", "device.model=cartesian3",
+                 "--set", "output.record=false"]) == 0
+    capsys.readouterr()
+
+
 def _text(extra: str) -> str:
     return ('name = "probe"\n[run]\nduration = 0.05\n[input]\nkind = "step"\n[delay]\nkind = "constant"\n'
             'value = 0.01\n' + extra)

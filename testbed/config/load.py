@@ -194,7 +194,8 @@ def shipped_experiments() -> list[tuple[str, str, str]]:
 #: (the keys of a file that can also name a shipped one keep that when nothing of the name is here)
 COMMAND_LINE_PATHS = {"surrogate.model": False, "controller.design": False, "surrogate.transform": True,
                       "controller.design_config": True, "remote.scene": True, "delay.file": True,
-                      "delay_forward.file": True, "model.model": False, "model.transform": True}
+                      "delay_forward.file": True, "model.model": False, "model.transform": True,
+                      "device.model": True}  # (device.model: a device file, ending in .xml; else a device's name)
 
 
 def command_line_overrides(overrides, cwd: Path | None = None) -> list[tuple[str, Any]]:
@@ -208,6 +209,8 @@ def command_line_overrides(overrides, cwd: Path | None = None) -> list[tuple[str
     for item in overrides:
         key, value = parse_override(item) if isinstance(item, str) else item
         shipped = COMMAND_LINE_PATHS.get(key)
+        if key == "device.model" and isinstance(value, str) and not value.lower().endswith(".xml"):
+            shipped = None  # a device's name, not a file
         if shipped is not None and isinstance(value, str) and value and value != "auto" \
                 and not Path(value).is_absolute() and (not shipped or os.path.lexists(base / value)):
             value = os.path.abspath(base / value)
