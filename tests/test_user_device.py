@@ -211,6 +211,7 @@ BAD = [
     (_STAGE.replace('name="j1" type="slide" axis="1 0 0"', 'name="j1" type="slide" axis="1 0 0" range="-0.01 0.01"'),
      "pose = [0.02, 0.0, 0.0]\n", "device.pose", "joint 'j1' of"),
     (_STAGE, "sampled = true\n", "device.sampled", "the joint servo is the PHANToM's"),
+    (_STAGE, "[remote]\nkind = 'mujoco'\nscene = 'remote3.xml'\n", "remote.kind", "not the bilateral loop yet"),
 ]
 
 
@@ -224,7 +225,7 @@ def test_a_bad_device_file_exits_2_in_one_line_and_writes_nothing(tmp_path, caps
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and key in err and words in err and "Traceback" not in err, err
     assert str(path) in err, err
-    if key != "device.sampled":  # the device file named beside the key
+    if key in ("device.model", "device.pose"):  # the device file named beside the key
         assert ("'dev.xml'" if xml is None else str((tmp_path / "dev.xml").resolve())) in err, err
     assert not (tmp_path / "out").exists()
 
