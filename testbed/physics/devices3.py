@@ -1,6 +1,8 @@
 """The three-axis devices as MuJoCo models: the scenes ``assets/mjcf/cartesian3.xml`` (a Cartesian 3-DOF handle)
 and ``assets/mjcf/phantom_premium_1_5.xml`` (the PHANToM Premium 1.5 linkage) compiled through mjSpec with
-parameters from frozen dataclasses, and the map between the PHANToM model's joints and the paper's coordinates.
+parameters from frozen dataclasses, the map between the PHANToM model's joints and the paper's coordinates, a
+three-axis device file of the user's read and checked (``user_device``: a site ``tip``, joints ``j1``..``j3``), and
+any device model's joint-space inertia (``mass_matrix``).
 
 World frame of both scenes (CHAI3D's): x toward the operator, y to the operator's right, z up, origin at the
 workspace centre (for the PHANToM: its tip at q = 0). Units: SI (m, kg, s, N, N m, A, rad).
