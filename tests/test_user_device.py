@@ -210,7 +210,7 @@ BAD = [
      "the site name 'frame' is one the loop adds"),
     (_STAGE.replace('name="j1" type="slide" axis="1 0 0"', 'name="j1" type="slide" axis="1 0 0" range="-0.01 0.01"'),
      "pose = [0.02, 0.0, 0.0]\n", "device.pose", "joint 'j1' of"),
-    (_STAGE, "sampled = true\n", "device.sampled", "the joint servo is the PHANToM's"),
+    (_STAGE, "sampled = true\n", "device.sampled", "a device file runs the continuous loop"),
     (_STAGE, "[remote]\nkind = 'mujoco'\nscene = 'remote3.xml'\n", "remote.kind", "not the bilateral loop yet"),
 ]
 
