@@ -150,7 +150,7 @@ def test_four_channel_without_delay_renders_every_wall_and_wave_says_why_not():
     pts = {p["architecture"]: p for p in out["points"]}
     assert pts["four-channel"]["stability"].startswith("exact")
     assert pts["four-channel"]["reference_stable"] is True
-    assert "roots approach the imaginary axis" in pts["wave"]["stability"]
+    assert "wave_stability" in pts["wave"]["stability"] and pts["wave"]["largest_stable_wall_k"] is None
 
 
 def test_an_absolutely_stable_two_port_renders_every_passive_wall_tried():

@@ -174,3 +174,26 @@ def test_the_default_blueprint_plots_the_phantoms_joint_angles():
     assert ("Device", "/scene") in with_angles  # the 3D view
     slider = views_of(record.blueprint(set(trace.DEVICE)).root_container)
     assert not any(origin == trace.BY_NAME["joint_angles"].entity for _, origin in slider)
+
+
+def test_a_device_files_bodies_are_mujocos_poses_of_its_recorded_joints(tmp_path):
+    """A device file of the user's (the shipped arm) records its joints j1..j3, and the bodies' poses read back are
+    MuJoCo's forward kinematics of them on the file loaded straight from disk; the tip site there is the start tip
+    plus the recorded displacement (to the float32 of Rerun's translations and the integration's rounding)."""
+    path, trace, _ = run(tmp_path, "arm3_spring")
+    poses = record.load_body_poses(path)
+    model = mujoco.MjModel.from_xml_path(str(scene_path("arm3.xml")))
+    data = mujoco.MjData(model)
+    assert set(poses) == {model.body(b).name for b in range(1, model.nbody)}
+    adr = [model.jnt_qposadr[model.joint(name).id] for name in ("j1", "j2", "j3")]
+    steps = frames_of(len(trace["t"]))
+    data.qpos[adr] = trace["joint_positions"][0]
+    mujoco.mj_forward(model, data)
+    start = data.site("tip").xpos.copy()
+    for f, k in enumerate(steps):
+        data.qpos[adr] = trace["joint_positions"][k]
+        mujoco.mj_forward(model, data)
+        for body, pose in poses.items():
+            expected = data.xpos[model.body(body).id]
+            assert np.all(np.abs(pose["translation"][f] - expected) <= F32 * np.abs(expected) + 1e-12), body
+        assert np.allclose(data.site("tip").xpos - start, trace["x_device"][k], atol=1e-9)

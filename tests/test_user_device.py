@@ -115,7 +115,8 @@ def test_a_device_file_equivalent_to_cartesian3_gives_its_trace(environment):
     """The hand-written stage (no damping of its own: the loop's tip damper is the plant's b) against the shipped
     cartesian3 (the plant's b as joint damping), under a varying delay, against the spring and a tilted plane."""
     mine, shipped = _run(str(STAGE), environment), _run("cartesian3", environment)
-    assert set(mine) == set(shipped)
+    assert set(mine) == set(shipped) | {"joint_positions"}  # a device file also records its joints
+    assert np.allclose(mine["joint_positions"], mine["x_device"], atol=1e-12)  # the stage's slides: the tip's x, y, z
     peak = float(np.abs(shipped["x_device"]).max())
     assert peak > 1e-4 and float(np.abs(shipped["f_wall"]).max()) > 0.1  # it moved, the remote side pushed
     for key in ("x_device", "v_device", "f_operator", "f_wall"):

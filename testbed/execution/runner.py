@@ -33,6 +33,7 @@ from testbed.online import surrogate as _surrogate
 from testbed.physics import bilateral as _bilateral
 from testbed.physics import device as _device
 from testbed.physics import device3 as _device3
+from testbed.physics import devices3 as _devices3
 from testbed.physics import mujoco_warnings as _mujoco_warnings
 from testbed.physics import profiles as _profiles
 from testbed.physics import remote3 as _remote3
@@ -677,6 +678,8 @@ def _keys(run_plan: RunPlan, stage: _SurrogateStage | None, control=None, packet
             keys |= set(_device3.PHANTOM_SERIES)
             if run_plan.experiment.device.servo(run_plan.experiment.environment) is not None:
                 keys |= {"joint_counts", "motor_current"}
+        elif _devices3.is_device_file(run_plan.experiment.device.model):
+            keys.add("joint_positions")
     return keys
 
 

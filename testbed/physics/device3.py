@@ -367,7 +367,9 @@ def simulate3(params: ImpedanceParams, environment: Environment, device: DeviceC
     site_xpos, jacp = data.site_xpos[tip_id], np.zeros((3, model.nv))
     qpos, qvel, ctrl, delay, sdata = data.qpos, data.qvel, data.ctrl, model.actuator_delay, data.sensordata
     rows = np.full((n + 1, 12), np.nan)  # tip position (3), velocity (3), operator force (3), remote force (3)
-    angles = np.full((n + 1, 3), np.nan) if is_phantom else None
+    angles = np.full((n + 1, 3), np.nan) if is_phantom or setup.user else None
+    user_qpos = ([int(model.jnt_qposadr[model.joint(name).id]) for name in devices3.USER_JOINTS] if setup.user
+                 else None)
     taus = taus_phys.tolist()
     samples = np.zeros(((n * sub) // every + 2, len(remote)))  # packets: the samples taken; [-1] stays 0 N
 
@@ -411,8 +413,7 @@ def simulate3(params: ImpedanceParams, environment: Environment, device: DeviceC
         for k in range(k0, k1):
             ctrl[op_ids] = fh[k] * d
             if angles is not None:
-                assert joints is not None
-                angles[k] = joints.pose(data)
+                angles[k] = joints.pose(data) if joints is not None else qpos[user_qpos]
             for i in range(k * sub, (k + 1) * sub):
                 if varying:
                     delay[remote] = taus[i]
@@ -426,8 +427,7 @@ def simulate3(params: ImpedanceParams, environment: Environment, device: DeviceC
         if varying:
             delay[remote] = taus[k * sub]
         if angles is not None:
-            assert joints is not None
-            angles[k] = joints.pose(data)
+            angles[k] = joints.pose(data) if joints is not None else qpos[user_qpos]
         mujoco.mj_forward(model, data)  # the kinematics of the last state, then the command written from it
         command(k * sub)
         mujoco.mj_forward(model, data)
@@ -437,7 +437,9 @@ def simulate3(params: ImpedanceParams, environment: Environment, device: DeviceC
         r = rows[k0:k1]
         out = {"t": t[k0:k1], "x_device": r[:, 0:3], "v_device": r[:, 3:6], "f_operator": r[:, 6:9],
                "f_wall": -r[:, 9:12], "tau": tau_t[k0:k1]}
-        if angles is not None:
+        if angles is not None and joints is None:  # a device file: its joints j1, j2, j3
+            out["joint_positions"] = angles[k0:k1]
+        elif angles is not None:
             out["joint_angles"] = angles[k0:k1]
             out["joint_torque_remote"] = tip_force_limits(angles[k0:k1], r[:, 9:12])["torques"]
         return out
@@ -479,6 +481,12 @@ def summary3(setup: Setup3, params: ImpedanceParams, profile: DelayProfile, trac
                            "final_displacement": displacement[-1].tolist(),
                            "peak_displacement": float(np.max(np.linalg.norm(displacement, axis=1)))}
     out["peak_abs_f_remote"] = np.max(np.abs(np.asarray(trace["f_wall"])), axis=0).tolist()
+    if setup.user:  # the device file's content beside its path: an edited file is a different device
+        from testbed.store.provenance import content_hash
+
+        out["pose"] = list(setup.pose)
+        out["device_file"] = {"path": setup.model,
+                              "content_hash": content_hash(devices3.device_file(setup.model).read_bytes())}
     if setup.model != "phantom_premium_1_5":
         return out
     out["pose"] = list(setup.pose)
@@ -511,6 +519,12 @@ def scene_view(params: ImpedanceParams, environment: Environment, setup: Setup3)
     the recorded joints) and the environment's spring anchor or plane at the start tip."""
     if setup.model == "cartesian3":
         model, start = devices3.build_cartesian(devices3.cartesian_from_plant(params)), np.zeros(3)
+    elif setup.user:  # a device file: its own bodies at the pose, moved by its recorded joints
+        model = devices3.user_spec(setup.model).compile()
+        data = mujoco.MjData(model)
+        data.qpos[[model.jnt_qposadr[model.joint(name).id] for name in devices3.USER_JOINTS]] = setup.pose
+        mujoco.mj_kinematics(model, data)
+        start = data.site("tip").xpos.copy()
     else:
         model, start = devices3.build_phantom(), phantom_rest_tip(setup.pose)
     env = devices3.environment_shapes(environment.kind, start, setup.normal, float(environment.x_wall))

@@ -378,6 +378,9 @@ def device_sources(model: mujoco.MjModel, tip_series: str, angle_series: str = "
     (``tip_series``, m: the handle starts at the origin)."""
     if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "q1") >= 0:
         return (JointSource(angle_series, PhantomJoints.of(model).qpos, _PAPER_TO_JOINTS),)
+    if _has_joints(model, USER_JOINTS):  # a device file: its joints j1, j2, j3 as recorded
+        return (JointSource("joint_positions", tuple(int(model.jnt_qposadr[model.joint(name).id])
+                                                     for name in USER_JOINTS), np.eye(3)),)
     qpos = tuple(int(model.jnt_qposadr[model.joint(axis).id]) for axis in AXES)
     return (JointSource(tip_series, qpos, np.eye(3)),)
 

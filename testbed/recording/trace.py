@@ -166,6 +166,8 @@ SERIES: tuple[Series, ...] = (
     # the PHANToM (testbed.physics.device3): its joints, beside the device's own series (x_device .. f_wall, (K, 3))
     Series("joint_angles", "rad", "/device3/q", "the PHANToM's joint angles q1, q2, q3", "integration", _DEVICE_WHY,
            columns=True),
+    Series("joint_positions", "rad or m", "/device3/joints", "a device file's joints j1, j2, j3 (rad for a hinge, "
+           "m for a slide: docs/devices.md, \"A device of your own\")", "integration", _DEVICE_WHY, columns=True),
     Series("joint_torque_remote", "N m", "/device3/torque_remote", "the PHANToM's joint torques J(q)^T F of the "
            "remote tip force, joints 1, 2, 3", "integration", _DEVICE_WHY, columns=True),
     Series("joint_counts", "count", "/device3/counts", "the PHANToM's joint encoder counts (its sampled servo; 0 "
