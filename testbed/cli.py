@@ -343,6 +343,58 @@ def _zwidth(args) -> int:
     return 0
 
 
+def _workspace(args) -> int:
+    import signal
+    from pathlib import Path
+
+    from testbed.execution import workspace
+    from testbed.execution.experiment import load_experiment
+    from testbed.execution.plan import check_destination
+    from testbed.execution.runner import Terminated
+    from testbed.sweep.engine import PointsFailed
+    from testbed.sweep.workspace import run_map
+
+    args.experiment = _experiment_file(args.experiment, "workspace")
+    _refuse_other_kind(args.experiment, expected="experiment")
+    exp = load_experiment(args.experiment, _overrides(args.set))
+    spec = workspace.workspace_spec(exp)
+    out = Path(args.out)
+    check_destination(out, "--out")
+    runs = out / "runs"
+    print(f"{exp.name}: the exact K_max at {len(spec.poses())} poses x {len(spec.delays)} delays", file=sys.stderr,
+          flush=True)
+
+    def started(to_run: int, skipped: int, jobs: int, backend: str) -> None:
+        how = f"{jobs} job(s)" if backend == "local" else f"Ray{f' ({jobs} CPUs)' if jobs else ''}"
+        kept = f", {skipped} finished run(s) kept (--resume)" if skipped else ""
+        print(f"running {exp.name}: {to_run} pressing run(s) -> {runs} on {how}{kept}", file=sys.stderr, flush=True)
+
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        result = run_map(exp, runs, jobs=args.jobs, backend=args.backend, resume=args.resume, overwrite=args.overwrite,
+                         on_start=started, progress=lambda i, n, r: print(_run_line(i, n, r), file=sys.stderr,
+                                                                          flush=True))
+    except PointsFailed as err:
+        print(f"testbed workspace: {len(err.failures)} pressing run(s) failed (the others are kept in {runs}; "
+              "--resume runs them again):", file=sys.stderr)
+        for number, name, why in err.failures:
+            print(f"  [{number}] {name}: {why}", file=sys.stderr)
+        return 1
+    except Terminated:
+        print(f"testbed workspace: terminated (SIGTERM): the run in progress was dropped, finished runs are kept in "
+              f"{runs} (--resume runs the rest)", file=sys.stderr)
+        return 143
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    from testbed.report.workspace import write_map
+
+    for path in write_map(result, out, exp.name):
+        print(path)
+    for line in workspace.map_lines(result):
+        print(line, file=sys.stderr)
+    return 0
+
+
 def _on_sigterm(signum, frame):
     """SIGTERM (what ``timeout`` and schedulers send): the run in progress stops at its next block and is
     dropped, like Ctrl-C."""
@@ -967,6 +1019,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="keep the runs already in DIR/runs with the same "
                                                          "configuration and run the rest")
     p.set_defaults(handler=_zwidth)
+
+    p = sub.add_parser("workspace", help="the PHANToM's largest stable spring across its workspace: exact, beside "
+                                         "measured pressing runs",
+                       description="Compute the exact K_max of the PHANToM's loop linearized at every pose of the "
+                                   "[workspace] grid per delay (e.g. the shipped experiments/workspace_phantom.toml), "
+                                   "run a pressing run per pose, delay and factor of K_max on the sweep engine, "
+                                   "classify each by the decay of its spring force, and write DIR/<name>_workspace."
+                                   "json, .csv and .png; prints the agreement away from the boundary (docs/devices.md, "
+                                   "\"Stability across the workspace\").")
+    p.add_argument("experiment", help="a workspace-map experiment TOML file (device.model = 'phantom_premium_1_5', "
+                                      "the spring, a step, a constant delay, a [workspace] table)")
+    p.add_argument("--out", required=True, help="output directory: the map, and the runs under DIR/runs")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a key, e.g. --set 'workspace.delays=[0.01]'")
+    p.add_argument("--overwrite", action="store_true", help="replace the files of earlier runs of the same names")
+    p.add_argument("--jobs", type=_jobs, default=None, metavar="N",
+                   help="pressing runs at once (the sweep engine; default: all cores, or one for a short map)")
+    p.add_argument("--backend", choices=("local", "ray"), default=None,
+                   help="the sweep engine's backend (default: local)")
+    p.add_argument("--resume", action="store_true", help="keep the runs already in DIR/runs with the same "
+                                                         "configuration and run the rest")
+    p.set_defaults(handler=_workspace)
 
     p = sub.add_parser("transform", help="extended TP model transformation of the device's delayed loop")
     p.add_argument("config", nargs="?", help="transform TOML file (default: the shipped paper_transform.toml)")

@@ -1015,6 +1015,23 @@ LIVE = Table("live", "The live loop of `testbed live` (docs/live.md): its safety
         "a free port chosen for the remote process `testbed live` starts on this machine", 0, lo=0, hi=65535),
 ))
 
+WORKSPACE = Table("workspace", "The PHANToM's largest stable spring across its workspace, exact beside measured "
+                  "(`testbed workspace`, docs/devices.md, \"Stability across the workspace\"): the exact K_max of the "
+                  "loop linearized at every pose (q1 = 0, q2, q3) of the grid within the joint limits, per delay, and "
+                  "one pressing run per pose, delay and factor, the spring at factor x K_max (the experiment's other "
+                  "tables: the run, with `device.pose`, `delay.value` and `plant.k` set per run). `testbed run` "
+                  "ignores it.", (
+    Key("q2", "floats", "the grid's shoulder angles q2 (each within the joint's limits)", REQUIRED, "rad"),
+    Key("q3", "floats", "the grid's elbow angles q3 (each within the joint's limits; a pose (q2, q3) whose q3 - q2 "
+        "is outside the parallelogram's range is left out)", REQUIRED, "rad"),
+    Key("delays", "floats", "the constant delays of the map", REQUIRED, "s", lo=0.0, lo_open=True, hi=1.0),
+    Key("factors", "floats", "the pressing runs' springs as multiples of each cell's exact K_max (exactly stable "
+        "below 1)", REQUIRED, lo=0.0, lo_open=True, hi=100.0),
+    Key("near", "float", "the band next to the boundary: a run with |factor - 1| <= near is not counted in the "
+        "agreement away from the boundary", 0.1, lo=0.0, hi=1.0, hi_open=True),
+), rules=(Rule("factors", "must not hold 1 (a spring at K_max exactly is on the boundary): {factors!r}",
+               lambda v: 1.0 not in v["factors"]),))
+
 NAME_DOC = (f"the name (of the runs and their files): {NAME_CHARACTERS}, not starting with a dot, at most "
             f"{MAX_NAME_LENGTH} characters")
 
@@ -1035,7 +1052,7 @@ _LIMITS = (
 EXPERIMENT = FileSchema(
     "experiment", "An experiment file: one scenario, optionally swept.", EXPERIMENT_TOP,
     (PLANT, ENVIRONMENT, DEVICE, RUN, INPUT, DELAY, OUTPUT, SURROGATE, ESTIMATOR, CONTROLLER, REMOTE, DELAY_FORWARD,
-     OPERATOR, STABILITY, LIVE, SWEEP),
+     OPERATOR, STABILITY, LIVE, WORKSPACE, SWEEP),
     limits=(*_LIMITS,
             Limit("delay buffer", MAX_BUFFER_SAMPLES, "samples", "capacity / physics step + 3 samples (about 16 "
                   "bytes each in MuJoCo): a 1000 s delay at 1 kHz"),

@@ -231,7 +231,7 @@ class Experiment:
 # ------------------------------------------------------------------------------------------------ building
 
 _SECTIONS = ("plant", "environment", "device", "run", "input", "delay", "output", "surrogate", "estimator",
-             "controller", "remote", "delay_forward", "operator", "stability", "live", "sweep")
+             "controller", "remote", "delay_forward", "operator", "stability", "live", "workspace", "sweep")
 assert _SECTIONS == tuple(t.name for t in schema.EXPERIMENT.tables)
 
 #: the key of a delay profile that sets its largest delay (named when the buffer it needs is too long)
@@ -257,7 +257,8 @@ def _experiment(raw: dict, source: str) -> Experiment:
         _check_replicable(raw)
         sweep.append((REPLICATE_KEY, tuple(range(1, options.replicates + 1))))
     scenes: dict[str, tuple[str, Path]] = {}  # the remote scene files found, shared by the points
-    base = _single(raw, source, resolve=not sweep, scenes=scenes)
+    # (a sweep's or a workspace map's runs are made from the base: its defaults are derived per run, not here)
+    base = _single(raw, source, resolve=not sweep and "workspace" not in raw, scenes=scenes)
     if not sweep:
         return dataclasses.replace(base, sweep_options=options)
     if options.replicates > 1:  # the base wrote its derived seeds into raw: each replicate derives its own
@@ -479,6 +480,9 @@ def _single(raw: dict, source: str, *, resolve: bool,
         resolved["stability"] = to_table(stability)
     if "live" in raw:  # read by ``testbed.live`` (a later stage): checked here, kept in the resolved configuration
         resolved["live"] = schema.check_table(schema.LIVE, raw["live"], "live")
+    if "workspace" in raw:  # read by ``testbed workspace`` (``execution.workspace``): checked here, kept here
+        table = schema.check_table(schema.WORKSPACE, raw["workspace"], "workspace")
+        resolved["workspace"] = {k: list(v) if isinstance(v, tuple) else v for k, v in table.items()}
     return Experiment(
         name=name, description=top["description"], seed=top_seed, plant=plant, environment=environment,
         device=device, run=run, input=operator, delay=delay, output=output, surrogate=surrogate,

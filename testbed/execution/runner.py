@@ -150,6 +150,9 @@ def summarize(exp: Experiment, dev: _device.DeviceRun, trace: _trace.Trace) -> d
     if setup is not None:  # a three-axis device (docs/devices.md, "In the loop")
         summary["axes3"] = _device3.summary3(setup, exp.plant, exp.delay, trace, exp.environment.kind,
                                              sampled=exp.device.servo(exp.environment) is not None)
+        if exp.environment.kind == "spring":  # a pressing run of the workspace map (docs/devices.md, "Stability
+            # across the workspace"): classed by the decay of the spring's force along the push
+            summary["axes3"]["spring_stability"] = contact_stability(t, trace["f_wall"], dev.stopped)
     return summary
 
 
@@ -220,6 +223,8 @@ SUMMARY_UNITS: dict[str, str] = {
     "axes3.bilateral.slave_final_displacement": "m", "axes3.bilateral.contact_stability.decay_rate": "1/s",
     "axes3.bilateral.contact_stability.late_from": "s", "axes3.bilateral.contact_stability.window": "s",
     "axes3.bilateral.contact_stability.dead_zone": "1/s",
+    "axes3.spring_stability.decay_rate": "1/s", "axes3.spring_stability.late_from": "s",
+    "axes3.spring_stability.window": "s", "axes3.spring_stability.dead_zone": "1/s",
     "axes3.linearized.tau": "s", "axes3.linearized.rightmost_real": "1/s", "axes3.linearized.rightmost_imag": "rad/s",
     "timings.device_loop_s": "s", "timings.per_physics_step_us": "us", "timings.real_time_factor": "1",
     "timings.run_s": "s", "timings.total_s": "s",
