@@ -184,8 +184,8 @@ def workspace_spec(exp) -> WorkspaceSpec:
         for v in table[key]:
             if not lo <= v <= hi:
                 raise refuse(f"outside the PHANToM's joint limits [{lo:.4g}, {hi:.4g}] rad", f"workspace.{key}", v)
-    spec = WorkspaceSpec(*(tuple(float(v) for v in table[k]) for k in ("q2", "q3", "delays", "factors")),
-                         near=float(table["near"]))
+    grid = {k: tuple(float(v) for v in table[k]) for k in ("q2", "q3", "delays", "factors")}
+    spec = WorkspaceSpec(grid["q2"], grid["q3"], grid["delays"], grid["factors"], float(table["near"]))
     if not spec.poses():
         raise refuse(f"no pose (q2, q3) of the grid has q3 - q2 within the parallelogram's range "
                      f"[{p.rel_min:.4g}, {p.rel_max:.4g}] rad", "workspace")
