@@ -23,7 +23,7 @@ def map_figure(exact: _ws.StiffnessMap, wrong: np.ndarray | None = None) -> byte
     disagree with the exact class somewhere."""
     ok = np.isfinite(exact.k_max[..., 0])
     x, z = exact.tip[..., 0][ok] * 1e3, exact.tip[..., 2][ok] * 1e3
-    fig, axes = plt.subplots(1, len(exact.delays), figsize=(4.6 * len(exact.delays), 4.4), sharey=True,
+    fig, axes = plt.subplots(1, len(exact.delays), figsize=(3.9 * len(exact.delays), 4.6), sharey=True,
                              layout="constrained", squeeze=False)
     for n, ax in enumerate(axes[0]):
         sc = ax.scatter(x, z, c=exact.k_max[..., n][ok], s=140, cmap="viridis")
