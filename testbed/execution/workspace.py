@@ -10,7 +10,12 @@ not depend on q1 (a turn of the whole arm about the vertical axis), so the map i
 q1 = 0, where the tip moves in the workspace's (x, z) plane.
 
 Measured: a step push along a direction at the pose, the spring at K = factor x K_max, a constant delay; the class
-of the run from the decay of f_wall (the spring's force along the push, ``decay.contact_stability``).
+of the run from the decay of f_wall (the spring's force along the push, ``decay.contact_stability``; a run's
+summary has it as ``axes3.spring_stability``).
+
+The map of an experiment's ``[workspace]`` table (``workspace_spec``): its pressing runs as the points of an
+experiment the sweep engine runs (``pressing_runs``; ``testbed.sweep.workspace.run_map``), set beside the exact map
+(``map_of``: a ``WorkspaceMap``, its agreement away from the boundary).
 """
 
 from __future__ import annotations
@@ -118,6 +123,11 @@ def pressing_class(q: Sequence[float], b: float, k: float, tau: float, direction
 MODEL = "phantom_premium_1_5"
 
 
+def away_from_boundary(factors: Sequence[float], near: float) -> np.ndarray:
+    """Per factor of K_max: is a run there away from the exact boundary, |factor - 1| > near? bool (len(factors),)."""
+    return np.abs(np.asarray(factors, dtype=float) - 1.0) > near
+
+
 @dataclass(frozen=True)
 class WorkspaceSpec:
     """An experiment's ``[workspace]`` table (``schema.WORKSPACE``): the grid q2 x q3 (rad, q1 = 0), the delays (s),
@@ -136,8 +146,8 @@ class WorkspaceSpec:
                 if phantom.within_limits((0.0, a, c))]
 
     def away(self) -> np.ndarray:
-        """Per factor: is it away from the boundary (|factor - 1| > near)? bool (len(factors),)."""
-        return np.abs(np.asarray(self.factors) - 1.0) > self.near
+        """Per factor: is it away from the boundary (``away_from_boundary``)? bool (len(factors),)."""
+        return away_from_boundary(self.factors, self.near)
 
 
 def workspace_spec(exp) -> WorkspaceSpec:
@@ -264,7 +274,7 @@ class WorkspaceMap:
         within = self.measured != ""
         exact = np.broadcast_to(np.asarray(self.factors) < 1.0, self.measured.shape)
         agree = within & (self.measured == np.where(exact, "stable", "unstable"))
-        away = within & np.broadcast_to(np.abs(np.asarray(self.factors) - 1.0) > self.near, self.measured.shape)
+        away = within & np.broadcast_to(away_from_boundary(self.factors, self.near), self.measured.shape)
 
         def share(a: np.ndarray, of: np.ndarray) -> float | None:
             return float(a.sum() / of.sum()) if of.sum() else None
@@ -282,7 +292,7 @@ class WorkspaceMap:
     def disagree_away(self) -> np.ndarray:
         """(len(q2), len(q3), len(delays)) bool: a pose and delay with a run away from the boundary that disagrees."""
         exact = np.broadcast_to(np.asarray(self.factors) < 1.0, self.measured.shape)
-        away = np.broadcast_to(np.abs(np.asarray(self.factors) - 1.0) > self.near, self.measured.shape)
+        away = np.broadcast_to(away_from_boundary(self.factors, self.near), self.measured.shape)
         wrong = (self.measured != "") & away & (self.measured != np.where(exact, "stable", "unstable"))
         return np.asarray(wrong.any(axis=-1))
 
@@ -296,7 +306,7 @@ class WorkspaceMap:
     def rows(self) -> list[dict[str, Any]]:
         """One row per pressing run (the map's CSV): the pose (rad), its tip (m), the delay (s), K_max (N/m), the
         factor, k (N/m), the exact and measured classes, the reason, the decay rate (1/s), away from the boundary."""
-        out = []
+        out, away = [], away_from_boundary(self.factors, self.near)
         for (i, j, n, f), cls in np.ndenumerate(self.measured):
             if cls == "":
                 continue
@@ -309,7 +319,7 @@ class WorkspaceMap:
                         "k_max": k_max, "factor": factor, "k": factor * k_max,
                         "exact": "stable" if factor < 1.0 else "unstable", "measured": str(cls),
                         "reason": str(self.reasons[i, j, n, f]), "decay_rate": None if math.isnan(rate) else rate,
-                        "away": abs(factor - 1.0) > self.near})
+                        "away": bool(away[f])})
         return out
 
 
