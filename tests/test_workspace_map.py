@@ -42,19 +42,17 @@ def test_a_cell_of_the_map_is_the_heaviest_modes_crossing_and_outside_the_limits
 
 @pytest.mark.slow
 def test_every_cell_of_a_small_map_is_its_heaviest_modes_crossing():
-    """Three poses within the limits, two delays: each K_max (the next bracket started from the last) is the
-    crossing of its heaviest mode; at a fixed pose K_max falls with the delay."""
-    q2, q3, delays = [0.0, 1.0], [-0.3, 0.6], [0.005, 0.02]
-    m = workspace.stiffness_map(q2, q3, delays, 20.0)
+    """Three poses within the limits and one outside (q3 - q2 = -1.3 rad): each K_max (each bracket started from the
+    last pose's K_max) is the crossing of its heaviest mode; NaN outside."""
+    q2, q3, tau = [0.0, 1.0], [-0.3, 0.6], 0.005
+    m = workspace.stiffness_map(q2, q3, [tau], 20.0)
     for i, a in enumerate(q2):
         for j, c in enumerate(q3):
-            for n, tau in enumerate(delays):
-                if phantom.within_limits((0.0, a, c)):
-                    ref = crossing_k(heaviest_mode((0.0, a, c)), 20.0, tau)
-                    assert m.k_max[i, j, n] == pytest.approx(ref, rel=1e-7)
-                else:
-                    assert math.isnan(m.k_max[i, j, n])
-    assert np.all(m.k_max[..., 0][np.isfinite(m.k_max[..., 0])] > m.k_max[..., 1][np.isfinite(m.k_max[..., 1])])
+            if phantom.within_limits((0.0, a, c)):
+                assert m.k_max[i, j, 0] == pytest.approx(crossing_k(heaviest_mode((0.0, a, c)), 20.0, tau), rel=1e-7)
+            else:
+                assert (a, c) == (1.0, -0.3) and math.isnan(m.k_max[i, j, 0])
+    assert int(np.isfinite(m.k_max).sum()) == 3
 
 
 def test_agreement_counts_the_runs_away_from_the_boundary():

@@ -42,7 +42,8 @@ def rightmost_real(q: Sequence[float], b: float, k: float, tau: float) -> float:
 def stiffness_max(q: Sequence[float], b: float, tau: float, rtol: float = 1e-9, guess: float | None = None) -> float:
     """The largest stable spring K_max (N/m) of the PHANToM's linearized loop at q (rad) with tip damper b
     (N s/m) and delay tau (s) (module docstring); rtol: relative tolerance on K; guess (N/m): where the bracket
-    starts (0.9 and 1.1 x guess, grown as without one; e.g. a neighbouring pose's K_max: fewer roots)."""
+    starts (0.9 and 1.1 x guess, halved or doubled until it holds the root; e.g. a neighbouring pose's K_max: fewer
+    roots; default pi b / (2 tau), the K_max of the massless loop b s + k e^{-s tau})."""
     from scipy.optimize import brentq
 
     if not (math.isfinite(tau) and tau > 0.0):
@@ -51,13 +52,13 @@ def stiffness_max(q: Sequence[float], b: float, tau: float, rtol: float = 1e-9, 
         raise ConfigError("must be a finite tip damping > 0 (N s/m)", key="b", value=b)
     if not phantom.within_limits(q):
         raise ConfigError("outside the PHANToM's joint limits", key="pose", value=tuple(q))
-    lo = 1.0 if guess is None else 0.9 * guess
-    shrunk = False
+    guess = 0.5 * math.pi * b / tau if guess is None else guess
+    lo, shrunk = 0.9 * guess, False
     while rightmost_real(q, b, lo, tau) >= 0.0:
         lo, shrunk = lo / 2.0, True
         if lo < 1e-6:
             raise ConfigError("no stable spring at this pose and delay", key="pose", value=tuple(q))
-    hi = 2.0 * lo if guess is None or shrunk else 1.1 * guess
+    hi = 2.0 * lo if shrunk else 1.1 * guess
     while rightmost_real(q, b, hi, tau) < 0.0:
         lo, hi = hi, 2.0 * hi
         if hi > 1e9:
