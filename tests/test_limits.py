@@ -52,7 +52,8 @@ _INPUTS = {"step": {}, "square": {}, "prbs": {}, "multisine": {"frequencies": "[
 _BESIDE = {"delay_forward": {"remote": {"kind": '"mujoco"'}}, "operator": {"remote": {"kind": '"mujoco"'}},
            "remote": {}, "controller": {}, "environment": {}}
 _OWN = {"remote": {"kind": '"mujoco"'}, "operator": {"kind": '"impedance"'},
-        "controller": {"kind": '"damping"', "damping": "1.0"}, "environment": {"kind": '"wall"'}}
+        "controller": {"kind": '"damping"', "damping": "1.0"}, "environment": {"kind": '"wall"'},
+        "workspace": {"q2": "[0.0]", "q3": "[0.0]", "delays": "[0.01]", "factors": "[0.5]"}}
 
 
 def _base(table: str, kind: str | None) -> dict:
