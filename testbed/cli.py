@@ -294,14 +294,11 @@ def _frontier(args) -> int:
 
 
 def _zwidth(args) -> int:
-    import signal
     from pathlib import Path
 
     from testbed.execution import zwidth
     from testbed.execution.experiment import load_experiment
     from testbed.execution.plan import check_destination
-    from testbed.execution.runner import Terminated
-    from testbed.sweep.engine import PointsFailed
     from testbed.sweep.zwidth import run_maps
 
     args.experiment = _experiment_file(args.experiment, "zwidth")
@@ -314,30 +311,12 @@ def _zwidth(args) -> int:
         maps = zwidth.maps_from_folder(exp, Path(args.runs))
     else:
         runs = out / "runs"
-        previous = signal.signal(signal.SIGTERM, _on_sigterm)
-        def started(to_run: int, skipped: int, jobs: int, backend: str) -> None:
-            how = f"{jobs} job(s)" if backend == "local" else f"Ray{f' ({jobs} CPUs)' if jobs else ''}"
-            kept = f", {skipped} finished run(s) kept (--resume)" if skipped else ""
-            print(f"running {exp.name}: {to_run} pressing run(s) -> {runs} on {how}{kept}", file=sys.stderr,
-                  flush=True)
-
-        try:
-            maps = run_maps(exp, runs, jobs=args.jobs, backend=args.backend, resume=args.resume,
-                            overwrite=args.overwrite, on_start=started,
-                            progress=lambda i, n, r: print(_run_line(i, n, r), file=sys.stderr, flush=True))
-        except PointsFailed as err:
-            print(f"testbed zwidth: {len(err.failures)} pressing run(s) failed (the others are kept in {runs}; "
-                  "--resume runs them again):", file=sys.stderr)
-            for number, name, why in err.failures:
-                print(f"  [{number}] {name}: {why}", file=sys.stderr)
-            return 1
-        except Terminated:
-            print("testbed zwidth: terminated (SIGTERM): the run in progress was dropped, finished runs are kept in "
-                  f"{runs} (testbed zwidth {args.experiment} --runs {runs} --out DIR maps them once complete)",
-                  file=sys.stderr)
-            return 143
-        finally:
-            signal.signal(signal.SIGTERM, previous)
+        maps = _pressing_runs("zwidth", exp.name, runs, args, lambda started, progress: run_maps(
+            exp, runs, jobs=args.jobs, backend=args.backend, resume=args.resume, overwrite=args.overwrite,
+            on_start=started, progress=progress), f"testbed zwidth {args.experiment} --runs {runs} --out DIR maps "
+            "them once complete")
+        if isinstance(maps, int):
+            return maps
     from testbed.report.zwidth import write_maps
 
     out.mkdir(parents=True, exist_ok=True)
@@ -349,14 +328,11 @@ def _zwidth(args) -> int:
 
 
 def _workspace(args) -> int:
-    import signal
     from pathlib import Path
 
     from testbed.execution import workspace
     from testbed.execution.experiment import load_experiment
     from testbed.execution.plan import check_destination
-    from testbed.execution.runner import Terminated
-    from testbed.sweep.engine import PointsFailed
     from testbed.sweep.workspace import run_map
 
     args.experiment = _experiment_file(args.experiment, "workspace")
@@ -369,28 +345,11 @@ def _workspace(args) -> int:
     print(f"{exp.name}: the exact K_max at {len(spec.poses())} poses x {len(spec.delays)} delays", file=sys.stderr,
           flush=True)
 
-    def started(to_run: int, skipped: int, jobs: int, backend: str) -> None:
-        how = f"{jobs} job(s)" if backend == "local" else f"Ray{f' ({jobs} CPUs)' if jobs else ''}"
-        kept = f", {skipped} finished run(s) kept (--resume)" if skipped else ""
-        print(f"running {exp.name}: {to_run} pressing run(s) -> {runs} on {how}{kept}", file=sys.stderr, flush=True)
-
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)
-    try:
-        result = run_map(exp, runs, jobs=args.jobs, backend=args.backend, resume=args.resume, overwrite=args.overwrite,
-                         on_start=started, progress=lambda i, n, r: print(_run_line(i, n, r), file=sys.stderr,
-                                                                          flush=True))
-    except PointsFailed as err:
-        print(f"testbed workspace: {len(err.failures)} pressing run(s) failed (the others are kept in {runs}; "
-              "--resume runs them again):", file=sys.stderr)
-        for number, name, why in err.failures:
-            print(f"  [{number}] {name}: {why}", file=sys.stderr)
-        return 1
-    except Terminated:
-        print(f"testbed workspace: terminated (SIGTERM): the run in progress was dropped, finished runs are kept in "
-              f"{runs} (--resume runs the rest)", file=sys.stderr)
-        return 143
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    result = _pressing_runs("workspace", exp.name, runs, args, lambda started, progress: run_map(
+        exp, runs, jobs=args.jobs, backend=args.backend, resume=args.resume, overwrite=args.overwrite,
+        on_start=started, progress=progress), "--resume runs the rest")
+    if isinstance(result, int):
+        return result
     from testbed.report.workspace import write_map
 
     for path in write_map(result, out, exp.name):
@@ -398,6 +357,37 @@ def _workspace(args) -> int:
     for line in workspace.map_lines(result):
         print(line, file=sys.stderr)
     return 0
+
+
+def _pressing_runs(command: str, name: str, runs, args, start, resume_hint: str):
+    """The pressing runs of a map (``testbed zwidth``, ``testbed workspace``) on the sweep engine: ``start(started,
+    progress)`` runs them, with a line when they start and one per finished run on stderr; returns its result, or
+    the exit code (1: runs failed, kept for --resume; 143: SIGTERM, finished runs kept)."""
+    import signal
+
+    from testbed.execution.runner import Terminated
+    from testbed.sweep.engine import PointsFailed
+
+    def started(to_run: int, skipped: int, jobs: int, backend: str) -> None:
+        how = f"{jobs} job(s)" if backend == "local" else f"Ray{f' ({jobs} CPUs)' if jobs else ''}"
+        kept = f", {skipped} finished run(s) kept (--resume)" if skipped else ""
+        print(f"running {name}: {to_run} pressing run(s) -> {runs} on {how}{kept}", file=sys.stderr, flush=True)
+
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        return start(started, lambda i, n, r: print(_run_line(i, n, r), file=sys.stderr, flush=True))
+    except PointsFailed as err:
+        print(f"testbed {command}: {len(err.failures)} pressing run(s) failed (the others are kept in {runs}; "
+              "--resume runs them again):", file=sys.stderr)
+        for number, point, why in err.failures:
+            print(f"  [{number}] {point}: {why}", file=sys.stderr)
+        return 1
+    except Terminated:
+        print(f"testbed {command}: terminated (SIGTERM): the run in progress was dropped, finished runs are kept in "
+              f"{runs} ({resume_hint})", file=sys.stderr)
+        return 143
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _on_sigterm(signum, frame):
