@@ -132,3 +132,6 @@ def test_testbed_workspace_on_one_and_two_jobs_is_the_same_map(tmp_path, capsys)
                                                       rel=1e-7)
     assert cli.main([*args, "--out", str(tmp_path / "2"), "--jobs", "2", "--resume"]) == 0
     assert "0 pressing run(s)" in capsys.readouterr().err
+    assert cli.main([*args, "--out", str(tmp_path / "2")]) == 2  # neither --resume nor --overwrite: refused at once
+    err = capsys.readouterr().err
+    assert "exists (an earlier run of this map)" in err and len(err.strip().splitlines()) == 2

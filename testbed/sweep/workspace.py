@@ -21,6 +21,14 @@ def run_map(exp, out_dir: str | Path | None = None, *, jobs: int | None = None, 
     the exact map is known. Returns the ``WorkspaceMap``. A failed run raises ``PointsFailed`` after the others
     finished, as a sweep does; bad input a ConfigError before anything is written."""
     spec = _workspace.workspace_spec(exp)
+    if out_dir is not None and not (resume or overwrite):  # refused before the exact map's minute, not after it
+        earlier = sorted(Path(out_dir).glob(f"{exp.name}__q2=*")) if Path(out_dir).is_dir() else []
+        if earlier:
+            from testbed.errors import ConfigError
+
+            raise ConfigError(f"{earlier[0]}: exists (an earlier run of this map); choose another output folder, "
+                              "pass --overwrite to replace the runs, or --resume to keep the finished ones and run "
+                              "the rest")
     exact = _workspace.stiffness_map(spec.q2, spec.q3, spec.delays, exp.plant.b)
     if on_exact is not None:
         on_exact(exact)
