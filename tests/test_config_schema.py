@@ -344,7 +344,9 @@ def test_every_key_has_its_type_unit_range_enum_and_default_in_the_json_schema(k
             if key.hi is not None:
                 expected["exclusiveMaximum" if key.hi_open else "maximum"] = key.hi
             assert bounds == expected, dotted
-        if key.type == "str" and key.choices:
+        if key.type == "str" and key.choices and key.or_pattern:  # a choice or a string of the pattern
+            assert node["anyOf"] == [{"enum": list(key.choices)}, {"pattern": key.or_pattern}], dotted
+        elif key.type == "str" and key.choices:
             assert node["enum"] == list(key.choices), dotted
         if key.unit:
             assert f"(unit: {key.unit})" in node["description"] and node["x-unit"] == key.unit, dotted
@@ -474,3 +476,23 @@ def test_the_reference_says_how_to_point_an_editor_at_the_json_schema():
     text = reference.markdown()
     assert "testbed schema --json > experiment.schema.json" in text
     assert "#:schema ./experiment.schema.json" in text and "[[rule]]" in text and "[rule.schema]" in text
+
+
+def test_the_device_model_is_a_shipped_name_or_a_device_file_for_the_editor_and_the_loader():
+    """An editor's validator (jsonschema, draft 2020-12) and the loader agree on `[device] model`: the shipped names
+    and any path ending in .xml pass, a typo of a name fails both, with the loader's one line naming the key."""
+    import jsonschema
+
+    from testbed.config import jsonschema as ours
+
+    key = next(k for k in schema.DEVICE.keys if k.name == "model")
+    node = ours.key_schema(key)
+    for good in ("slider", "phantom_premium_1_5", "my/arm.XML", "arm3.xml"):
+        jsonschema.validate(good, node)
+        assert key.check(good, "device.model") == good
+    for bad in ("phantom", "arm3.xml.bak", ""):
+        with pytest.raises(jsonschema.ValidationError):
+            jsonschema.validate(bad, node)
+        with pytest.raises(schema.ConfigError, match="must be one of slider, cartesian3, phantom_premium_1_5 or the "
+                           "path of an MJCF device file"):
+            key.check(bad, "device.model")

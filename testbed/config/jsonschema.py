@@ -64,7 +64,9 @@ def _value(key: schema.Key) -> dict[str, Any]:
         return {"type": "boolean"}
     if kind == "str":
         out: dict[str, Any] = {"type": "string"}
-        if key.choices:
+        if key.choices and key.or_pattern:  # a choice, or a string of the pattern (a file's path)
+            out["anyOf"] = [{"enum": list(key.choices)}, {"pattern": key.or_pattern}]
+        elif key.choices:
             out["enum"] = list(key.choices)
         if key.hi is not None:
             out["maxLength"] = int(key.hi)

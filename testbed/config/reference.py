@@ -88,7 +88,7 @@ def _value(value: Any) -> str:
 def _type(key: schema.Key) -> str:
     words = schema.TYPES[key.type]
     if key.choices and key.type == "str":
-        return " | ".join(f'`"{c}"`' for c in key.choices)
+        return " | ".join(f'`"{c}"`' for c in key.choices) + (f" or {key.or_doc}" if key.or_pattern else "")
     if key.choices:
         return f"{words} or " + " | ".join(f'`"{c}"`' for c in key.choices)
     return words

@@ -20,6 +20,7 @@ from __future__ import annotations
 import itertools
 import math
 import numbers
+import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields, replace
 from typing import Any
@@ -219,6 +220,10 @@ class Key:
     default_doc: str = ""
     columns: tuple[str, str] | None = None
     smallest: float = 0.0
+    #: a ``str`` key with ``choices`` also takes a string this regular expression finds (``re.search``; also the
+    #: JSON Schema's ``pattern``), with ``or_doc`` saying what such a string is (e.g. a device file's path)
+    or_pattern: str = ""
+    or_doc: str = ""
 
     def scaled(self) -> Key:
         """This key with its range narrowed to its unit's ``Scale`` (a number key; others unchanged): [lo, hi]
@@ -279,8 +284,10 @@ class Key:
         if value is None and self.default is None:
             return None
         if self.choices and isinstance(value, str):
-            if value in self.choices:
+            if value in self.choices or (self.or_pattern and re.search(self.or_pattern, value)):
                 return value
+            if self.type == "str" and self.or_pattern:
+                raise ConfigError(f"must be one of {', '.join(self.choices)} or {self.or_doc}", key=key, value=value)
             if self.type == "str":
                 raise ConfigError(_choice_reason(self.choices, key), key=key, value=value)
         if self.choices and self.type in ("float", "int"):  # a number or one of the choices
@@ -652,16 +659,15 @@ DEVICE = Table("device", "How the device is simulated (MuJoCo RK4 behind its nat
         "path of an MJCF file ending in `.xml` (relative to the experiment file's folder; a bare name also from "
         "the shipped scenes, e.g. `arm3.xml`): a three-axis device of your own with a site `tip` and three hinge "
         "or slide joints `j1`, `j2`, `j3`, run like the PHANToM (docs/devices.md, \"A device of your own\")",
-        "slider"),
+        "slider", choices=DEVICE_MODELS, or_pattern=r"\.[xX][mM][lL]$", or_doc="the path of an MJCF device file "
+        "ending in '.xml'"),
     Key("direction", "floats", "the direction (x, y, z) of the operator's force `[input]` in the workspace frame "
         "(x toward the operator, y right, z up; normalized: F_h(t) d), three-axis models only", (1.0, 0.0, 0.0)),
     Key("pose", "floats", "the PHANToM's joint angles (q1, q2, q3) where a run starts at rest (a device file: "
         "its joints j1, j2, j3, rad for a hinge, m for a slide)", (0.0, 0.0, 0.0), "rad"),
     Key("joint_encoders", "bool", "the PHANToM's sampled servo reads its joints through its own encoders (1024 "
         "counts per motor revolution through the cable ratios; count 0 at `pose`); false: the exact angles", False),
-), rules=(Rule("model", f"must be one of {', '.join(DEVICE_MODELS)} or the path of an MJCF device file ending in "
-               "'.xml'", lambda v: v["model"] in DEVICE_MODELS or v["model"].lower().endswith(".xml")),
-          Rule("direction", "must hold 3 numbers (x, y, z), not all zero ({direction!r} given)",
+), rules=(Rule("direction", "must hold 3 numbers (x, y, z), not all zero ({direction!r} given)",
                lambda v: len(v["direction"]) == 3 and any(v["direction"])),
           Rule("direction", "applies to a three-axis model only (device.model = {model!r})",
                lambda v: v["model"] != "slider" or tuple(v["direction"]) == (1.0, 0.0, 0.0)),
