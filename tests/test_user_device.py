@@ -237,3 +237,24 @@ def test_a_device_model_that_is_neither_a_device_nor_a_file_is_refused(tmp_path,
     assert main(["run", str(path), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert "device.model = 'phantom'" in err and "or the path of an MJCF device file ending in '.xml'" in err, err
+
+
+def test_a_recording_of_a_device_file_verifies_only_against_the_same_file(tmp_path, capsys):
+    """The summary keeps the file's sha256 (recomputed here with hashlib) beside its path; verify passes on the
+    same file and, once the file is edited, refuses in one line naming it (exit 2), not a page of deviations."""
+    import hashlib
+
+    mine = tmp_path / "mine.xml"
+    mine.write_text(STAGE.read_text())
+    path = tmp_path / "e.toml"
+    path.write_text(_text("[device]\nmodel = 'mine.xml'\n"))
+    assert main(["run", str(path), "--out", str(tmp_path / "out")]) == 0
+    summary = json.loads((tmp_path / "out" / "probe.json").read_text())["summary"]
+    assert summary["axes3"]["device_file"]["content_hash"] == hashlib.sha256(mine.read_bytes()).hexdigest()
+    rrd = str(tmp_path / "out" / "probe.rrd")
+    assert main(["verify", rrd]) == 0
+    capsys.readouterr()
+    mine.write_text(STAGE.read_text().replace("<mujoco", "<!-- edited -->\n<mujoco", 1))
+    assert main(["verify", rrd]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "mine.xml changed since the recording" in err and len(err.splitlines()) == 1

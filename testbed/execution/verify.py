@@ -162,6 +162,26 @@ def _packet_deviations(path: Path, run_plan, fresh=None) -> list[Deviation]:
     return out
 
 
+def _check_device_file(path: Path, summary) -> None:
+    """A recording of a user's device file (``axes3.device_file``) verifies only against the same file: its sha256
+    now against the recorded one, else RecordingError naming the file (a re-run of another device would differ
+    for that reason alone)."""
+    from testbed.physics.devices3 import device_file
+    from testbed.store.provenance import content_hash
+
+    recorded = (summary.get("axes3") or {}).get("device_file") if isinstance(summary, dict) else None
+    if not recorded:
+        return
+    try:
+        now = content_hash(device_file(recorded["path"]).read_bytes())
+    except ConfigError as err:
+        raise RecordingError(f"{path}: its device file is gone: {err}") from None
+    if now != recorded["content_hash"]:
+        raise RecordingError(f"{path}: its device file {recorded['path']} changed since the recording (sha256 "
+                             f"{recorded['content_hash'][:12]}.. recorded, {now[:12]}.. now): verify re-runs the "
+                             "same device only")
+
+
 def verify(path: str | Path, *, rtol: float = RTOL, atol: float = ATOL) -> Verification:
     """Re-run the recording's scenario and compare (see module docstring).
 
@@ -185,6 +205,7 @@ def verify(path: str | Path, *, rtol: float = RTOL, atol: float = ATOL) -> Verif
         (run_plan,) = plan(exp).runs
     except ConfigError as err:
         raise RecordingError(f"{path}: its configuration does not plan a run: {err}") from None
+    _check_device_file(path, meta.get("summary", {}))
     fresh = run_one(run_plan)
     t = recorded["t"]
     steps = max(len(t) - 1, 1)
