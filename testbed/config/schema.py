@@ -1225,7 +1225,45 @@ BILATERAL_SETTINGS = Table("transform", "The TP model of the bilateral loop sche
                lambda v: v["nodes"] is None or len(v["nodes"]) <= 65)),
     kind="bilateral")
 
-TRANSFORM_KIND_TABLES = (TRANSFORM_SETTINGS, STRUCTURED_SETTINGS, NETWORK_SETTINGS, BILATERAL_SETTINGS)
+POSE_PARAMETERS = ("tau,q2,q3", "tau,q2", "tau,q3")
+"""The modes a PHANToM model may be scheduled by (``[transform] parameters`` of kind ``phantom_pose``): the delay and
+the joint angles M(q) and J(q) depend on (q1 only rotates the arm: the model is written in the arm's frame)."""
+
+POSE_SETTINGS = Table("transform", "The TP model of the PHANToM's delayed loop scheduled by the delay and the pose "
+                      "(`testbed.tp.pose_kind`, docs/tp-pose.md): the tip-space inverse inertia identified from "
+                      "device runs at every grid point (q1 = 0: the arm's frame), the delay a collocated transport, "
+                      "one HOSVD and one hull per mode (the keys of `testbed.tp.pose_kind.PoseSettings`). The "
+                      "`[device]` must be `model = \"phantom_premium_1_5\"`.", (
+    Key("parameters", "str", "the modes, comma-separated: the delay and the joint angles scheduled (q1 is a known "
+        "rotation of the arm's frame, not a mode)", "tau,q2,q3", choices=POSE_PARAMETERS),
+    Key("lo", "float", "smallest delay of the grid (> 0: the transport is scheduled by 1/tau)", 0.005, "s", lo=0.0,
+        lo_open=True),
+    Key("hi", "float", "largest delay of the grid", 0.04, "s", lo=0.0, lo_open=True),
+    Key("points", "int", "delays of the grid", 6, lo=2, hi=200),
+    Key("spacing", "str", "`geometric` or `uniform` delay grid", "geometric", choices=SPACINGS),
+    Key("q2_lo", "float", "smallest q2 of the grid (the upper link above the horizontal)", -0.1, "rad"),
+    Key("q2_hi", "float", "largest q2 of the grid", 0.5, "rad"),
+    Key("q2_points", "int", "q2 values of the grid", 4, lo=2, hi=50),
+    Key("q3_lo", "float", "smallest q3 of the grid (the lower link from the downward vertical)", 0.0, "rad"),
+    Key("q3_hi", "float", "largest q3 of the grid", 0.6, "rad"),
+    Key("q3_points", "int", "q3 values of the grid", 4, lo=2, hi=50),
+    Key("pose", "floats", "(q2, q3) where a joint angle left out of `parameters` is held", (0.2, 0.3), "rad"),
+    Key("collocation", "int", "delay states N per axis (Chebyshev nodes) of the model", 8, lo=1, hi=32),
+    Key("hull", "str", "hull per mode (closed two-vertex form for rank 2)", "mvs", choices=HULL_KINDS),
+    Key("hull_seed", "seed", "random starts of CNO", 1, hi=2**63 - 1),
+    Key("rel_tol", "float", "singular values of a mode below rel_tol times its largest are dropped (0: every one "
+        "above rounding kept, the model exact at the grid points)", 0.0, lo=0.0, hi=1.0, hi_open=True),
+    Key("ident_duration", "float", "excitation per identification run (three per grid point, one per axis)", 0.5,
+        "s", lo=0.0, lo_open=True),
+    Key("ident_nodes", "int", "Chebyshev nodes per axis in the identification's simulator", 16, lo=2, hi=48),
+), rules=(Rule("hi", "must be > lo = {lo!r} (s)", lambda v: v["hi"] > v["lo"]),
+          Rule("q2_hi", "must be > q2_lo = {q2_lo!r} (rad)", lambda v: v["q2_hi"] > v["q2_lo"]),
+          Rule("q3_hi", "must be > q3_lo = {q3_lo!r} (rad)", lambda v: v["q3_hi"] > v["q3_lo"]),
+          Rule("pose", "must hold 2 joint angles (q2, q3)", lambda v: len(v["pose"]) == 2)),
+    kind="phantom_pose")
+
+TRANSFORM_KIND_TABLES = (TRANSFORM_SETTINGS, STRUCTURED_SETTINGS, NETWORK_SETTINGS, BILATERAL_SETTINGS,
+                         POSE_SETTINGS)
 """The ``[transform]`` table of each kind of transformation (``kind`` picks one; none: ``grid``). A new kind adds
 its table here and its entry to ``testbed.tp.kinds.KINDS`` (docs/transformation.md, "Adding a kind")."""
 
@@ -1241,6 +1279,9 @@ EXCITATION_DEFAULT = {"kind": "prbs", "amplitude": 1.0, "hold": 0.05, "seed": 1}
 
 STRUCTURED_EXCITATION_DEFAULT = {"kind": "prbs", "amplitude": 1.0, "hold": 0.15, "seed": 1}
 """The excitation of the identification runs when a transform file of kind ``structured`` has none."""
+
+POSE_EXCITATION_DEFAULT = {"kind": "prbs", "amplitude": 0.2, "hold": 0.02, "seed": 1}
+"""The excitation of the PHANToM's identification runs without a ``[transform.excitation]``: small motions."""
 
 BILATERAL_EXCITATION_DEFAULT = {"kind": "prbs", "amplitude": 0.5, "offset": 1.0, "hold": 0.15, "seed": 1}
 """The excitation of the identification runs of kind ``bilateral`` without one: a push between 0.5 and 1.5 N, so

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from testbed.config.load import apply_overrides, read_toml, shipped_experiment
-from testbed.tp import bilateral_kind, grid_kind, network_model, structured
+from testbed.tp import bilateral_kind, grid_kind, network_model, pose_kind, structured
 from testbed.tp.settings import TransformConfig, TransformKind, parse
 
 KINDS: dict[str, TransformKind] = {kind.name: kind for kind in (
@@ -25,6 +25,7 @@ KINDS: dict[str, TransformKind] = {kind.name: kind for kind in (
     structured.KIND,  # the structured (transport) models, scheduled by tau or by (tau, tau')
     network_model.KIND,  # the transport held between packet arrivals and re-mapped at each
     bilateral_kind.KIND,  # the bilateral loop's model, scheduled by its two delays
+    pose_kind.KIND,  # the PHANToM's model, scheduled by the delay and the pose (q2, q3)
 )}
 """Every kind of transformation, by its ``[transform] kind``."""
 

@@ -285,12 +285,14 @@ def mode_hull(S: np.ndarray, mode: int, hull_kind: str, seed: int) -> ModeHull:
     return ModeHull(s, r, r, W)
 
 
-def tp_vertices(S: np.ndarray, W1: np.ndarray, W2: np.ndarray) -> np.ndarray:
-    """Vertex systems S x_1 pinv(W1) x_2 pinv(W2): (R1 R2, n, n+1), vertex (i, j) at index i R2 + j."""
-    core = np.tensordot(np.linalg.pinv(W1), S, axes=([1], [0]))
-    core = np.tensordot(np.linalg.pinv(W2), core, axes=([1], [1]))  # (R2, R1, n, n+1)
-    core = np.swapaxes(core, 0, 1)
-    return core.reshape((-1,) + S.shape[2:])
+def tp_vertices(S: np.ndarray, *W: np.ndarray) -> np.ndarray:
+    """Vertex systems S x_1 pinv(W1) x_2 pinv(W2) ... over the tensor's first len(W) (parameter) modes:
+    (R1 R2 ..., n, n+m), vertex (i, j, ...) at the row-major index of its tuple (i R2 + j for two modes)."""
+    d = len(W)
+    core = S
+    for mode, weights in enumerate(W):
+        core = np.moveaxis(np.tensordot(np.linalg.pinv(weights), core, axes=([1], [mode])), 0, mode)
+    return core.reshape((-1,) + S.shape[d:])
 
 
 # --------------------------------------------------------------------------------------------- configuration

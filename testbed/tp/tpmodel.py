@@ -221,15 +221,17 @@ def save(model: TPModel, path: str | Path) -> tuple[Path, Path]:
         return save_network(model, path)
     if isinstance(model, BilateralTPModel):
         return save_bilateral(model, path)
+    if isinstance(model, ModesTPModel):
+        return save_modes(model, path)
     npz, js = _paths(path)
     return write_pair(npz, js, _arrays(model), {**_header(model), "content_hash": model.content_hash})
 
 
-def load(path: str | Path) -> TPModel | RateTPModel | NetworkTPModel | BilateralTPModel:
+def load(path: str | Path) -> TPModel | RateTPModel | NetworkTPModel | BilateralTPModel | ModesTPModel:
     """Read a TP model written by ``save`` (format version 1: scheduled by tau, ``TPModel``; version 2: by tau
     and its rate, ``RateTPModel``; version 3: a held transport with jumps at packet arrivals, ``NetworkTPModel``;
-    version 4: by the bilateral loop's two delays, ``BilateralTPModel``); a missing, corrupt, foreign or
-    mismatched pair is a ModelFileError."""
+    version 4: by the bilateral loop's two delays, ``BilateralTPModel``; version 5: by any named modes, several
+    inputs and outputs, ``ModesTPModel``); a missing, corrupt, foreign or mismatched pair is a ModelFileError."""
     npz, js = _paths(path, reading=True)
     header = read_header(npz, js, format=FORMAT, label="TP model")
     if header.get("format_version") == FORMAT_VERSION_RATE:
@@ -238,10 +240,12 @@ def load(path: str | Path) -> TPModel | RateTPModel | NetworkTPModel | Bilateral
         return _load_network(npz, js, header)
     if header.get("format_version") == FORMAT_VERSION_BILATERAL:
         return _load_bilateral(npz, js, header)
+    if header.get("format_version") == FORMAT_VERSION_MODES:
+        return _load_modes(npz, js, header)
     if header.get("format_version") != FORMAT_VERSION:
         raise ModelFileError(f"{js}: TP model format version {header.get('format_version')!r}, this testbed "
-                             f"reads versions {FORMAT_VERSION}, {FORMAT_VERSION_RATE}, {FORMAT_VERSION_NETWORK} and "
-                             f"{FORMAT_VERSION_BILATERAL}")
+                             f"reads versions {FORMAT_VERSION}, {FORMAT_VERSION_RATE}, {FORMAT_VERSION_NETWORK}, "
+                             f"{FORMAT_VERSION_BILATERAL} and {FORMAT_VERSION_MODES}")
     arrays = read_arrays(npz, js, ARRAYS, header, label="TP model", unhashed=UNHASHED)
     expected = header["content_hash"]
     try:
@@ -271,6 +275,10 @@ def frozen_abscissa(model: TPModel | RateTPModel | NetworkTPModel | BilateralTPM
         b, f = np.meshgrid(model.grid, model.forward_grid, indexing="ij")
         A = model.system(b.ravel(), f.ravel())[0]
         return np.linalg.eigvals(A).real.max(axis=-1).reshape(b.shape).max(axis=1)
+    if isinstance(model, ModesTPModel):  # every grid point of every mode: the worst over the others per delay
+        points = np.meshgrid(*model.grids, indexing="ij")
+        A = model.system(*(p.ravel() for p in points))[0]
+        return np.linalg.eigvals(A).real.max(axis=-1).reshape(points[0].shape).reshape(len(model.grid), -1).max(1)
     A = model.system(model.grid, 0.0)[0] if isinstance(model, RateTPModel) else model.system(model.grid)[0]
     return np.linalg.eigvals(A).real.max(axis=-1)
 
@@ -698,6 +706,179 @@ def _load_bilateral(npz: Path, js: Path, header: dict) -> BilateralTPModel:
                                  forward_singular_values=arrays["forward_singular_values"],
                                  rank=tuple(header["rank"]), kept=tuple(header["kept"]),
                                  metadata={k: v for k, v in header.items() if k not in fixed})
+    except (KeyError, TypeError, ValueError) as err:
+        raise ModelFileError(f"{js}: incomplete TP model header ({err})") from None
+    except ModelFileError as err:
+        raise ModelFileError(f"{js}: {err}") from None
+    model.__dict__["content_hash"] = header["content_hash"]
+    return model
+
+
+# ------------------------------------------------------------------------------- any named modes (version 5)
+
+FORMAT_VERSION_MODES = 5
+"""The file format of a model scheduled by any number of named parameter modes, with several inputs and outputs
+(``ModesTPModel``); versions 1 to 4 are read unchanged."""
+
+
+@dataclass(frozen=True)
+class ModesTPModel(_Polytope):
+    """A TP model scheduled by named parameter modes p_1 .. p_d (TPtool's structure for several parameters, one
+    HOSVD and one convex hull per mode): S(p) = sum over (r_1 .. r_d) of w1_r1(p_1) ... wd_rd(p_d) S_r1..rd.
+
+    parameters: the modes' names (the first is the delay ``tau``, s); units: theirs; grids: one increasing grid
+    (M_i,) per mode; weights_tables: (M_i, R_i) per mode, >= 0 and rows summing to 1; vertices
+    (R_1 ... R_d, n, n + m) = [A_r | B_r], vertex (r_1 .. r_d) at the row-major index of its tuple; C (p, n), D (p, m)
+    shared; hull, and per mode the HOSVD's singular values, the numerical rank and the kept count; metadata.
+    Between grid points each mode is linear; outside its grid a parameter is clamped and counted or flagged.
+    """
+
+    parameters: tuple[str, ...]
+    units: tuple[str, ...]
+    grids: tuple[np.ndarray, ...]
+    weights_tables: tuple[np.ndarray, ...]
+    vertices: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    hull: str
+    singular_values: tuple[np.ndarray, ...]
+    rank: tuple[int, ...]
+    kept: tuple[int, ...]
+    metadata: Mapping[str, Any] = field(default_factory=dict, compare=False)
+
+    def __post_init__(self) -> None:
+        d = len(self.parameters)
+        if d < 1 or not (len(self.units) == len(self.grids) == len(self.weights_tables) == len(self.singular_values)
+                         == len(self.rank) == len(self.kept) == d):
+            raise ModelFileError(f"a TP model of {d} modes needs a unit, grid, weights, singular values, rank and "
+                                 "kept count per mode")
+        counts = [int(W.shape[1]) if W.ndim == 2 else -1 for W in self.weights_tables]
+        for name, grid, W in zip(self.parameters, self.grids, self.weights_tables, strict=True):
+            if grid.ndim != 1 or len(grid) < 2 or np.any(np.diff(grid) <= 0):
+                raise ModelFileError(f"the grid of mode {name!r} must increase over at least 2 points")
+            if W.ndim != 2 or W.shape[0] != len(grid):
+                raise ModelFileError(f"the weights of mode {name!r} must have one row per grid point")
+        v = self.vertices
+        if v.ndim != 3 or v.shape[0] != math.prod(counts) or v.shape[2] <= v.shape[1]:
+            raise ModelFileError(f"vertices {v.shape}: expected ({' x '.join(map(str, counts))}, n, n + m)")
+        n, m = v.shape[1], v.shape[2] - v.shape[1]
+        if self.C.ndim != 2 or self.C.shape[1] != n or self.D.shape != (self.C.shape[0], m):
+            raise ModelFileError(f"C {self.C.shape} and D {self.D.shape}: expected (p, {n}) and (p, {m})")
+        arrays = {"vertices": v, "C": self.C, "D": self.D}
+        for i, W in enumerate(self.weights_tables):
+            arrays[f"grid_{i}"] = self.grids[i]
+            arrays["weights" if i == 0 else f"weights_{i}"] = W  # each mode's weights checked convex
+            _check_polytope(self, {"weights": W, **arrays})
+
+    @property
+    def grid(self) -> np.ndarray:
+        """The first mode's grid (the delay's, s)."""
+        return self.grids[0]
+
+    @property
+    def inputs(self) -> int:
+        """m, the inputs of every vertex system."""
+        return int(self.vertices.shape[2] - self.vertices.shape[1])
+
+    @property
+    def vertex_counts(self) -> tuple[int, ...]:
+        """R_i, the vertices per mode."""
+        return tuple(int(W.shape[1]) for W in self.weights_tables)
+
+    def mode_domain(self, name: str) -> tuple[float, float]:
+        """(lo, hi) of the grid of the mode ``name`` (its unit)."""
+        grid = self.grids[self.parameters.index(name)]
+        return float(grid[0]), float(grid[-1])
+
+    def clamp(self, *values) -> tuple[list[np.ndarray], int]:
+        """Each mode's values (one array or number per mode, broadcast) clamped into its grid, and how many points
+        had any value clamped."""
+        arrays = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in values))
+        outside = np.zeros(arrays[0].shape, dtype=bool)
+        out = []
+        for x, grid in zip(arrays, self.grids, strict=True):
+            outside |= (x < grid[0]) | (x > grid[-1])
+            out.append(np.clip(x, grid[0], grid[-1]))
+        return out, int(np.count_nonzero(outside))
+
+    def weights(self, *values) -> np.ndarray:
+        """Product weights at the row-major index of (r_1 .. r_d): (R,) for scalars, (K, R) for K points; values
+        outside a mode's grid are clamped with a ``DomainWarning``."""
+        if len(values) != len(self.parameters):
+            raise ValueError(f"a TP model scheduled by {', '.join(self.parameters)}: give {len(self.parameters)} "
+                             f"values, got {len(values)}")
+        scalar = all(np.ndim(x) == 0 for x in values)
+        clamped, count = self.clamp(*(np.atleast_1d(x) for x in values))
+        if count:
+            warnings.warn(f"{count} point(s) outside the TP model's domain were clamped", DomainWarning, stacklevel=2)
+        w = np.ones((clamped[0].size, 1))
+        for x, grid, W in zip(clamped, self.grids, self.weights_tables, strict=True):
+            w = (w[:, :, None] * _interp_rows(x.ravel(), grid, W)[:, None, :]).reshape(len(w), -1)
+        return w[0] if scalar else w
+
+    def system(self, *values) -> tuple[np.ndarray, np.ndarray]:
+        """(A, B) at the parameter values: (n, n), (n, m); for K points (K, n, n), (K, n, m)."""
+        S = np.tensordot(self.weights(*values), self.vertices, axes=([-1], [0]))
+        n = self.states
+        return S[..., :, :n], S[..., :, n:]
+
+    def state_space(self, *values) -> control.StateSpace:
+        """The frozen model at the parameter values as a continuous-time ``control.StateSpace``."""
+        A, B = self.system(*(float(x) for x in values))
+        import control  # here, not at the top: python-control imports Matplotlib (seconds)
+
+        return control.ss(A, B, self.C, self.D)
+
+    @functools.cached_property
+    def content_hash(self) -> str:
+        return pair_hash(_modes_arrays(self), _modes_names(len(self.parameters)), _modes_header(self), UNHASHED)
+
+
+def _modes_names(d: int) -> tuple[str, ...]:
+    return ("vertices", "C", "D", *(f"{part}_{i}" for i in range(d) for part in ("grid", "weights",
+                                                                                "singular_values")))
+
+
+def _modes_arrays(model: ModesTPModel) -> dict[str, np.ndarray]:
+    arrays = {"vertices": model.vertices, "C": model.C, "D": model.D}
+    for i in range(len(model.parameters)):
+        arrays.update({f"grid_{i}": model.grids[i], f"weights_{i}": model.weights_tables[i],
+                       f"singular_values_{i}": model.singular_values[i]})
+    return arrays
+
+
+def _modes_header(model: ModesTPModel) -> dict[str, Any]:
+    modes = [{"name": name, "unit": unit, "points": len(grid), "domain": [float(grid[0]), float(grid[-1])],
+              "vertices": int(W.shape[1]), "rank": int(r), "kept": int(k)}
+             for name, unit, grid, W, r, k in zip(model.parameters, model.units, model.grids, model.weights_tables,
+                                                  model.rank, model.kept, strict=True)]
+    return {**dict(model.metadata), "format": FORMAT, "format_version": FORMAT_VERSION_MODES,
+            "parameters": list(model.parameters), "modes": modes, "hull": model.hull, "rank": list(model.rank),
+            "kept": list(model.kept), "vertices": model.n_vertices, "states": model.states, "inputs": model.inputs,
+            "outputs": int(model.C.shape[0]), "domain": list(model.domain)}
+
+
+def save_modes(model: ModesTPModel, path: str | Path) -> tuple[Path, Path]:
+    """Write a model of named modes as ``<stem>.npz`` / ``<stem>.json`` (format version 5), atomically, json last."""
+    npz, js = _paths(path)
+    return write_pair(npz, js, _modes_arrays(model), {**_modes_header(model), "content_hash": model.content_hash})
+
+
+def _load_modes(npz: Path, js: Path, header: dict) -> ModesTPModel:
+    fixed = ("format", "format_version", "parameters", "modes", "hull", "rank", "kept", "vertices", "states",
+             "inputs", "outputs", "domain")
+    try:
+        modes = list(header["modes"])
+        arrays = read_arrays(npz, js, _modes_names(len(modes)), header, label="TP model", unhashed=UNHASHED)
+        d = range(len(modes))
+        model = ModesTPModel(parameters=tuple(str(m["name"]) for m in modes),
+                             units=tuple(str(m["unit"]) for m in modes),
+                             grids=tuple(arrays[f"grid_{i}"] for i in d),
+                             weights_tables=tuple(arrays[f"weights_{i}"] for i in d),
+                             vertices=arrays["vertices"], C=arrays["C"], D=arrays["D"], hull=str(header["hull"]),
+                             singular_values=tuple(arrays[f"singular_values_{i}"] for i in d),
+                             rank=tuple(int(r) for r in header["rank"]), kept=tuple(int(k) for k in header["kept"]),
+                             metadata={k: v for k, v in header.items() if k not in fixed})
     except (KeyError, TypeError, ValueError) as err:
         raise ModelFileError(f"{js}: incomplete TP model header ({err})") from None
     except ModelFileError as err:
