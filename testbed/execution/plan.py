@@ -219,7 +219,12 @@ def _check_loop(exp: Experiment, raw: dict, source: str) -> None:
     kind = table.get("kind", "grid")
     if kind not in KINDS:
         return  # the transform's own loader names the unknown kind
-    mine, theirs = ("bilateral" if exp.bilateral else "spring"), KINDS[kind].loop
+    mine, theirs = ("bilateral" if exp.bilateral else _spring_loop(exp)), KINDS[kind].loop
+    if "phantom" in (mine, theirs) and mine != theirs:
+        what = ("the PHANToM's surrogate needs a transform of kind 'phantom_pose' (e.g. the shipped "
+                "phantom_pose_transform.toml)" if mine == "phantom" else
+                "a transform of kind 'phantom_pose' models the PHANToM: set device.model = 'phantom_premium_1_5'")
+        raise ConfigError(f"{exp.source}: surrogate.transform {source}: kind {kind!r}: {what}")
     if mine != theirs:
         what = ("the bilateral loop ([remote] kind = 'mujoco') needs a transform of kind 'bilateral' (e.g. the "
                 "shipped bilateral_transform.toml)" if exp.bilateral else
@@ -227,11 +232,23 @@ def _check_loop(exp: Experiment, raw: dict, source: str) -> None:
         raise ConfigError(f"{exp.source}: surrogate.transform {source}: kind {kind!r}: {what}")
 
 
+def _spring_loop(exp: Experiment) -> str:
+    """The kind of loop of an experiment against the spring: "phantom" (the PHANToM's three axes, a model scheduled
+    by the delay and the pose) or "spring" (the slider's, one axis)."""
+    return "phantom" if getattr(exp.device, "model", "slider") == "phantom_premium_1_5" else "spring"
+
+
 def _bilateral_file_mismatches(exp: Experiment, model) -> tuple[str, ...]:
     """A model file against the experiment's loop: a bilateral model (scheduled by both delays) for the bilateral
     loop only, and its remote side (architecture, the slave, the coupling, the wall, contact) as the experiment's."""
     from testbed.tp.tpmodel import BilateralTPModel
 
+    from testbed.tp.tpmodel import ModesTPModel
+
+    if isinstance(model, ModesTPModel) != (_spring_loop(exp) == "phantom" and not exp.bilateral):
+        assert exp.surrogate is not None  # a model file is planned only for an experiment's [surrogate]
+        raise ConfigError(f"{exp.source}: surrogate.model = {str(exp.surrogate.model_path)!r}: a model scheduled by "
+                          "the delay and the pose is the PHANToM's surrogate, and the PHANToM's surrogate is one")
     bilateral = isinstance(model, BilateralTPModel)
     if bilateral != exp.bilateral:
         assert exp.surrogate is not None  # a model file is planned only for an experiment's [surrogate]

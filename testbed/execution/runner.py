@@ -29,6 +29,7 @@ from testbed.execution.experiment import Experiment
 from testbed.execution.plan import Plan, RunPlan, plan, prepare
 from testbed.execution.stability import exact_loop
 from testbed.online import network_surrogate as _network
+from testbed.online import pose_surrogate as _pose_surrogate
 from testbed.online import surrogate as _surrogate
 from testbed.physics import bilateral as _bilateral
 from testbed.physics import device as _device
@@ -185,7 +186,9 @@ SUMMARY_UNITS: dict[str, str] = {
     "surrogate.regime.outside_fraction": "1", "surrogate.regime.outside_time": "s",
     "surrogate.regime.first_outside": "s",
     "surrogate.max_abs_error": "m", "surrogate.l2_error_samples": "m", "surrogate.l2_error_continuous": "m s^1/2",
-    "surrogate.rms_error": "m", "surrogate.unstable_frozen.tau_lo": "s", "surrogate.unstable_frozen.tau_hi": "s",
+    "surrogate.rms_error": "m", "surrogate.pose.vertices_per_mode": "count", "surrogate.pose.q1_range": "rad",
+    "surrogate.pose.q2_range": "rad", "surrogate.pose.q3_range": "rad",
+    "surrogate.pose.frozen.max_abs_error": "m", "surrogate.pose.frozen.rms_error": "m", "surrogate.unstable_frozen.tau_lo": "s", "surrogate.unstable_frozen.tau_hi": "s",
     "surrogate.unstable_frozen.max_abscissa": "1/s",
     "control.certified_alpha": "1/s", "control.max_damping": "N s/m",
     "control.decay_rate": "1/s", "control.max_abs_u": "N", "control.rms_u": "N", "control.energy_generated": "J",
@@ -414,15 +417,19 @@ class _SurrogateStage:
                                          substeps=sub, x0=self.x, window0=self.window)
                 self.window = held.window_end
                 sim: Any = held
+            elif hasattr(self.model, "vertex_counts"):  # the PHANToM's, scheduled by the delay and the measured pose
+                sim = _pose_surrogate.simulate(self.model, block["f_operator"], tau_hat, block["joint_angles"],
+                                               self.exp.device.control_dt, self.x)
             else:
                 sim = _surrogate.simulate(self.model, block["f_operator"], tau_hat, self.exp.device.control_dt,
                                           self.x, rate_hat, tau_f_hat, self.memo)
         y, weights = np.array(sim.y), np.array(sim.weights)
         bound = self.exp.device.position_bound
-        bad = ~(np.abs(y) < bound)
+        size = np.linalg.norm(y, axis=1) if y.ndim == 2 else np.abs(y)  # three axes: the tip's distance
+        bad = ~(size < bound)
         if bad.any():
             k = int(np.argmax(bad))
-            value = y[k]
+            value = size[k]
             what = "not finite" if not math.isfinite(value) else f"|x| = {abs(value):.3g} m"
             self.stopped = (f"surrogate stopped at t = {block['t'][k]:.3f} s: {what} passed device.position_bound "
                             f"= {bound:g} m (the TP model diverges)")
@@ -459,7 +466,9 @@ class _SurrogateStage:
         out: dict[str, Any] = {"estimator": est}
         if self.model is not None:
             m = self.model
-            norms = _metrics.error_norms(trace["error_x"], self.exp.device.control_dt)
+            error = np.asarray(trace["error_x"])
+            norms = _metrics.error_norms(np.linalg.norm(error, axis=1) if error.ndim == 2 else error,
+                                         self.exp.device.control_dt)
             if self.stopped is not None:
                 norms = {key: None for key in norms}
                 norms["undefined_reason"] = "the surrogate was stopped: its error is not defined past the stop"
@@ -475,6 +484,8 @@ class _SurrogateStage:
                                     if model_plan.unstable is not None else None),
                 **norms,
             }
+            if hasattr(m, "vertex_counts") and self.stopped is None:  # beside the per-pose model of the start pose
+                out["surrogate"]["pose"] = _pose_surrogate.pose_summary(m, trace, self.exp.device.control_dt)
             if "f_contact" in trace:  # a bilateral model built for one regime, the run in the other: it says so
                 regime = _surrogate.contact_regime(m, trace["t"], trace["f_contact"], trace["x_remote"],
                                                    self.exp.remote.wall_x)

@@ -166,7 +166,11 @@ def check_experiment(device: DeviceConfig, environment: Environment, profile: De
                           "among a plane, a sphere and a box)", key="remote.scene", value=remote.scene)
     if forward is not None and getattr(forward, "network", False):
         raise ConfigError("packets are not carried by the three-axis loop yet", key="delay_forward.kind")
-    for present, key in ((controller is not None, "controller"), (surrogate is not None, "surrogate"),
+    # the PHANToM's continuous loop against the spring takes the pose-scheduled TP surrogate (docs/tp-pose.md)
+    pose_surrogate = (device.model == "phantom_premium_1_5" and environment.kind == "spring"
+                      and device.servo(environment) is None and remote.kind != "mujoco")
+    for present, key in ((controller is not None, "controller"),
+                         (surrogate is not None and not pose_surrogate, "surrogate"),
                          (stability is not None, "stability"),
                          (hand is not None and getattr(hand, "impedance", False), "operator.kind")):
         if present:

@@ -108,11 +108,12 @@ SERIES: tuple[Series, ...] = (
            "a closed-form or seeded profile evaluated elementwise (4 ulp of its peak)", optional=False),
     Series("tau_hat", "s", "/delay/tau_hat", "estimated delay that schedules the surrogate", "elementwise",
            "a function of the delay schedule and a seeded noise, elementwise (4 ulp of its peak)"),
-    Series("x_surrogate", "m", "/surrogate/x", "TP surrogate position (NaN after it was stopped)", "model",
+    Series("x_surrogate", "m", "/surrogate/x", "TP surrogate position (NaN after it was stopped; three axes: the "
+           "PHANToM's pose-scheduled surrogate's tip displacement)", "model",
            "the output of S(tau_hat) = sum_r w_r S_r, hull-invariant; slices known to sqrt(eps): first-order "
-           "sensitivity of the output to that"),
-    Series("error_x", "m", "/error/x", "device - surrogate position", "difference",
-           "x_device - x_surrogate: the sum of their bounds", of=("x_device", "x_surrogate")),
+           "sensitivity of the output to that", axes=True),
+    Series("error_x", "m", "/error/x", "device - surrogate position (three axes: per axis)", "difference",
+           "x_device - x_surrogate: the sum of their bounds", of=("x_device", "x_surrogate"), axes=True),
     Series("weights", "1", "/surrogate/weights", "TP weighting functions at tau_hat, one column per vertex",
            "none", "not unique to rounding: the hull (CNO's Nelder-Mead end point) moves them by ~1e-7 between "
            "BLAS kernels while S(tau) = sum_r w_r S_r does not; x_surrogate checks S(tau)", columns=True),

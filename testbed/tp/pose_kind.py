@@ -211,18 +211,11 @@ def _symmetric(theta: np.ndarray) -> np.ndarray:
     return P
 
 
-def _trace3(trace, name: str, old: str) -> np.ndarray:
-    """A (K, 3) series of a three-axis run under either name (the tip's series were renamed)."""
-    value = np.asarray(trace[name] if name in trace and np.ndim(trace[name]) == 2 else trace[old])
-    return value
-
-
 def run_series(trace) -> dict[str, np.ndarray]:
     """The (K, 3) series of a three-axis run an identification reads: the tip's displacement from its start x (m),
-    velocity v (m/s), the operator's force f (N) and the remote force on the tip r (N)."""
-    tip = _trace3(trace, "x_device", "tip_position")
-    return {"x": tip - tip[0], "v": _trace3(trace, "v_device", "tip_velocity"),
-            "f": _trace3(trace, "f_operator", "tip_force_operator"), "r": _trace3(trace, "f_wall", "tip_force_remote")}
+    velocity v (m/s), the operator's force f (N) and the remote force on the tip r = -f_wall (N)."""
+    return {"x": np.asarray(trace["x_device"]), "v": np.asarray(trace["v_device"]),
+            "f": np.asarray(trace["f_operator"]), "r": -np.asarray(trace["f_wall"])}
 
 
 def regression_start(runs: list[dict[str, np.ndarray]], dt: float, b: float) -> np.ndarray:
