@@ -435,7 +435,8 @@ def build(config: TransformConfig, *, progress=None, identified: np.ndarray | No
     return ModesTPModel(parameters=s.names, units=tuple(UNITS[n] for n in s.names), grids=s.grids(),
                         weights_tables=tuple(h.weights for h in hulls), vertices=vertices, C=model.C,
                         D=np.zeros((3, 3)), hull=s.hull, singular_values=tuple(h.singular_values for h in hulls),
-                        rank=tuple(h.rank for h in hulls), kept=tuple(h.kept for h in hulls), metadata=meta)
+                        rank=tuple(h.rank for h in hulls), kept=tuple(h.kept for h in hulls), metadata=meta,
+                        interpolations=tuple("reciprocal" if n == "tau" else "linear" for n in s.names))
 
 
 KIND = TransformKind(TRANSFORM_KIND, PoseSettings, schema.POSE_EXCITATION_DEFAULT, ("tpmodel.npz", "tpmodel.json"),

@@ -721,6 +721,11 @@ FORMAT_VERSION_MODES = 5
 (``ModesTPModel``); versions 1 to 4 are read unchanged."""
 
 
+#: how a mode's weights are interpolated between its grid points: linear in the parameter (TPtool's), or linear in
+#: its reciprocal (exact for a mode the model depends on through 1/p, as a collocated transport on 1/tau)
+INTERPOLATIONS = ("linear", "reciprocal")
+
+
 @dataclass(frozen=True)
 class ModesTPModel(_Polytope):
     """A TP model scheduled by named parameter modes p_1 .. p_d (TPtool's structure for several parameters, one
@@ -729,8 +734,9 @@ class ModesTPModel(_Polytope):
     parameters: the modes' names (the first is the delay ``tau``, s); units: theirs; grids: one increasing grid
     (M_i,) per mode; weights_tables: (M_i, R_i) per mode, >= 0 and rows summing to 1; vertices
     (R_1 ... R_d, n, n + m) = [A_r | B_r], vertex (r_1 .. r_d) at the row-major index of its tuple; C (p, n), D (p, m)
-    shared; hull, and per mode the HOSVD's singular values, the numerical rank and the kept count; metadata.
-    Between grid points each mode is linear; outside its grid a parameter is clamped and counted or flagged.
+    shared; hull, and per mode the HOSVD's singular values, the numerical rank and the kept count; metadata;
+    interpolations: per mode, "linear" (default) or "reciprocal" (``INTERPOLATIONS``) between its grid points.
+    Outside its grid a parameter is clamped and counted or flagged.
     """
 
     parameters: tuple[str, ...]
@@ -745,9 +751,18 @@ class ModesTPModel(_Polytope):
     rank: tuple[int, ...]
     kept: tuple[int, ...]
     metadata: Mapping[str, Any] = field(default_factory=dict, compare=False)
+    interpolations: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         d = len(self.parameters)
+        if not self.interpolations:
+            object.__setattr__(self, "interpolations", ("linear",) * d)
+        if len(self.interpolations) != d or not set(self.interpolations) <= set(INTERPOLATIONS):
+            raise ModelFileError(f"interpolations {self.interpolations!r}: one of {', '.join(INTERPOLATIONS)} per "
+                                 "mode")
+        for name, grid, how in zip(self.parameters, self.grids, self.interpolations, strict=True):
+            if how == "reciprocal" and not grid[0] > 0:
+                raise ModelFileError(f"mode {name!r} is interpolated in 1/{name}: its grid must be positive")
         if d < 1 or not (len(self.units) == len(self.grids) == len(self.weights_tables) == len(self.singular_values)
                          == len(self.rank) == len(self.kept) == d):
             raise ModelFileError(f"a TP model of {d} modes needs a unit, grid, weights, singular values, rank and "
@@ -812,8 +827,12 @@ class ModesTPModel(_Polytope):
         if count:
             warnings.warn(f"{count} point(s) outside the TP model's domain were clamped", DomainWarning, stacklevel=2)
         w = np.ones((clamped[0].size, 1))
-        for x, grid, W in zip(clamped, self.grids, self.weights_tables, strict=True):
-            w = (w[:, :, None] * _interp_rows(x.ravel(), grid, W)[:, None, :]).reshape(len(w), -1)
+        for x, grid, W, how in zip(clamped, self.grids, self.weights_tables, self.interpolations, strict=True):
+            if how == "reciprocal":  # linear in 1/x: exact for weights of the form a + b / x
+                rows = _interp_rows(1.0 / x.ravel()[::-1], 1.0 / grid[::-1], W[::-1])[::-1]
+            else:
+                rows = _interp_rows(x.ravel(), grid, W)
+            w = (w[:, :, None] * rows[:, None, :]).reshape(len(w), -1)
         return w[0] if scalar else w
 
     def system(self, *values) -> tuple[np.ndarray, np.ndarray]:
@@ -849,9 +868,10 @@ def _modes_arrays(model: ModesTPModel) -> dict[str, np.ndarray]:
 
 def _modes_header(model: ModesTPModel) -> dict[str, Any]:
     modes = [{"name": name, "unit": unit, "points": len(grid), "domain": [float(grid[0]), float(grid[-1])],
-              "vertices": int(W.shape[1]), "rank": int(r), "kept": int(k)}
-             for name, unit, grid, W, r, k in zip(model.parameters, model.units, model.grids, model.weights_tables,
-                                                  model.rank, model.kept, strict=True)]
+              "vertices": int(W.shape[1]), "rank": int(r), "kept": int(k), "interpolation": how}
+             for name, unit, grid, W, r, k, how in zip(model.parameters, model.units, model.grids,
+                                                       model.weights_tables, model.rank, model.kept,
+                                                       model.interpolations, strict=True)]
     return {**dict(model.metadata), "format": FORMAT, "format_version": FORMAT_VERSION_MODES,
             "parameters": list(model.parameters), "modes": modes, "hull": model.hull, "rank": list(model.rank),
             "kept": list(model.kept), "vertices": model.n_vertices, "states": model.states, "inputs": model.inputs,
@@ -878,7 +898,8 @@ def _load_modes(npz: Path, js: Path, header: dict) -> ModesTPModel:
                              vertices=arrays["vertices"], C=arrays["C"], D=arrays["D"], hull=str(header["hull"]),
                              singular_values=tuple(arrays[f"singular_values_{i}"] for i in d),
                              rank=tuple(int(r) for r in header["rank"]), kept=tuple(int(k) for k in header["kept"]),
-                             metadata={k: v for k, v in header.items() if k not in fixed})
+                             metadata={k: v for k, v in header.items() if k not in fixed},
+                             interpolations=tuple(str(m.get("interpolation", "linear")) for m in modes))
     except (KeyError, TypeError, ValueError) as err:
         raise ModelFileError(f"{js}: incomplete TP model header ({err})") from None
     except ModelFileError as err:
