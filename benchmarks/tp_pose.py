@@ -139,9 +139,10 @@ def surrogate(model, config) -> None:
           f"{float(tau[0]):g} s; the tip travels up to {peak * 1e3:.1f} mm; q2 in [{q[:, 1].min():.3f}, "
           f"{q[:, 1].max():.3f}], q3 in [{q[:, 2].min():.3f}, {q[:, 2].max():.3f}], q1 in [{q[:, 0].min():.3f}, "
           f"{q[:, 0].max():.3f}] rad); |x_device - x| m")
+    nodes = config.settings.collocation
     for label, y in (("TP, scheduled by (tau, q2, q3) and q1", scheduled),
                      ("per-pose LTI model of the start pose", frozen),
-                     (f"closed-form P(q(t)), {config.settings.collocation} nodes", closed_form(config.settings.collocation)),
+                     (f"closed-form P(q(t)), {nodes} nodes", closed_form(nodes)),
                      ("closed-form P(q(t)), 16 nodes", closed_form(16))):
         e = np.linalg.norm(x - y, axis=1)
         print(f"{label:>42}: max {np.max(e):.3e}  rms {math.sqrt(np.mean(e ** 2)):.3e}")

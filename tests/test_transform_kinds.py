@@ -18,7 +18,8 @@ from testbed.tp.settings import TransformKind
 
 
 def test_the_registry_and_the_schema_name_the_same_kinds_with_the_same_keys():
-    assert list(kinds.KINDS) == list(schema.TRANSFORM_KINDS.names()) == ["grid", "structured", "network", "bilateral"]
+    assert list(kinds.KINDS) == list(schema.TRANSFORM_KINDS.names()) == ["grid", "structured", "network", "bilateral",
+                                                                            "phantom_pose"]
     assert schema.TRANSFORM_KINDS.default == "grid"
     for table in schema.TRANSFORM_KIND_TABLES:
         fields = {f.name: f.default for f in dataclasses.fields(kinds.KINDS[table.kind].settings)}

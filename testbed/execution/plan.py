@@ -241,9 +241,7 @@ def _spring_loop(exp: Experiment) -> str:
 def _bilateral_file_mismatches(exp: Experiment, model) -> tuple[str, ...]:
     """A model file against the experiment's loop: a bilateral model (scheduled by both delays) for the bilateral
     loop only, and its remote side (architecture, the slave, the coupling, the wall, contact) as the experiment's."""
-    from testbed.tp.tpmodel import BilateralTPModel
-
-    from testbed.tp.tpmodel import ModesTPModel
+    from testbed.tp.tpmodel import BilateralTPModel, ModesTPModel
 
     if isinstance(model, ModesTPModel) != (_spring_loop(exp) == "phantom" and not exp.bilateral):
         assert exp.surrogate is not None  # a model file is planned only for an experiment's [surrogate]

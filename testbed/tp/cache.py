@@ -24,10 +24,10 @@ from testbed.errors import ModelFileError
 from testbed.tp.grid import Progress
 from testbed.tp.outputs import check_folder
 from testbed.tp.settings import TransformConfig
-from testbed.tp.tpmodel import BilateralTPModel, NetworkTPModel, RateTPModel, TPModel, load
+from testbed.tp.tpmodel import BilateralTPModel, ModesTPModel, NetworkTPModel, RateTPModel, TPModel, load
 
 #: a TP model of any kind, as ``tpmodel.load`` reads it
-AnyTPModel = TPModel | RateTPModel | NetworkTPModel | BilateralTPModel
+AnyTPModel = TPModel | RateTPModel | NetworkTPModel | BilateralTPModel | ModesTPModel
 
 CACHE_VARIABLE = "TESTBED_CACHE"
 PAIR = ("tpmodel.npz", "tpmodel.json")

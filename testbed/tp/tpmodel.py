@@ -266,7 +266,7 @@ def load(path: str | Path) -> TPModel | RateTPModel | NetworkTPModel | Bilateral
 # ------------------------------------------------------------------------------------------------- stability
 
 
-def frozen_abscissa(model: TPModel | RateTPModel | NetworkTPModel | BilateralTPModel) -> np.ndarray:
+def frozen_abscissa(model: TPModel | RateTPModel | NetworkTPModel | BilateralTPModel | ModesTPModel) -> np.ndarray:
     """The spectral abscissa max Re lambda(A(tau_i)) (1/s) of the frozen constant-delay system at each delay of
     the model's grid (M,): for a rate model at rate 0, the constant delays. The vertices themselves need not be
     stable (a hull's vertices lie outside the identified systems: the paper's model has a vertex at +6.5 1/s),
@@ -283,7 +283,7 @@ def frozen_abscissa(model: TPModel | RateTPModel | NetworkTPModel | BilateralTPM
     return np.linalg.eigvals(A).real.max(axis=-1)
 
 
-def unstable_delays(model: TPModel | RateTPModel | NetworkTPModel | BilateralTPModel
+def unstable_delays(model: TPModel | RateTPModel | NetworkTPModel | BilateralTPModel | ModesTPModel
                     ) -> tuple[float, float, float] | None:
     """(lo s, hi s, max abscissa 1/s) of the grid delays at which the frozen constant-delay system is unstable
     (``frozen_abscissa`` above sqrt(eps) ||A||, the rounding of an eigenvalue of a defective matrix), or None.
@@ -752,9 +752,11 @@ class ModesTPModel(_Polytope):
     kept: tuple[int, ...]
     metadata: Mapping[str, Any] = field(default_factory=dict, compare=False)
     interpolations: tuple[str, ...] = ()
+    grid: np.ndarray = field(init=False, repr=False, compare=False)  # the first mode's (the delay's, s)
 
     def __post_init__(self) -> None:
         d = len(self.parameters)
+        object.__setattr__(self, "grid", self.grids[0] if self.grids else np.zeros(0))
         if not self.interpolations:
             object.__setattr__(self, "interpolations", ("linear",) * d)
         if len(self.interpolations) != d or not set(self.interpolations) <= set(INTERPOLATIONS):
@@ -784,11 +786,6 @@ class ModesTPModel(_Polytope):
             arrays[f"grid_{i}"] = self.grids[i]
             arrays["weights" if i == 0 else f"weights_{i}"] = W  # each mode's weights checked convex
             _check_polytope(self, {"weights": W, **arrays})
-
-    @property
-    def grid(self) -> np.ndarray:
-        """The first mode's grid (the delay's, s)."""
-        return self.grids[0]
 
     @property
     def inputs(self) -> int:
