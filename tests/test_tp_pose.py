@@ -181,3 +181,20 @@ def test_the_shipped_surrogate_experiment_runs_beside_the_device_on_a_tiny_grid(
     for key in ("surrogate.pose.frozen.max_abs_error", "surrogate.pose.frozen.rms_error",
                 "surrogate.pose.vertices_per_mode", "surrogate.pose.q2_range"):
         assert key in SUMMARY_UNITS
+
+
+@pytest.mark.parametrize("device, transform, words", [
+    ('model = "phantom_premium_1_5"\npose = [0.0, 0.2, 0.3]', "paper_transform.toml", "kind 'phantom_pose'"),
+    ('model = "slider"', "phantom_pose_transform.toml", "device.model = 'phantom_premium_1_5'"),
+])
+def test_a_surrogate_of_the_other_loop_is_refused_at_planning(tmp_path, device, transform, words):
+    from testbed import load_experiment
+    from testbed.execution.plan import plan
+
+    path = tmp_path / "exp.toml"
+    path.write_text(f'name = "probe"\nrun = {{duration = 0.05}}\ninput = {{kind = "step", amplitude = 1.0}}\n'
+                    f'delay = {{kind = "constant", value = 0.01}}\n[device]\n{device}\n[surrogate]\nmodel = "auto"\n'
+                    f'transform = "{shipped_experiment(transform)}"\n')
+    with pytest.raises(ConfigError) as err:
+        plan(load_experiment(path))
+    assert words in str(err.value) and "\n" not in str(err.value)
