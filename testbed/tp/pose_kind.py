@@ -23,8 +23,9 @@ w(s, t) = x(t - s tau) collocated at nodes 0 = s_0 < ... < s_N = 1 (w_0 = x), w_
 
     A(tau, P) = E_vv (x) (-b P) + E_vw (x) (-k P) + E_xv (x) I + (1 / tau) T (x) I,  B = e_v (x) P,  C = e_x (x) I
 
-so A is affine in 1/tau (rank 2 in the delay's mode) and linear in P (rank at most 6 in the pose's modes, the
-entries of the symmetric P).
+so A is affine in 1/tau (rank 2 in the delay's mode, whose weights are therefore interpolated linearly in 1/tau
+between grid delays: exact for them) and linear in P (rank at most 6 in the pose's modes, the entries of the
+symmetric P).
 """
 
 from __future__ import annotations
