@@ -137,6 +137,8 @@ def test_identified_point_matches_the_closed_form_and_its_roots():
     (('transform.parameters="tau,q2,q4"',), "transform.parameters"),
     (('device.model="cartesian3"',), "device.model"),
     (('device.model="slider"',), "device.model"),
+    (("transform.points=200", "transform.q2_points=50", "transform.q3_points=20"), "transform.points"),  # the cost
+    (("transform.hi=0.2",), "transform.hi"),  # the linearized loop unstable at some grid pose
 ])
 def test_bad_input_is_one_line_naming_the_key(overrides, key):
     with pytest.raises(ConfigError) as err:

@@ -47,7 +47,7 @@ from testbed.tp import structured
 from testbed.tp.hosvd import numerical_tol, rank
 from testbed.tp.hull import hull as _hull
 from testbed.tp.lti import expm_batch
-from testbed.tp.settings import TransformConfig, TransformKind
+from testbed.tp.settings import MAX_PHYSICS_STEPS, TransformConfig, TransformKind
 from testbed.tp.structured import ModeHull, collocation_nodes, delay_grid, differentiation_matrix
 from testbed.tp.tpmodel import ModesTPModel
 
@@ -284,8 +284,9 @@ def point_runs(config: TransformConfig, tau: float, q2: float, q3: float) -> lis
 
 def check(config: TransformConfig) -> None:
     """Before any work, each refused in one line naming the key: a PHANToM ``[device]``, joint angles of the grid
-    (and the held pose) inside the joint limits, the delay buffer for the longest delay, an exciting force, and a
-    linearized loop stable at every grid point (its exact rightmost root, ``device3.linearized_phantom``)."""
+    (and the held pose) inside the joint limits, the delay buffer for the longest delay, identification runs within
+    ``settings.MAX_PHYSICS_STEPS`` control steps in all, an exciting force, and a linearized loop stable at every
+    grid point (its exact rightmost root, ``device3.linearized_phantom``)."""
     s, device = config.settings, config.device
     if getattr(device, "model", "slider") != PHANTOM:
         raise ConfigError(f"a pose-scheduled TP model is the PHANToM's: set device.model = {PHANTOM!r}",
@@ -316,6 +317,12 @@ def check(config: TransformConfig) -> None:
     if s.ident_duration < device.control_dt:
         raise ConfigError(f"shorter than one control step ({device.control_dt:g} s)",
                           key="transform.ident_duration", value=s.ident_duration)
+    points = len(s.axis("tau")) * len(q2s) * len(q3s)
+    steps = 3 * points * round(s.ident_duration / device.control_dt)
+    if steps > MAX_PHYSICS_STEPS:
+        raise ConfigError(f"{points} grid points x 3 runs of {s.ident_duration:g} s need {steps:.3g} control steps, "
+                          f"above the limit of {MAX_PHYSICS_STEPS:.3g}; lower the grid's points or "
+                          "transform.ident_duration", key="transform.points", value=s.points)
     if not np.std(_excitation(config)) > 0:
         raise ConfigError("the operator force has no energy (it is constant): nothing to identify from",
                           key="transform.excitation")
