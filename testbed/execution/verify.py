@@ -116,6 +116,11 @@ def surrogate_output(exp, run_plan, recorded, until: int) -> Callable[[Any], np.
                 schedule = network_surrogate.run_schedule(exp.delay, exp.estimator, len(recorded["t"]), dt,
                                                           sub).schedule[:until * sub]
             return network_surrogate.simulate(model, u, schedule, dt, substeps=sub).y
+        if hasattr(model, "vertex_counts"):  # the PHANToM's pose model: the recorded joint angles too
+            from testbed.online import pose_surrogate
+
+            q = np.asarray(recorded["joint_angles"][:until], dtype=float)
+            return pose_surrogate.simulate(model, u, tau_hat, q, dt).y
         return surrogate.simulate(model, u, tau_hat, dt, None, rate_hat, tau_f_hat).y
 
     return output
