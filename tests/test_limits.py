@@ -239,7 +239,8 @@ def test_mujoco_warnings_are_recorded_without_a_log_file(tmp_path, monkeypatch):
 
 #: a shipped transform file of each kind (the base the transform file's keys are tried in)
 _TRANSFORMS = {"grid": "paper_transform.toml", "structured": "rate_transform.toml",
-               "network": "network_transform.toml", "bilateral": "bilateral_transform.toml"}
+               "network": "network_transform.toml", "bilateral": "bilateral_transform.toml",
+               "phantom_pose": "phantom_pose_transform.toml"}
 _EXCITATIONS = {"step": {}, "square": {}, "prbs": {"seed": 1}, "multisine": {"frequencies": [1.0, 2.0]},
                 "chirp": {}, "table": {"points": [[0.0, 0.0], [1.0, 1.0]]}}
 
