@@ -197,3 +197,20 @@ def test_a_device_files_bodies_are_mujocos_poses_of_its_recorded_joints(tmp_path
             expected = data.xpos[model.body(body).id]
             assert np.all(np.abs(pose["translation"][f] - expected) <= F32 * np.abs(expected) + 1e-12), body
         assert np.allclose(data.site("tip").xpos - start, trace["x_device"][k], atol=1e-9)
+
+
+def test_a_pose_surrogate_run_plots_its_errors_per_axis_and_the_surrogate_beside_the_tip():
+    """A (K, 3) surrogate (the PHANToM's pose-scheduled one): one error panel per axis, the trace's column in um, and
+    the surrogate's column in mm beside the tip's (a synthetic trace: the panels are the columns, nothing else)."""
+    from testbed.report.plot import _three_axis, tip_panels
+
+    t = np.linspace(0.0, 1.0, 11)
+    rng = np.random.default_rng(3)
+    tr = {"t": t, "x_device": rng.normal(size=(11, 3)), "f_operator": rng.normal(size=(11, 3)),
+          "f_wall": rng.normal(size=(11, 3)), "x_surrogate": rng.normal(size=(11, 3))}
+    tr["error_x"] = tr["x_device"] - tr["x_surrogate"]
+    panels = tip_panels(t, _three_axis(tr), tr)
+    assert len(panels["tip_error"]) == 3
+    for i in range(3):
+        assert np.array_equal(panels["tip_error"][i]["lines"][0][1], tr["error_x"][:, i] * 1e6)
+        assert np.array_equal(panels["tip"][i]["lines"][-1][1], tr["x_surrogate"][:, i] * 1e3)

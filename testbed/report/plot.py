@@ -92,7 +92,7 @@ def tip_panels(t: np.ndarray, tip: dict[str, np.ndarray], tr: dict[str, np.ndarr
     """The panels of a three-axis run's views, one per axis x, y, z: ``tip`` (the tip's displacement from its start,
     mm; a bilateral run's slave beside it), ``tip_forces`` (the operator's and the remote force on the tip, a
     bilateral run's contact and coupling forces on the slave, N) and ``tip_error`` where the run has errors (a
-    bilateral run's master - slave, um; a surrogate run's device - surrogate along its direction)."""
+    bilateral run's master - slave, um; a surrogate run's device - surrogate per axis, its x beside the tip)."""
     x = tip["tip"]
     views: dict[str, list[dict]] = {"tip": [], "tip_forces": []}
     errors = []
@@ -108,8 +108,13 @@ def tip_panels(t: np.ndarray, tip: dict[str, np.ndarray], tr: dict[str, np.ndarr
                    ("f_contact", "contact on the slave (MuJoCo)"), ("f_coupling", "coupling on the slave"))
                   if role in tip]
         views["tip_forces"].append({"ylabel": f"F {axis} (N)", "lines": forces})
-    if "error_x" in tr:
-        errors.append({"ylabel": "device - surrogate (um)", "lines": [(t, tr["error_x"] * 1e6, None)]})
+    if "error_x" in tr:  # the PHANToM's pose-scheduled surrogate: (K, 3), one panel per axis
+        err = np.asarray(tr["error_x"]).reshape(len(t), -1)
+        errors += [{"ylabel": f"device - surrogate {axis} (um)" if err.shape[1] == 3 else "device - surrogate (um)",
+                    "lines": [(t, err[:, i] * 1e6, None)]} for i, axis in enumerate(AXES[:err.shape[1]])]
+    if "x_surrogate" in tr and np.ndim(tr["x_surrogate"]) == 2:  # the surrogate beside the tip
+        for i, panel in enumerate(views["tip"]):
+            panel["lines"].append((t, np.asarray(tr["x_surrogate"])[:, i] * 1e3, "TP surrogate"))
     if errors:
         views["tip_error"] = errors
     return views
