@@ -251,14 +251,10 @@ def _scene_error(path, reason: str) -> ConfigError:
 
 
 def _read_scene(path: str) -> mujoco.MjSpec:
-    try:
-        return mujoco.MjSpec.from_file(path)
-    except Exception as err:  # noqa: BLE001 - MuJoCo's own message, on one line
-        raise _scene_error(path, f"not a valid MJCF scene: {_one_line(err)}") from None
+    return _device.read_mjcf(path, _scene_error, "MJCF scene")
 
 
-def _one_line(err: BaseException) -> str:
-    return " ".join(str(err).split()) or type(err).__name__
+_one_line = _device.one_line
 
 
 def _parent_name(element) -> str:

@@ -61,6 +61,20 @@ def scene_path(name: str = "haptic_slider.xml") -> Path:
     return path
 
 
+def one_line(err: BaseException) -> str:
+    """An exception's message on one line (MuJoCo's compiler messages span several)."""
+    return " ".join(str(err).split()) or type(err).__name__
+
+
+def read_mjcf(path: str, refuse: Callable[[str, str], ConfigError], what: str = "MJCF file") -> mujoco.MjSpec:
+    """An MJCF file as an mjSpec, or ``refuse(path, reason)`` raised with MuJoCo's own message on one line (the
+    caller's ConfigError names its key: ``[remote] scene``, ``[device] model``)."""
+    try:
+        return mujoco.MjSpec.from_file(path)
+    except Exception as err:  # noqa: BLE001 - MuJoCo's own message, on one line
+        raise refuse(path, f"not a valid {what}: {one_line(err)}") from None
+
+
 @dataclass(frozen=True)
 class Environment:
     """The remote environment: ``spring`` (F_e = k x, bilateral) or ``wall`` (unilateral at x_wall, m, with

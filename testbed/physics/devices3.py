@@ -33,7 +33,8 @@ import numpy as np
 
 from testbed.config import schema
 from testbed.errors import ConfigError
-from testbed.physics.device import scene_path
+from testbed.physics.device import one_line as _one_line
+from testbed.physics.device import read_mjcf, scene_path
 from testbed.physics.phantom import PAPER, PhantomParams
 from testbed.physics.plant import ImpedanceParams
 from testbed.store.provenance import package_file
@@ -493,14 +494,7 @@ def _user_device(path: str, mtime_ns: int, size: int) -> UserDevice:
 
 
 def _read_user_spec(path: str) -> mujoco.MjSpec:
-    try:
-        return mujoco.MjSpec.from_file(path)
-    except Exception as err:  # noqa: BLE001 - MuJoCo's own message, on one line
-        raise _user_error(path, f"not a valid MJCF file: {_one_line(err)}") from None
-
-
-def _one_line(err: BaseException) -> str:
-    return " ".join(str(err).split()) or type(err).__name__
+    return read_mjcf(path, _user_error)
 
 
 def user_spec(model: str) -> mujoco.MjSpec:

@@ -83,6 +83,28 @@ def count(x: float, resolution: float) -> int:
     return math.floor(x / resolution + 0.5)
 
 
+def encoder_reading(x, resolution: float):
+    """(counts, reading) of position x (m; a float or one per axis) through an encoder of ``resolution`` m per
+    count (``count`` on each axis), or (None, x) for none (resolution 0)."""
+    if resolution <= 0.0:
+        return None, x
+    c = count(x, resolution) if isinstance(x, float) else np.floor(x / resolution + 0.5)
+    return c, c * resolution
+
+
+def velocity_estimate(servo: ServoConfig, reading, previous, exact, filtered, pole: float):
+    """(estimate, filter state) of the velocity (m/s; floats or one per axis) at a tick from the reading and the
+    one of the tick before (m): ``exact`` (the device's own), the backward difference, or it through the
+    exactly discretized low-pass of pole ``pole`` (``ServoConfig.filter_pole``) whose state is ``filtered``."""
+    if servo.velocity == "exact":
+        return exact, filtered
+    difference = (reading - previous) / servo.period
+    if servo.velocity == "backward":
+        return difference, filtered
+    estimate = pole * filtered + (1.0 - pole) * difference
+    return estimate, estimate
+
+
 def saturate(force: float, limit: float) -> float:
     """The force an amplifier limited to ``limit`` N passes (limit 0: none)."""
     if limit <= 0.0:
@@ -173,20 +195,11 @@ class ServoLoop:
         servo, state = self.servo, self._state
         x, v = state.position[0], state.velocity[0]
         self.x[k], self.v[k] = x, v
-        if servo.encoder > 0.0:
-            c = count(x, servo.encoder)
+        c, reading = encoder_reading(x, servo.encoder)
+        if c is not None:
             self.counts[k] = c
-            reading = c * servo.encoder
-        else:
-            reading = x
         previous = reading if self._previous is None else self._previous
-        if servo.velocity == "exact":
-            estimate = v
-        elif servo.velocity == "backward":
-            estimate = (reading - previous) / servo.period
-        else:
-            a = self._pole
-            self._filtered = estimate = a * self._filtered + (1.0 - a) * (reading - previous) / servo.period
+        estimate, self._filtered = velocity_estimate(servo, reading, previous, v, self._filtered, self._pole)
         self._previous = reading
         self._read_x[k] = reading
         self.v_estimate[k] = estimate
@@ -217,20 +230,11 @@ class ServoLoop:
         servo, state = self.servo, self._state
         x, v = np.asarray(state.position, dtype=float), np.asarray(state.velocity, dtype=float)
         self.x[k], self.v[k] = x, v
-        if servo.encoder > 0.0:
-            c = np.floor(x / servo.encoder + 0.5)  # ``count`` per axis: the nearest, halves upwards
+        c, reading = encoder_reading(x, servo.encoder)
+        if c is not None:
             self.counts[k] = c
-            reading = c * servo.encoder
-        else:
-            reading = x
         previous = reading if k == 0 else self._before  # the device rests before the run: the first estimate 0
-        if servo.velocity == "exact":
-            estimate = v
-        elif servo.velocity == "backward":
-            estimate = (reading - previous) / servo.period
-        else:
-            a = self._pole
-            self._filter = estimate = a * self._filter + (1.0 - a) * (reading - previous) / servo.period
+        estimate, self._filter = velocity_estimate(servo, reading, previous, v, self._filter, self._pole)
         self._before = reading
         self._readings[k] = reading
         self.v_estimate[k] = estimate
