@@ -21,15 +21,17 @@ import functools
 import math
 import typing
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
 from testbed.errors import ModelFileError
 from testbed.store.artifact import finite_arrays, pair_hash, pair_paths, read_arrays, read_header, write_pair
+
+_M = TypeVar("_M")
 
 if typing.TYPE_CHECKING:
     import control
@@ -248,19 +250,17 @@ def load(path: str | Path) -> TPModel | RateTPModel | NetworkTPModel | Bilateral
                              f"{FORMAT_VERSION_BILATERAL} and {FORMAT_VERSION_MODES}")
     arrays = read_arrays(npz, js, ARRAYS, header, label="TP model", unhashed=UNHASHED)
     expected = header["content_hash"]
-    try:
+
+    def make():
         meta = {k: v for k, v in header.items()
                 if k not in ("format", "format_version", "hull", "rank", "kept", "vertices", "states", "domain")}
         model = TPModel(grid=arrays["grid"], weights_table=arrays["weights"], vertices=arrays["vertices"],
                         C=arrays["C"], D=arrays["D"], hull=str(header["hull"]),
                         singular_values=arrays["singular_values"], rank=int(header["rank"]),
                         kept=int(header["kept"]), metadata=meta)
-    except (KeyError, TypeError, ValueError) as err:
-        raise ModelFileError(f"{js}: incomplete TP model header ({err})") from None
-    except ModelFileError as err:
-        raise ModelFileError(f"{js}: {err}") from None
-    model.__dict__["content_hash"] = expected  # just checked: the cached_property need not hash it again
-    return model
+        return model
+
+    return _built(js, expected, make)
 
 
 # ------------------------------------------------------------------------------------------------- stability
@@ -437,7 +437,8 @@ def _load_rate(npz: Path, js: Path, header: dict) -> RateTPModel:
     expected = header["content_hash"]
     fixed = ("format", "format_version", "parameters", "hull", "rank", "kept", "vertices", "states", "domain",
              "rate_domain")
-    try:
+
+    def make():
         model = RateTPModel(grid=arrays["grid"], weights_table=arrays["weights"], rate_grid=arrays["rate_grid"],
                             rate_weights_table=arrays["rate_weights"], vertices=arrays["vertices"],
                             C=arrays["C"], D=arrays["D"], hull=str(header["hull"]),
@@ -445,12 +446,9 @@ def _load_rate(npz: Path, js: Path, header: dict) -> RateTPModel:
                             rate_singular_values=arrays["rate_singular_values"],
                             rank=tuple(header["rank"]), kept=tuple(header["kept"]),
                             metadata={k: v for k, v in header.items() if k not in fixed})
-    except (KeyError, TypeError, ValueError) as err:
-        raise ModelFileError(f"{js}: incomplete TP model header ({err})") from None
-    except ModelFileError as err:
-        raise ModelFileError(f"{js}: {err}") from None
-    model.__dict__["content_hash"] = expected
-    return model
+        return model
+
+    return _built(js, expected, make)
 
 
 # ------------------------------------------------------------- packets: a held transport with jumps at arrivals
@@ -575,7 +573,8 @@ def _load_network(npz: Path, js: Path, header: dict) -> NetworkTPModel:
     arrays = read_arrays(npz, js, NETWORK_ARRAYS, header, label="TP model", unhashed=UNHASHED)
     fixed = ("format", "format_version", "parameters", "hull", "rank", "kept", "vertices", "states", "domain",
              "jump_vertices_count")
-    try:
+
+    def make():
         meta = {k: v for k, v in header.items() if k not in fixed}
         flow = TPModel(grid=arrays["grid"], weights_table=arrays["weights"], vertices=arrays["vertices"],
                        C=arrays["C"], D=arrays["D"], hull=str(header["hull"]),
@@ -583,10 +582,9 @@ def _load_network(npz: Path, js: Path, header: dict) -> NetworkTPModel:
                        metadata=meta)
         model = NetworkTPModel(flow=flow, nodes=arrays["nodes"], jump_vertices=arrays["jump_vertices"],
                                jump_singular_values=arrays["jump_singular_values"], metadata=meta)
-    except (KeyError, TypeError, ValueError) as err:
-        raise ModelFileError(f"{js}: incomplete TP model header ({err})") from None
-    model.__dict__["content_hash"] = header["content_hash"]
-    return model
+        return model
+
+    return _built(js, header["content_hash"], make)
 
 
 # --------------------------------------------------------------------- two delays: the bilateral loop's channels
@@ -698,7 +696,8 @@ def _load_bilateral(npz: Path, js: Path, header: dict) -> BilateralTPModel:
     arrays = read_arrays(npz, js, BILATERAL_ARRAYS, header, label="TP model", unhashed=UNHASHED)
     fixed = ("format", "format_version", "parameters", "hull", "rank", "kept", "vertices", "states", "domain",
              "forward_domain")
-    try:
+
+    def make():
         model = BilateralTPModel(grid=arrays["grid"], weights_table=arrays["weights"],
                                  forward_grid=arrays["forward_grid"], forward_weights_table=arrays["forward_weights"],
                                  vertices=arrays["vertices"], C=arrays["C"], D=arrays["D"], hull=str(header["hull"]),
@@ -706,12 +705,9 @@ def _load_bilateral(npz: Path, js: Path, header: dict) -> BilateralTPModel:
                                  forward_singular_values=arrays["forward_singular_values"],
                                  rank=tuple(header["rank"]), kept=tuple(header["kept"]),
                                  metadata={k: v for k, v in header.items() if k not in fixed})
-    except (KeyError, TypeError, ValueError) as err:
-        raise ModelFileError(f"{js}: incomplete TP model header ({err})") from None
-    except ModelFileError as err:
-        raise ModelFileError(f"{js}: {err}") from None
-    model.__dict__["content_hash"] = header["content_hash"]
-    return model
+        return model
+
+    return _built(js, header["content_hash"], make)
 
 
 # ------------------------------------------------------------------------------- any named modes (version 5)
@@ -884,7 +880,8 @@ def save_modes(model: ModesTPModel, path: str | Path) -> tuple[Path, Path]:
 def _load_modes(npz: Path, js: Path, header: dict) -> ModesTPModel:
     fixed = ("format", "format_version", "parameters", "modes", "hull", "rank", "kept", "vertices", "states",
              "inputs", "outputs", "domain")
-    try:
+
+    def make():
         modes = list(header["modes"])
         arrays = read_arrays(npz, js, _modes_names(len(modes)), header, label="TP model", unhashed=UNHASHED)
         d = range(len(modes))
@@ -897,9 +894,20 @@ def _load_modes(npz: Path, js: Path, header: dict) -> ModesTPModel:
                              rank=tuple(int(r) for r in header["rank"]), kept=tuple(int(k) for k in header["kept"]),
                              metadata={k: v for k, v in header.items() if k not in fixed},
                              interpolations=tuple(str(m.get("interpolation", "linear")) for m in modes))
+        return model
+
+    return _built(js, header["content_hash"], make)
+
+
+def _built(js: Path, content_hash: str, make: Callable[[], _M]) -> _M:
+    """The model ``make()`` builds from a file's arrays and header, its checked ``content_hash`` set (the cached
+    property need not hash it again); ModelFileError naming the file for a header that lacks a field or holds a
+    wrong one."""
+    try:
+        model = make()
     except (KeyError, TypeError, ValueError) as err:
         raise ModelFileError(f"{js}: incomplete TP model header ({err})") from None
     except ModelFileError as err:
         raise ModelFileError(f"{js}: {err}") from None
-    model.__dict__["content_hash"] = header["content_hash"]
+    model.__dict__["content_hash"] = content_hash
     return model
