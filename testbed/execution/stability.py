@@ -28,6 +28,7 @@ varying delays have no exact root (``exact`` None, with the reason): the measure
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -186,16 +187,26 @@ def impedance_matrices(loop: ExactLoop, plant) -> tuple[np.ndarray, np.ndarray]:
 def exact_rightmost(exp) -> tuple[complex | None, str | None]:
     """(rightmost characteristic root of the run's delayed loop with its controller, 1/s; or None and why)."""
     from testbed.errors import ConvergenceError
-    from testbed.physics.dde import characteristic_roots
 
     loop = exact_loop(exp)
     if loop.reason is not None:
         return None, loop.reason
+    A0, A1 = (np.ascontiguousarray(a, dtype=float) for a in impedance_matrices(loop, exp.plant))
     try:
-        root = characteristic_roots(*impedance_matrices(loop, exp.plant), loop.tau, count=1)[0]
+        return _rightmost(A0.tobytes(), A1.tobytes(), A0.shape[0], float(loop.tau)), None
     except ConvergenceError as err:
         return None, str(err)
-    return complex(root), None
+
+
+@functools.lru_cache(maxsize=256)
+def _rightmost(a0: bytes, a1: bytes, n: int, tau: float) -> complex:
+    """The rightmost characteristic root of x' = A0 x + A1 x(t - tau) (1/s), the matrices given by their bytes (n x
+    n doubles): computed once per distinct loop in a process (a sweep's points, a run repeated), the same bits as
+    the computation itself (the same doubles go in); a ConvergenceError is not kept (it is raised each time)."""
+    from testbed.physics.dde import characteristic_roots
+
+    A0, A1 = (np.frombuffer(a, dtype=float).reshape(n, n).copy() for a in (a0, a1))
+    return complex(characteristic_roots(A0, A1, tau, count=1)[0])
 
 
 def margin_summary(exp) -> dict[str, Any]:

@@ -574,7 +574,7 @@ def simulate(params: ImpedanceParams, environment: Environment, device: DeviceCo
         if every is not None:
             steps, finish = _held_stepper(model, data, params, environment, plan, fh.tolist(), every, source, link)
         else:
-            steps, finish = _stepper(model, data, params, environment, plan, fh.tolist(), varying)
+            steps, finish = _stepper(model, data, params, environment, plan, fh, varying)
     else:
         u = np.zeros(n + 1)
         if isinstance(controller, ScheduledControl) and link is None:
@@ -751,6 +751,11 @@ def _packet_ages(profile, plan: PhysicsPlan, n: int) -> np.ndarray:
 
 #: control steps per block: the bound is checked and a block is handed on after each
 BLOCK = 1000
+#: blocks handed on together: the loop runs this many blocks, then hands them on one by one (the same blocks, in
+#: the same order), so that what takes them (the surrogate, the recording, the controller's series) runs warm,
+#: and the physics after it, rather than each evicting the other's working set every block (measured in
+#: docs/benchmarks.md); the recording's batches (``RecordingWriter.BATCH_ROWS``) are about this long anyway
+HAND_ON = 8
 
 
 def drive(n: int, steps: Callable[[int, int], None], finish: Callable[[int], None],
@@ -758,9 +763,17 @@ def drive(n: int, steps: Callable[[int, int], None], finish: Callable[[int], Non
           on_block: Callable[[dict[str, np.ndarray]], None] | None) -> tuple[str | None, int, int, float]:
     """Run a loop of n control steps in blocks of ``BLOCK``: steps(k0, k1) advances them, check(k0, k1) returns
     (why it stopped or None, last good instant) after each block, finish(n) prepares the last instant, and each
-    block's ``block(k0, k1)`` trace slice goes to ``on_block`` as it completes (the rest once the loop ends or
-    stops). Returns (stopped, last, control steps simulated, wall time of the loop in s)."""
-    stopped, last, sent, simulated = None, n, 0, 0
+    block's ``block(k0, k1)`` trace slice goes to ``on_block`` once ``HAND_ON`` blocks are complete (the rest
+    once the loop ends or stops; every block in order, each once). Returns (stopped, last, control steps
+    simulated, wall time of the loop in s, without the hand-on after its end)."""
+    stopped, last, sent, done, simulated = None, n, 0, 0, 0
+
+    def hand_on(upto: int) -> int:
+        assert on_block is not None  # called only with one
+        for k in range(sent, upto, BLOCK):
+            on_block(block(k, min(k + BLOCK, upto)))
+        return upto
+
     start = _time.perf_counter()
     for k0 in range(0, n, BLOCK):
         k1 = min(k0 + BLOCK, n)
@@ -769,15 +782,17 @@ def drive(n: int, steps: Callable[[int, int], None], finish: Callable[[int], Non
         stopped, last = check(k0, k1)
         if stopped is not None:
             break
-        if on_block is not None:
-            on_block(block(k0, k1))
-            sent = k1
+        done = k1
+        if on_block is not None and done - sent >= HAND_ON * BLOCK:
+            sent = hand_on(done)
     else:
         finish(n)
         stopped, last = check(n, n + 1)
     wall_time = _time.perf_counter() - start
-    if on_block is not None and last + 1 > sent:
-        on_block(block(sent, last + 1))
+    if on_block is not None:
+        sent = hand_on(done)
+        if last + 1 > sent:
+            on_block(block(sent, last + 1))
     return stopped, last, simulated, wall_time
 
 
@@ -872,10 +887,9 @@ def _views(model, data) -> tuple[Any, Any, Any, Any]:
     return memoryview(data.qpos), memoryview(data.qvel), memoryview(data.ctrl), memoryview(model.actuator_delay)
 
 
-def _input_changes(fh: list) -> list[int] | None:
-    """The control steps k >= 1 where the operator force changes (fh[k] != fh[k - 1]), or None when it changes at
-    more than a quarter of them (then it is simply written every step)."""
-    force = np.asarray(fh, dtype=float)
+def _input_changes(force: np.ndarray) -> list[int] | None:
+    """The control steps k >= 1 where the operator force changes (force[k] != force[k - 1]), or None when it
+    changes at more than a quarter of them (then it is simply written every step)."""
     changes = np.flatnonzero(force[1:] != force[:-1]) + 1
     return changes.tolist() if 4 * len(changes) <= len(force) else None
 
@@ -888,10 +902,13 @@ def _held_per_control_step(delays: list, sub: int) -> bool:
     return all(delays[j:end:sub] == first for j in range(1, sub))
 
 
-def _stepper(model, data, params, environment, plan, fh: list, taus: list | None) -> tuple[Callable, Callable]:
+def _stepper(model, data, params, environment, plan, force: np.ndarray,
+             taus: list | None) -> tuple[Callable, Callable]:
     """The hot loop, specialised: returns ``(steps, finish)``; steps(k0, k1) advances control steps k0..k1-1,
     finish(n) prepares and forwards the last instant. Per physics step it writes the wall command from the remote
-    side's position (and the delay, if it varies) and calls mj_step; MuJoCo buffers, delays and records."""
+    side's position (and the delay, if it varies) and calls mj_step; MuJoCo buffers, delays and records.
+    force: the operator force at the control instants (N), read as a list by the loops that write it every step
+    (a piecewise-constant one is read at its changes only: no list of the whole run)."""
     qpos, qvel, ctrl, delay = _views(model, data)
     wall_id = model.actuator("wall").id
     step = mujoco.mj_step
@@ -911,7 +928,10 @@ def _stepper(model, data, params, environment, plan, fh: list, taus: list | None
         def command() -> None:
             pass
 
-    changes = _input_changes(fh)
+    changes = _input_changes(force)
+    fh: Any = force  # the same doubles, from the array where only the changes are read, else as a list
+    if not (sub == 1 and taus is None and environment.kind == "spring" and plan.delayed and changes is not None):
+        fh = force.tolist()
     if sub == 1 and taus is None and environment.kind == "spring" and plan.delayed and changes is not None:
         def steps(k0: int, k1: int) -> None:  # the common case with a piecewise-constant operator force (a step,
             k = k0                            # a square wave, a PRBS): written where it changes, not every step

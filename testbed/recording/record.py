@@ -261,9 +261,8 @@ class RecordingWriter:
             self.rec.log(_META, rr.AnyValues(**meta), static=True)
             self.rec.log(f"{_META}/readme", rr.TextDocument(_readme(self.name, config, summary, versions),
                                                            media_type=rr.MediaType.MARKDOWN), static=True)
-            self.rec.flush()
-            self.rec.disconnect()
-            os.replace(self.tmp, self.path)
+            self.rec.disconnect()  # flushes the batches and the file sink, writes the footer (no flush before it:
+            os.replace(self.tmp, self.path)  # that waited for the same encoding twice)
         except BaseException:
             self.abort()
             raise
