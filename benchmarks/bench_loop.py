@@ -1,6 +1,6 @@
 """Per-step cost of the testbed loop against a bare ``mj_step`` loop on the same model, side by side.
 
-    python benchmarks/bench_loop.py [--seconds 20] [--repeats 7]
+    python benchmarks/bench_loop.py [--seconds 20] [--repeats 7] [--targets]
 
 Each comparison runs a bare loop (``mj_step`` on the same compiled scene, same physics step, same number of
 physics steps; the testbed's only addition to the model, MuJoCo's own sensor history, costs under 1 %) and the
@@ -23,7 +23,8 @@ shared machine). Printed (the figures of docs/benchmarks.md, each with its targe
   touched by it) against a bare ``mj_step`` loop on its own compiled model (master and slave, both buffers).
 
 Each ratio is the median over the repeats of side-by-side pairs (wall-clock and process CPU time; CPU time is the
-steadier on a shared machine), and the best pair beside it.
+steadier on a shared machine), and the best pair beside it. ``--targets``: the lines with a target only (the device
+loop, recording, surrogate and TDPA ratios), for a before/after comparison of two trees run in turn.
 """
 
 from __future__ import annotations
@@ -96,6 +97,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run (default 20)")
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--targets", action="store_true", help="only the ratios that have a target")
     args = parser.parse_args()
     r = args.repeats
 
@@ -129,7 +131,8 @@ def main() -> None:
             (planned,) = plan(e, tmp, overwrite=True).runs
             model = next(iter(prepare(Plan((planned,))).values()))
             compare(f"with surrogate / bare ({label} delay)", e, full(planned, tmp, model), r, 1.25)
-            compare(f"  the same, planned and loaded each run ({label})", e, full(e, tmp), r)
+            if not args.targets:
+                compare(f"  the same, planned and loaded each run ({label})", e, full(e, tmp), r)
         start = clocks()
         result = run_one(fig4, tmp, overwrite=True)
         wall, _ = since(start)
@@ -156,7 +159,10 @@ def main() -> None:
                 np.zeros(n + 1), np.full(n + 1, 100.0), np.zeros(n + 1)), None)}
     print("local controllers: the device loop with the controller / the same loop without (tau = 0.06 s)")
     for label, (make, goal) in laws.items():
-        compare(label, ctl, loop(make), r, goal, base=loop())
+        if goal is not None or not args.targets:
+            compare(label, ctl, loop(make), r, goal, base=loop())
+    if args.targets:
+        return
 
     print("bilateral loop: loop / bare mj_step on the same compiled model, same physics steps, medians")
     from testbed.physics import bilateral

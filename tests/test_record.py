@@ -49,6 +49,25 @@ def test_load_trace_gives_back_the_run_trace_exactly(fig4_run):
     assert 0.0004 < x[-1] < 0.0006
 
 
+def test_a_settled_device_position_is_still_sent_at_every_step(tmp_path):
+    # a run whose handle has come to rest holds x bit for bit constant over whole batches: the other series may be
+    # sent at their corners, but x is the reference a reader aligns every series on (read back step by step)
+    n = 200
+    t = np.arange(n) * 1e-3
+    x = np.full(n, 5e-4)
+    x[:3] = [0.0, 1e-4, 3e-4]  # a short motion, then at rest
+    trace = {"t": t, "x_device": x, "v_device": np.zeros(n), "f_operator": np.ones(n), "f_wall": np.full(n, 1.0),
+             "tau": np.full(n, 0.02)}
+    path = record.write_recording(tmp_path / "rest.rrd", trace, name="rest", config={}, summary={}, versions={},
+                                  control_dt=1e-3)
+    back = record.load_trace(path)
+    for key, values in trace.items():
+        assert np.array_equal(back[key], values), key
+    steps = {c.entity_path: c.to_record_batch().column("step").to_numpy() for c in RrdReader(str(path)).stream()
+             if "step" in c.to_record_batch().schema.names}
+    assert np.array_equal(steps["/device/x"], np.arange(n)) and len(steps["/delay/tau"]) == 2
+
+
 def test_recording_alone_says_how_it_was_made(fig4_run):
     meta = record.load_metadata(fig4_run.recording)
     assert meta["layout_version"] == record.LAYOUT_VERSION
@@ -61,6 +80,32 @@ def test_rerun_cli_verifies_the_file(fig4_run):
     exe = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
     assert exe is not None, "the rerun-sdk wheel ships the rerun CLI"
     proc = subprocess.run([exe, "rrd", "verify", str(fig4_run.recording)], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_a_second_recording_of_the_same_keys_stores_the_same_blueprint(tmp_path):
+    # the first recording of a set of keys builds the blueprint; the later ones send its kept chunks: every file
+    # holds one blueprint with the same entities and rows, and Rerun's own check accepts the file
+    n = 50
+    trace = {"t": np.arange(n) * 1e-3, "x_device": np.linspace(0.0, 1e-3, n), "v_device": np.ones(n),
+             "f_operator": np.ones(n), "f_wall": np.linspace(0.0, 2.0, n), "tau": np.full(n, 0.02),
+             "tau_hat": np.full(n, 0.021)}  # keys no other test of this process records
+    stored = []
+    for i in range(3):
+        path = record.write_recording(tmp_path / f"r{i}.rrd", trace, name=f"r{i}", config={}, summary={},
+                                      versions={}, control_dt=1e-3)
+        reader = RrdReader(str(path))
+        (blueprint,) = reader.blueprints()
+        chunks = list(reader.stream(store=blueprint))
+        stored.append(sorted((c.entity_path.split("/")[1], c.num_rows) for c in chunks))
+        back = record.load_trace(path)
+        assert all(np.array_equal(back[key], values) for key, values in trace.items())
+    assert stored[0] == stored[1] == stored[2] and len(stored[0]) > 10
+    assert frozenset(trace) in record._BLUEPRINTS  # the later ones sent the kept chunks
+    exe = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
+    assert exe is not None
+    proc = subprocess.run([exe, "rrd", "verify", str(tmp_path / "r2.rrd")], capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 0, proc.stderr
 

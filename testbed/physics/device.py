@@ -749,12 +749,12 @@ def _packet_ages(profile, plan: PhysicsPlan, n: int) -> np.ndarray:
     return np.asarray(age, dtype=float)[:: plan.substeps][: n + 1]
 
 
-#: control steps per block: the bound is checked and a block is handed on after each
+#: control steps per block: the bound is checked after each, and each is handed on as one slice of the trace
 BLOCK = 1000
 #: blocks handed on together: the loop runs this many blocks, then hands them on one by one (the same blocks, in
 #: the same order), so that what takes them (the surrogate, the recording, the controller's series) runs warm,
 #: and the physics after it, rather than each evicting the other's working set every block (measured in
-#: docs/benchmarks.md); the recording's batches (``RecordingWriter.BATCH_ROWS``) are about this long anyway
+#: docs/benchmarks.md)
 HAND_ON = 8
 
 

@@ -94,6 +94,50 @@ def blueprint(trace_keys: set[str]) -> rrb.Blueprint:
     )
 
 
+#: the default blueprint as Rerun chunks, per set of trace keys, once a second recording in this process asks for it
+_BLUEPRINTS: dict[frozenset[str], list] = {}
+_ASKED: set[frozenset[str]] = set()
+
+
+def _blueprint_chunks(keys: frozenset[str]) -> list:
+    """``blueprint(keys)`` as the chunks Rerun stores for it (written with ``Blueprint.save`` and read back once)."""
+    import tempfile
+
+    from rerun.chunk import RrdReader
+
+    chunks = _BLUEPRINTS.get(keys)
+    if chunks is None:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "blueprint.rbl"
+            blueprint(set(keys)).save(APPLICATION_ID, path)
+            reader = RrdReader(str(path))
+            chunks = _BLUEPRINTS[keys] = list(reader.stream(store=reader.blueprints()[0]))
+    return chunks
+
+
+def _save_with_blueprint(rec: rr.RecordingStream, path: Path, keys: frozenset[str]) -> None:
+    """``rec.save(path, default_blueprint=blueprint(keys))``: the first recording of a set of keys in a process
+    builds the blueprint as that call does (Rerun logs each view, container and property into a stream of its own,
+    about 3 ms); from the second on, the same chunks, kept, are sent into that stream instead (about 1 ms), through
+    the calls ``rerun.sinks.save`` makes (Rerun 0.41's; the public call if they are not there). The viewer reads
+    the same blueprint (its views' ids are those of the first build, the same in every recording of the process)."""
+    if keys not in _ASKED:
+        _ASKED.add(keys)
+        rec.save(str(path), default_blueprint=blueprint(set(keys)))
+        return
+    try:
+        from rerun import bindings
+        from rerun.recording_stream import RecordingStream
+
+        stream = RecordingStream._from_native(bindings.new_blueprint(
+            application_id=APPLICATION_ID, make_default=False, make_thread_default=False, default_enabled=True))
+        memory = stream.memory_recording()
+        stream.send_chunks(_blueprint_chunks(keys))
+        bindings.save(path=str(path), default_blueprint=memory.storage, recording=rec.to_native(), write_footer=True)
+    except (AttributeError, TypeError, ImportError):  # another Rerun: its public call
+        rec.save(str(path), default_blueprint=blueprint(set(keys)))
+
+
 class RecordingWriter:
     """A run's recording, written while the run goes: ``send`` blocks of the trace, then ``finish``.
 
@@ -119,7 +163,7 @@ class RecordingWriter:
         self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=name, send_properties=False)
         try:
             self.rec.set_log_time_enabled(False)  # no wall clock in the data: same run, same contents
-            self.rec.save(str(self.tmp), default_blueprint=blueprint(set(keys)))
+            _save_with_blueprint(self.rec, self.tmp, frozenset(keys))
             self.rec.send_recording_name(name)
             if scene is not None:
                 half = np.asarray(scene["handle_half_size"], dtype=float)
@@ -147,8 +191,9 @@ class RecordingWriter:
         if kind is not None:
             self.abort()
 
-    #: rows buffered before they are sent: Rerun's cost is mostly per call, so blocks are sent in big batches
-    BATCH_ROWS = 8192
+    #: rows buffered before they are sent: Rerun's cost is per call (about 70 us, beside about 40 ns a row), so
+    #: blocks are sent in big batches (a 20 s run at 1 kHz in one; a longer run streams a batch every 32 s)
+    BATCH_ROWS = 32768
 
     def send(self, block: Mapping[str, np.ndarray]) -> None:
         """Queue a block of the trace: ``t`` and any series of ``trace.SERIES``, all one length.
@@ -179,8 +224,8 @@ class RecordingWriter:
                 columns = np.asarray(block[key])
                 for i in range(columns.shape[1]):
                     self._send_series(f"{series.entity}/{i + 1}", columns[:, i], steps, block["t"], indexes)
-            else:
-                self._send_series(series.entity, block[key], steps, block["t"], indexes)
+            else:  # the device position is the reference every reader aligns on: sent at every step
+                self._send_series(series.entity, block[key], steps, block["t"], indexes, key == "x_device")
         if self.scene is not None and "x_device" in block:
             # the 3D view moves at SCENE_EVERY control steps (100 Hz at 1 kHz): plenty for the eye
             pick = np.flatnonzero(steps % SCENE_EVERY == 0)
@@ -208,8 +253,9 @@ class RecordingWriter:
                 self.rec.send_columns(path, indexes=scene_index,
                                       columns=rr.Transform3D.columns(translation=translation))
 
-    def _send_series(self, entity: str, values: np.ndarray, steps: np.ndarray, t: np.ndarray, indexes) -> None:
-            keep = _changes(values)
+    def _send_series(self, entity: str, values: np.ndarray, steps: np.ndarray, t: np.ndarray, indexes,
+                     dense: bool = False) -> None:
+            keep = None if dense else _changes(values)
             if keep is not None:  # piecewise constant (a constant delay, a step): its corners say it all
                 self.rec.send_columns(entity, indexes=[rr.TimeColumn("step", sequence=steps[keep]),
                                                        rr.TimeColumn("sim_time", duration=t[keep])],
