@@ -11,7 +11,8 @@ shared machine). Printed (the figures of docs/benchmarks.md, each with its targe
 - device loop / bare mj_step (target <= 1.03): the hot loop alone (wall force written every physics step,
   sensors sampled at 1 kHz), ``device.simulate``;
 - with recording / bare (target <= 1.15): ``testbed.runner.run_one`` with an output directory, i.e. the device
-  loop, summary, streamed Rerun recording and JSON;
+  loop, summary, streamed Rerun recording and JSON; beside it the same run without an output directory (the
+  difference is the recording's and the JSON's);
 - with surrogate / bare (target <= 1.25), for a constant and a random delay: the full run with the TP surrogate
   and the delay estimator (device, delay, estimator, surrogate, recording), its TP model planned and loaded once
   (as a sweep plans its points before they run); beside it the same run planned and loaded each time (what a
@@ -127,10 +128,14 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         compare("device loop / bare mj_step", fig4, device_only(fig4), r, 1.03)
         compare("with recording / bare (constant delay)", fig4, full(fig4, tmp), r, 1.15)
+        if not args.targets:  # the run without its files: what the recording (Rerun's stream, the JSON) adds
+            compare("  the same run without output", fig4, full(fig4, None), r)
         for label, e in (("constant", table2), ("random", fig11)):
             (planned,) = plan(e, tmp, overwrite=True).runs
             model = next(iter(prepare(Plan((planned,))).values()))
             compare(f"with surrogate / bare ({label} delay)", e, full(planned, tmp, model), r, 1.25)
+            if not args.targets:
+                compare(f"  the same run without output ({label})", e, full(planned, None, model), r)
             if not args.targets:
                 compare(f"  the same, planned and loaded each run ({label})", e, full(e, tmp), r)
         start = clocks()
