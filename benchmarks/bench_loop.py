@@ -1,6 +1,6 @@
 """Per-step cost of the testbed loop against a bare ``mj_step`` loop on the same model, side by side.
 
-    python benchmarks/bench_loop.py [--seconds 20] [--repeats 7]
+    python benchmarks/bench_loop.py [--seconds 20] [--repeats 7] [--targets]
 
 Each comparison runs a bare loop (``mj_step`` on the same compiled scene, same physics step, same number of
 physics steps; the testbed's only addition to the model, MuJoCo's own sensor history, costs under 1 %) and the
@@ -11,7 +11,8 @@ shared machine). Printed (the figures of docs/benchmarks.md, each with its targe
 - device loop / bare mj_step (target <= 1.03): the hot loop alone (wall force written every physics step,
   sensors sampled at 1 kHz), ``device.simulate``;
 - with recording / bare (target <= 1.15): ``testbed.runner.run_one`` with an output directory, i.e. the device
-  loop, summary, streamed Rerun recording and JSON;
+  loop, summary, streamed Rerun recording and JSON; beside it the same run without an output directory (the
+  difference is the recording's and the JSON's);
 - with surrogate / bare (target <= 1.25), for a constant and a random delay: the full run with the TP surrogate
   and the delay estimator (device, delay, estimator, surrogate, recording), its TP model planned and loaded once
   (as a sweep plans its points before they run); beside it the same run planned and loaded each time (what a
@@ -23,7 +24,8 @@ shared machine). Printed (the figures of docs/benchmarks.md, each with its targe
   touched by it) against a bare ``mj_step`` loop on its own compiled model (master and slave, both buffers).
 
 Each ratio is the median over the repeats of side-by-side pairs (wall-clock and process CPU time; CPU time is the
-steadier on a shared machine), and the best pair beside it.
+steadier on a shared machine), and the best pair beside it. ``--targets``: the lines with a target only (the device
+loop, recording, surrogate and TDPA ratios), for a before/after comparison of two trees run in turn.
 """
 
 from __future__ import annotations
@@ -96,6 +98,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run (default 20)")
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--targets", action="store_true", help="only the ratios that have a target")
     args = parser.parse_args()
     r = args.repeats
 
@@ -125,11 +128,16 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         compare("device loop / bare mj_step", fig4, device_only(fig4), r, 1.03)
         compare("with recording / bare (constant delay)", fig4, full(fig4, tmp), r, 1.15)
+        if not args.targets:  # the run without its files: what the recording (Rerun's stream, the JSON) adds
+            compare("  the same run without output", fig4, full(fig4, None), r)
         for label, e in (("constant", table2), ("random", fig11)):
             (planned,) = plan(e, tmp, overwrite=True).runs
             model = next(iter(prepare(Plan((planned,))).values()))
             compare(f"with surrogate / bare ({label} delay)", e, full(planned, tmp, model), r, 1.25)
-            compare(f"  the same, planned and loaded each run ({label})", e, full(e, tmp), r)
+            if not args.targets:
+                compare(f"  the same run without output ({label})", e, full(planned, None, model), r)
+            if not args.targets:
+                compare(f"  the same, planned and loaded each run ({label})", e, full(e, tmp), r)
         start = clocks()
         result = run_one(fig4, tmp, overwrite=True)
         wall, _ = since(start)
@@ -156,7 +164,10 @@ def main() -> None:
                 np.zeros(n + 1), np.full(n + 1, 100.0), np.zeros(n + 1)), None)}
     print("local controllers: the device loop with the controller / the same loop without (tau = 0.06 s)")
     for label, (make, goal) in laws.items():
-        compare(label, ctl, loop(make), r, goal, base=loop())
+        if goal is not None or not args.targets:
+            compare(label, ctl, loop(make), r, goal, base=loop())
+    if args.targets:
+        return
 
     print("bilateral loop: loop / bare mj_step on the same compiled model, same physics steps, medians")
     from testbed.physics import bilateral
