@@ -1,6 +1,6 @@
 """The PHANToM's pose-scheduled TP surrogate (``tpmodel.ModesTPModel`` of kind ``phantom_pose``): the qLPV model
 z' = A(tau_hat, q2, q3) z + B(tau_hat, q2, q3) F_h, x = C z in the arm's frame, turned into the workspace frame by
-the measured q1 (``pose_kind.rotation``), stepped at the control rate beside the device with the operator's force
+the measured q1 (``phantom.base_rotation``), stepped at the control rate beside the device with the operator's force
 vector (N), the estimated delay tau_hat (s) and the measured joint angles q (rad).
 
 The frame: the model's states are the arm's (v, x, w_1 .. w_N, three axes each, the axes innermost); every block
@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from testbed.physics.phantom import base_rotation as rotation
 from testbed.tp.lti import affine_scan, expm_batch
-from testbed.tp.pose_kind import rotation
 from testbed.tp.tpmodel import ModesTPModel
 
 #: the joint angle of each pose mode's name in the measured q (q1, q2, q3)

@@ -272,3 +272,10 @@ class Workspace:
 
 
 WORKSPACE = Workspace()
+
+
+def base_rotation(q1: float) -> np.ndarray:
+    """R(q1): the workspace frame of the arm's frame turned by q1 (rad) about the vertical axis z (M(q) does not
+    depend on q1, and J(q) = R(q1) J(0, q2, q3) in the workspace frame)."""
+    c, s = math.cos(q1), math.sin(q1)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

@@ -160,10 +160,7 @@ def transport(nodes: np.ndarray) -> PoseTransport:
     return PoseTransport(Evv, Evw, Exv, T, ev, ex, s)
 
 
-def rotation(q1: float) -> np.ndarray:
-    """R(q1): the workspace frame of the arm's frame turned by q1 (rad) about the vertical axis z."""
-    c, s = math.cos(q1), math.sin(q1)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+rotation = _phantom.base_rotation
 
 
 def inverse_inertia(q) -> np.ndarray:
