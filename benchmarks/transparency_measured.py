@@ -3,9 +3,11 @@
 also with the other architecture, and transparency_four_channel.toml and transparency_wave.toml pressed on the wall
 and in free space (the wall out of reach, no offset), at round trips of 10, 20, 40 and 100 ms (split equally),
 each run read back by ``testbed transparency RUN.rrd`` (``execution.measured_transparency``); then the
-four-channel loop pressed at 40 ms over its physics step (first order in it). Figures, not speed.
+four-channel loop pressed at 40 ms over its physics step (first order in it), and the four-channel cases
+extrapolated to a zero physics step from runs at 64 and 128 substeps (``testbed transparency RUN.rrd --coarse
+RUN2.rrd``: 2 Z(h/2) - Z(h)). Figures, not speed.
 
-    python benchmarks/transparency_measured.py
+    python benchmarks/transparency_measured.py [--extrapolated-only]
 
 Prints per case the periods analysed, the largest relative error of the hold-corrected Z_t against the exact
 continuous Z_t and against the exact value of the same estimator on the sampled loop, the largest standard error
@@ -38,7 +40,37 @@ CASES = (("transparency_wall", "position-force", (), ""), ("transparency_wall", 
 STEPS = ("auto", 8, 32, 64, 128)
 
 
+def extrapolated() -> None:
+    """The four-channel cases, free and pressed, at every round trip: Z_t from runs at 64 and 128 substeps and
+    extrapolated (``measured_transparency.richardson``), each beside the exact continuous and the exact sampled."""
+    print("| case | T (ms) | 64: vs exact, vs sampled | 128: vs exact, vs sampled | extrapolated: vs exact, vs "
+          "sampled |")
+    print("|---|---:|---|---|---|")
+    with tempfile.TemporaryDirectory() as out:
+        for extra, label in (((), "pressed"), (FREE, "free")):
+            for trip in TRIPS:
+                paths, cells = {}, []
+                for steps in (64, 128):
+                    sets = [("device.substeps", steps), ("delay.value", trip / 2), ("delay_forward.value", trip / 2),
+                            *extra]
+                    exp = load_experiment(shipped_experiment("transparency_four_channel.toml"), sets)
+                    folder = Path(out) / f"{label}{trip}_{steps}"
+                    run(exp, folder, overwrite=True)
+                    paths[steps] = folder / "transparency_four_channel.rrd"
+                try:
+                    for m in (recording_transparency(paths[64]), recording_transparency(paths[128]),
+                              recording_transparency(paths[128], coarse=paths[64])):
+                        s = m["summary"]
+                        cells.append(f"{s['max_relative_error']:.2e}, {s['max_relative_error_sampled']:.2e}")
+                except TestbedError as err:
+                    cells = [str(err).split(": ", 1)[1], "", ""]
+                print(f"| {label} | {1e3 * trip:g} | " + " | ".join(cells) + " |", flush=True)
+
+
 def main() -> None:
+    if "--extrapolated-only" in sys.argv[1:]:
+        extrapolated()
+        return
     print("| experiment | architecture | T (ms) | periods | max error vs exact Z_t | max error vs exact sampled | "
           "max std error (N s/m) | fit: mass (kg) | damping (N s/m) | stiffness (N/m) | exact fit |")
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|")
@@ -55,6 +87,8 @@ def main() -> None:
         for steps in STEPS:
             sets = [("device.substeps", steps), ("delay.value", 0.02), ("delay_forward.value", 0.02)]
             _row(out, "transparency_four_channel", "four-channel", str(steps), "transparency_four_channel", sets)
+    print()
+    extrapolated()
 
 
 def _row(out: str, label: str, arch: str, column: str, name: str, sets: list) -> None:

@@ -208,7 +208,8 @@ def _measured_transparency(args) -> int:
                           "configuration is the run's)")
     if args.skip_periods is not None and args.skip_periods < 0:
         raise ConfigError(f"--skip-periods = {args.skip_periods}: must be >= 0")
-    out = recording_transparency(args.experiment, skip_periods=args.skip_periods)
+    out = recording_transparency(args.experiment, skip_periods=args.skip_periods,
+                                 coarse=args.coarse)
     if args.json:
         print(json.dumps(out))
         return 0
@@ -232,6 +233,8 @@ def _transparency(args) -> int:
 
     if str(args.experiment).endswith(".rrd"):
         return _measured_transparency(args)
+    if args.coarse is not None:
+        raise ConfigError(f"--coarse: applies to a recording (RUN.rrd), not to an experiment ({args.experiment})")
     for value in args.omega or ():
         number("--omega", value, lo=0.0, lo_open=True, unit="rad/s")
     if args.wave_impedance is not None:
@@ -977,6 +980,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--skip-periods", type=int, default=None, metavar="N",
                    help="a recording: whole multisine periods left out at the start (default: until the loop's "
                         "rightmost root has decayed by 1e-6)")
+    p.add_argument("--coarse", default=None, metavar="RUN.rrd",
+                   help="a recording: the same run at half its device.substeps; Z_t extrapolated to a zero physics "
+                        "step, 2 Z(h/2) - Z(h) (the four-channel loop is first order in the step)")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(handler=_transparency)
 

@@ -270,6 +270,50 @@ def test_the_four_channel_measured_z_t_converges_at_first_order_in_the_physics_s
     assert 2.5 < errors[0] / errors[1] < 6.0
 
 
+def test_richardson_cancels_an_error_first_order_in_the_step():
+    """Z(h) = Z + c h + d h^2 at h and h/2: 2 Z(h/2) - Z(h) = Z - d h^2 / 2 (by hand), the standard errors
+    combined as sqrt(4 s_fine^2 + s_coarse^2) and the periods the fewer of the two."""
+    from testbed.execution.measured_transparency import richardson
+
+    w = np.array([1.0, 2.0])
+    z, c, d, h = np.array([3.0 + 1.0j, -2.0 + 0.5j]), np.array([0.4 - 0.2j, 0.1j]), np.array([0.05, -0.02j]), 0.1
+    coarse = fr.Response(w, z + c * h + d * h ** 2, np.array([[0.3, 0.1], [0.2, 0.2]]), 5)
+    fine = fr.Response(w, z + c * h / 2 + d * h ** 2 / 4, np.array([[0.1, 0.2], [0.0, 0.1]]), 4)
+    out = richardson(fine, coarse)
+    assert np.allclose(out.value, z - d * h ** 2 / 2, rtol=0, atol=1e-15)
+    assert np.allclose(out.std_error, [[np.sqrt(0.04 + 0.09), np.sqrt(0.16 + 0.01)], [0.2, np.sqrt(0.04 + 0.04)]])
+    assert out.periods == 4 and np.array_equal(out.omega, w)
+
+
+@pytest.fixture(scope="module")
+def four_channel_pair(tmp_path_factory):
+    """The free four-channel run at 8 and 16 physics steps per control step."""
+    return {n: _run(tmp_path_factory.mktemp(f"steps{n}"), f"ms_four_{n}",
+                    FOUR.replace("[run]", f"[device]\nsubsteps = {n}\n[run]")) for n in (8, 16)}
+
+
+@pytest.mark.slow
+def test_the_four_channel_z_t_extrapolated_to_a_zero_physics_step_is_the_sampled_loops(four_channel_pair, capsys):
+    """The first-order error in the physics step cancels: the extrapolation from 8 and 16 substeps lies several
+    times closer to the estimator's exact value on the sampled loop than the finer run alone."""
+    fine, coarse = str(four_channel_pair[16]), str(four_channel_pair[8])
+    assert cli.main(["transparency", fine, "--json"]) == 0
+    alone = json.loads(capsys.readouterr().out)["summary"]["max_relative_error_sampled"]
+    assert cli.main(["transparency", fine, "--coarse", coarse, "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)["summary"]
+    assert s["extrapolated"]["substeps"] == [8, 16]
+    assert s["max_relative_error_sampled"] < 0.2 * alone, (s["max_relative_error_sampled"], alone)
+    # the coarse run must be the same run at half the fine one's steps: the other way round is refused
+    assert cli.main(["transparency", coarse, "--coarse", fine]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "device.substeps" in err and "\n" not in err
+
+
+def test_coarse_applies_to_a_recording_only(capsys):
+    assert cli.main(["transparency", "experiments/transparency_four_channel.toml", "--coarse", "x.rrd"]) == 2
+    assert "--coarse: applies to a recording" in capsys.readouterr().err
+
+
 # ------------------------------------------------------------------------------------------------ bad input
 
 

@@ -93,7 +93,44 @@ def settle_periods(rightmost: float, period: float) -> int:
     return max(1, math.ceil(math.log(1.0 / SETTLE) / -rightmost / period - 1e-9))
 
 
-def recording_transparency(path: str | Path, *, skip_periods: int | None = None) -> dict[str, Any]:
+def richardson(fine, coarse):
+    """The measured response of a loop whose error is first order in the physics step (the four-channel scheme's:
+    its channels carry held forces and accelerations, docs/bilateral.md) extrapolated to a zero step from runs at
+    steps h / 2 (``fine``) and h (``coarse``), identical otherwise: Z = 2 Z_fine - Z_coarse (Richardson's first
+    step: the O(h) terms cancel, O(h^2) remains), its standard error (re, im) sqrt(4 s_fine^2 + s_coarse^2), the
+    two runs' periods independent."""
+    from testbed.physics.frequency_response import Response
+
+    return Response(fine.omega, 2.0 * fine.value - coarse.value,
+                    np.sqrt(4.0 * fine.std_error ** 2 + coarse.std_error ** 2), min(fine.periods, coarse.periods))
+
+
+def _same_but_substeps(fine: dict, coarse: dict, where: str) -> int:
+    """The coarse run's physics steps per control step, once its configuration is the fine run's but for
+    ``device.substeps`` at half of it; else ConfigError naming the first key that differs."""
+    import copy
+
+    from testbed.errors import ConfigError
+    from testbed.sweep.engine import first_difference
+
+    steps = (fine.get("device", {}).get("substeps"), coarse.get("device", {}).get("substeps"))
+    if not all(isinstance(v, int) and not isinstance(v, bool) for v in steps) or steps[0] != 2 * steps[1]:
+        raise ConfigError(f"{where}: --coarse needs device.substeps as integers, the coarse run's half the fine "
+                          f"run's (fine {steps[0]!r}, coarse {steps[1]!r})", key="device.substeps")
+    a, b = copy.deepcopy(fine), copy.deepcopy(coarse)
+    for config in (a, b):
+        config.get("device", {}).pop("substeps", None)
+        config.pop("name", None)
+        config.pop("output", None)
+    differs = first_difference(a, b)
+    if differs is not None:
+        raise ConfigError(f"{where}: --coarse is another experiment ({differs} differs): the extrapolation takes "
+                          "two runs of one experiment at two physics steps", key=differs)
+    return int(steps[1])
+
+
+def recording_transparency(path: str | Path, *, skip_periods: int | None = None,
+                           coarse: str | Path | None = None) -> dict[str, Any]:
     """The measured felt impedance of the run recorded at ``path`` (a Rerun ``.rrd`` of a bilateral run with
     ``[input] kind = "multisine"`` and a force operator).
 
@@ -170,6 +207,16 @@ def recording_transparency(path: str | Path, *, skip_periods: int | None = None)
     w = 2.0 * np.pi * k / (n * dt)
     hold = fr.hold_transfer(w, dt)
     measured = fr.averaged_ratio(trace["f_operator"][window], trace["v_device"][window], n, k, dt, scale=hold)
+    extrapolated = None
+    if coarse is not None:  # Richardson: the same window of a run at twice the physics step
+        coarse_meta, coarse_trace = load_recording(Path(coarse))
+        coarse_steps = _same_but_substeps(meta["config"], coarse_meta["config"], f"{where}, {coarse}")
+        if len(coarse_trace["t"]) != total:
+            raise ConfigError(f"{coarse}: {len(coarse_trace['t'])} samples, {total} in {where}: not the same run")
+        measured = richardson(measured, fr.averaged_ratio(coarse_trace["f_operator"][window],
+                                                          coarse_trace["v_device"][window], n, k, dt, scale=hold))
+        extrapolated = {"coarse": str(coarse), "substeps": [coarse_steps, 2 * coarse_steps],
+                        "rule": "2 Z(h/2) - Z(h): first order in the physics step h cancelled"}
 
     remote = exp.remote
 
@@ -210,6 +257,8 @@ def recording_transparency(path: str | Path, *, skip_periods: int | None = None)
         "fit_exact_low_band": _perceived(tr.perceived(z_exact)), "low_band": list(tr.FIT_BAND),
         "perceivable": perception,
         "delay": pc.delay_detectable(loop.tau_f + loop.tau, environment)}
+    if extrapolated is not None:
+        summary["extrapolated"] = extrapolated
     return {"recording": str(path), "architecture": remote.architecture, "controller": loop.controller,
             "tau_f": loop.tau_f, "tau_b": loop.tau, "round_trip": loop.tau_f + loop.tau,
             "wall_k": remote.wall_k, "wall_b": remote.wall_b, "frequencies": rows, "summary": summary}
