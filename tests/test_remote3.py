@@ -234,3 +234,91 @@ def test_the_summary_has_the_exact_roots_and_says_why_not_for_the_sphere_and_the
         assert "nonlinear contact geometry" in facts["roots_contact"][name]["reason"]
     assert "contact_stability" in facts  # the measured verdict stays
     assert summary["units"]["axes3.bilateral.roots_contact.plane.rightmost"] == "1/s"
+
+
+# ------------------------------------------------------------------------------------------------ packets
+
+
+def packet_channels(duration: float):
+    """Both channels FIFO netem streams with jitter and bursty loss, fixed seeds (the forward one every 2 ms)."""
+    dt = device.DeviceConfig().control_dt
+    backward = profiles.Network(netem="delay 20ms 5ms loss gemodel 5% 30%", order="fifo", seed=3).for_run(duration, dt)
+    forward = profiles.Network(netem="delay 15ms 4ms loss gemodel 5% 30%", order="fifo", seed=4,
+                               period=0.002).for_run(duration, dt)
+    return backward, forward
+
+
+@pytest.mark.parametrize("architecture", ["position-position", "position-force"])
+def test_free_space_under_packets_is_the_one_axis_bilateral_loop_per_axis(architecture):
+    """Both channels carry packets (one a sample, the 3-vector): pulled away from every obstacle, each axis of the
+    three-axis loop is the one-axis bilateral loop (``bilateral.simulate``, its own model and stepper) driven by
+    that axis's share of the push through the same two packet streams: the master and the slave per axis, and the
+    backward force as it reaches the master (measured: equal to the last bit; bound 1e-12 m, 1e-9 N)."""
+    duration = 0.5
+    backward, forward = packet_channels(duration)
+    d = np.array([-1.0, -0.5, 0.5]) / np.linalg.norm([-1.0, -0.5, 0.5])
+    remote = bilateral.Remote(kind="mujoco", scene=remote3.SCENE, architecture=architecture, wall_x=0.5)
+    result = remote3.simulate(P, remote, device.DeviceConfig(), backward, forward, inputs.Step(1.0, 0.1), duration,
+                              device3.Setup3("cartesian3", direction=tuple(d)))
+    assert result.stopped is None and np.max(np.abs(result.trace["f_contact3"])) == 0.0
+    assert np.isnan(backward.packets()[0].arrival).any() and np.isnan(forward.packets()[0].arrival).any()  # lost
+    one_axis_scene = bilateral.resolve_scene("remote_wall.xml", None)  # its wall 0.5 m away: never reached
+    for i in range(3):
+        ref = bilateral.simulate(P, remote, bilateral.Operator(), device.DeviceConfig(), backward, forward,
+                                 inputs.Step(float(d[i]), 0.1), duration, scene=one_axis_scene).trace
+        assert np.max(np.abs(ref["x_device"])) > 1e-3  # it moved: a comparison of something
+        assert np.max(np.abs(result.trace["x_device"][:, i] - ref["x_device"])) < 1e-12
+        assert np.max(np.abs(result.trace["slave_position"][:, i] - ref["x_remote"])) < 1e-12
+        assert np.max(np.abs(result.trace["f_wall"][:, i] - ref["f_wall"])) < 1e-9
+    if architecture == "position-position":  # the held samples matter: not the loop of the mean delays
+        still = remote3.simulate(P, remote, device.DeviceConfig(), profiles.Constant(0.02),
+                                 profiles.Constant(0.015), inputs.Step(1.0, 0.1), duration,
+                                 device3.Setup3("cartesian3", direction=tuple(d)))
+        assert np.max(np.abs(still.trace["f_wall"] - result.trace["f_wall"])) > 1e-3
+
+
+def test_packet_counts_in_the_summary_are_the_channels_own(tmp_path):
+    """``testbed run`` of the shipped contact experiment with both channels as netem streams: the summary's counts
+    of each stream (sent, lost, and every fate summing to sent) are those of ``network.channel.simulate_channel``
+    for that netem line, period and seed, simulated here without any physics."""
+    import json
+
+    from testbed.network.channel import simulate_channel
+
+    duration, netem = 0.3, "delay 20ms 5ms loss gemodel 5% 30%"
+    shipped = open("experiments/cartesian3_contact.toml").read()
+    channels = (f'[delay]\nkind = "network"\nnetem = "{netem}"\norder = "fifo"\nseed = 11\n\n'
+                f'[delay_forward]\nkind = "network"\nnetem = "{netem}"\norder = "fifo"\nseed = 12\nperiod = 0.002\n\n')
+    path = tmp_path / "cartesian3_contact.toml"
+    path.write_text(shipped[:shipped.index("[delay]")] + channels + shipped[shipped.index("[run]"):])
+    assert main(["run", str(path), "--out", str(tmp_path), "--set", "run.duration=0.3", "--set",
+                 "output.record=false"]) == 0
+    summary = json.loads((tmp_path / "cartesian3_contact.json").read_text())["summary"]
+    for key, seed, period in (("network", 11, 0.001), ("network_forward", 12, 0.002)):
+        log = simulate_channel(netem, period=period, duration=duration, seed=seed, order="fifo")
+        counts = summary[key]
+        assert counts["sent"] == len(log.send) == round(duration / period) + 1
+        assert counts["lost"] == int(np.count_nonzero(np.isnan(log.arrival))) > 0
+        assert sum(counts[fate] for fate in ("applied", "lost", "duplicate", "late", "stale", "in_flight")) == \
+            counts["sent"]
+        arrived = log.arrival - log.send
+        assert counts["one_way_delay"]["mean"] == pytest.approx(float(np.nanmean(arrived)), rel=1e-12)
+
+
+@pytest.mark.parametrize("model", ["cartesian3", "slider"])
+@pytest.mark.parametrize("table", ["delay", "delay_forward"])
+def test_a_deadband_on_the_bilateral_loop_names_its_key(tmp_path, table, model):
+    """Refused at load in one line, before the channels are planned (a deadband's packets do not exist before its
+    run): on the three-axis loop and on the one-axis one."""
+    from testbed.errors import ConfigError
+
+    path = tmp_path / "exp.toml"
+    other = "delay_forward" if table == "delay" else "delay"
+    path.write_text('name = "probe"\n[run]\nduration = 0.05\n[input]\nkind = "step"\n[device]\n'
+                    f"model = '{model}'\n[remote]\nkind = 'mujoco'\n"
+                    + ("scene = 'remote3.xml'\n" if model == "cartesian3" else "")
+                    + f'[{table}]\nkind = "network"\nnetem = "delay 10ms"\nseed = 1\ndeadband = "weber"\n'
+                    f'[{other}]\nkind = "constant"\nvalue = 0.01\n')
+    with pytest.raises(ConfigError) as info:
+        load_experiment(path)
+    assert info.value.key == f"{table}.deadband" and "\n" not in str(info.value), str(info.value)

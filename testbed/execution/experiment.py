@@ -419,6 +419,8 @@ def _single(raw: dict, source: str, *, resolve: bool,
     if remote.kind == "mujoco" and device.servo(environment) is not None:
         raise ConfigError("the bilateral loop's master is the ideal device; the servo loop runs the single-channel "
                           "loop (spring or virtual wall)", key=f"device.{_servo_key(device)}")
+    if remote.kind == "mujoco":  # a deadband's packets cannot be planned before its run: refused first
+        _check_deadband(delay, delay_forward, remote, None, None)
     plan = _check_run(operator, delay, environment, device, run, remote, delay_forward, plant, hand)
 
     surrogate_config = surrogate = None

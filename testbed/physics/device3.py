@@ -171,9 +171,9 @@ def check_experiment(device: DeviceConfig, environment: Environment, profile: De
                      controller: Any, surrogate: Any, stability: Any, forward: DelayProfile | None = None,
                      hand: Any = None) -> None:
     """An experiment on a three-axis device, checked at load: ``check3`` and the parts of an experiment the
-    three-axis loops do not run yet (a [controller], a [surrogate], [stability], the hand's impedance, packets on
-    the forward channel; ``[remote] kind = 'mujoco'`` only with the three-axis scene ``remote3.xml``), each refused
-    in one line naming the key."""
+    three-axis loops do not run yet (a [controller], a [surrogate], [stability], the hand's impedance;
+    ``[remote] kind = 'mujoco'`` only with the three-axis scene ``remote3.xml``), each refused in one line naming
+    the key."""
     setup = setup_of(device, environment)
     assert setup is not None
     check3(setup, environment, device, profile)
@@ -187,8 +187,6 @@ def check_experiment(device: DeviceConfig, environment: Environment, profile: De
         raise ConfigError("the three-axis bilateral loop runs position-force and position-position only (the "
                           "four-channel and wave laws are one-axis)", key="remote.architecture",
                           value=remote.architecture)
-    if forward is not None and getattr(forward, "network", False):
-        raise ConfigError("packets are not carried by the three-axis loop yet", key="delay_forward.kind")
     # the PHANToM's continuous loop against the spring takes the pose-scheduled TP surrogate (docs/tp-pose.md)
     pose_surrogate = (device.model == "phantom_premium_1_5" and environment.kind == "spring"
                       and device.servo(environment) is None and remote.kind != "mujoco")

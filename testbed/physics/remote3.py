@@ -132,19 +132,25 @@ def simulate(params: ImpedanceParams, remote: bilateral.Remote, device: DeviceCo
     if setup is None:
         raise ConfigError("the three-axis bilateral loop needs a three-axis model", key="device.model",
                           value=device.model)
-    for profile, key in ((backward, "delay.kind"), (forward, "delay_forward.kind")):
-        if profile is not None and getattr(profile, "network", False):
-            raise ConfigError("packets are not carried by the three-axis loop yet", key=key)
+    for profile, key in ((backward, "delay.deadband"), (forward, "delay_forward.deadband")):
+        if getattr(profile, "decided_by_run", False):
+            raise ConfigError("a deadband decides its packets as the loop runs: not on the three-axis bilateral "
+                              "loop yet", key=key)
     plan = bilateral.plan_channels(backward, forward, remote, device)
     t = control_times(duration, device.control_dt)
-    n, sub, dt = len(t) - 1, plan.physics.substeps, plan.physics.dt
+    n, sub = len(t) - 1, plan.physics.substeps
     fh = operator.sample(t, device.control_dt)
-    mids = (np.arange(n * sub + 1) + 0.5) * dt
-    taus_b = backward.sample(mids, device.control_dt)
-    taus_f = forward.sample(mids, device.control_dt) if forward is not None else np.zeros_like(mids)
-    varying = not backward.constant or (forward is not None and not forward.constant)
+    # each channel's buffer delay per physics step; packets: the delay that reads the held sample, and the sender's
+    # physics steps between two samples (the one-axis loop's rule, ``bilateral._channel_delays``)
+    taus_b, every_b = bilateral._channel_delays(backward, plan.physics.dt, n * sub, device)
+    taus_f, every_f = (bilateral._channel_delays(forward, plan.physics.dt, n * sub, device) if forward is not None
+                       else (np.zeros(n * sub + 1), None))
+    varying = (not backward.constant or (forward is not None and not forward.constant) or every_b is not None
+               or every_f is not None)
     built = build(params, remote, setup, plan, device.interp, float(taus_b[0]), float(taus_f[0]))
     model = built.model
+    _hold_packets(model, built.back if every_b is not None else (),
+                  built.coupling if every_f is not None and plan.forward_delayed else ())
     data = mujoco.MjData(model)
     is_phantom = setup.model == "phantom_premium_1_5"
     joints = device3.devices3.PhantomJoints.of(model) if is_phantom else None
@@ -170,10 +176,14 @@ def simulate(params: ImpedanceParams, remote: bilateral.Remote, device: DeviceCo
             if plan.forward_delayed:
                 delay[couple] = tf[i]
         mujoco.mj_forward(model, data)
-        x, v = data.site_xpos[tip_id] - x0, data.sensordata[vel_adr:vel_adr + 3]
-        ctrl[couple] = kc * x + bc * v
-        f_back = constraint[vs] if pf else -frc[couple]
-        ctrl[back] = -f_back  # the backward channels push along -e_i
+        if every_f is None or i % every_f == 0:  # packets: the sender samples once a period, the command holds it
+            x, v = data.site_xpos[tip_id] - x0, data.sensordata[vel_adr:vel_adr + 3]
+            ctrl[couple] = kc * x + bc * v
+            if every_f is not None and tf[i] == 0.0:  # a sample of age 0 is read now: the forward pass redone
+                mujoco.mj_forward(model, data)
+        if every_b is None or i % every_b == 0:
+            f_back = constraint[vs] if pf else -frc[couple]
+            ctrl[back] = -f_back  # the backward channels push along -e_i
 
     def record(k: int) -> None:
         x = data.site_xpos[tip_id] - x0
@@ -218,6 +228,14 @@ def simulate(params: ImpedanceParams, remote: bilateral.Remote, device: DeviceCo
     trace = block(0, last + 1)
     return DeviceRun({key: np.array(v, copy=True) for key, v in trace.items()}, stopped, plan.physics, wall_time,
                      steps=simulated * sub)
+
+
+def _hold_packets(model: mujoco.MjModel, backward: tuple[int, ...], forward: tuple[int, ...]) -> None:
+    """Read a packet channel's buffers zero-order-held (its samples are held between packets): the backward
+    channels at the master's tip, the slave's coupling actuators for the forward one (as ``bilateral``'s)."""
+    zoh = INTERPOLATIONS.index("zoh")
+    for i in (*backward, *forward):
+        model.actuator_history[i, 1] = zoh
 
 
 def summary(trace, remote: bilateral.Remote) -> dict:
