@@ -239,29 +239,40 @@ def test_the_summary_has_the_exact_roots_and_says_why_not_for_the_sphere_and_the
 # ------------------------------------------------------------------------------------------------ packets
 
 
-def packet_channels(duration: float):
-    """Both channels FIFO netem streams with jitter and bursty loss, fixed seeds (the forward one every 2 ms)."""
+LOSSY = "delay 15ms 4ms loss gemodel 5% 30%"
+
+
+def packet_channels(duration: float, forward_netem: str = LOSSY):
+    """Both channels netem streams with fixed seeds: back FIFO with jitter and bursty loss, forward every 2 ms
+    (by default the same kind of stream; FIFO unless it reorders)."""
     dt = device.DeviceConfig().control_dt
     backward = profiles.Network(netem="delay 20ms 5ms loss gemodel 5% 30%", order="fifo", seed=3).for_run(duration, dt)
-    forward = profiles.Network(netem="delay 15ms 4ms loss gemodel 5% 30%", order="fifo", seed=4,
-                               period=0.002).for_run(duration, dt)
+    order = "netem" if "reorder" in forward_netem else "fifo"
+    forward = profiles.Network(netem=forward_netem, order=order, seed=4, period=0.002).for_run(duration, dt)
     return backward, forward
 
 
-@pytest.mark.parametrize("architecture", ["position-position", "position-force"])
-def test_free_space_under_packets_is_the_one_axis_bilateral_loop_per_axis(architecture):
+@pytest.mark.parametrize("architecture, forward_netem", [
+    ("position-position", LOSSY), ("position-force", LOSSY), ("position-position", "delay 10ms reorder 25% 50%")])
+def test_free_space_under_packets_is_the_one_axis_bilateral_loop_per_axis(architecture, forward_netem):
     """Both channels carry packets (one a sample, the 3-vector): pulled away from every obstacle, each axis of the
     three-axis loop is the one-axis bilateral loop (``bilateral.simulate``, its own model and stepper) driven by
     that axis's share of the push through the same two packet streams: the master and the slave per axis, and the
-    backward force as it reaches the master (measured: equal to the last bit; bound 1e-12 m, 1e-9 N)."""
+    backward force as it reaches the master (measured: equal to the last bit; bound 1e-12 m, 1e-9 N). A reordering
+    forward stream sends some packets at once: a sample of age 0, read by the coupling the step it is taken."""
     duration = 0.5
-    backward, forward = packet_channels(duration)
+    backward, forward = packet_channels(duration, forward_netem)
     d = np.array([-1.0, -0.5, 0.5]) / np.linalg.norm([-1.0, -0.5, 0.5])
     remote = bilateral.Remote(kind="mujoco", scene=remote3.SCENE, architecture=architecture, wall_x=0.5)
     result = remote3.simulate(P, remote, device.DeviceConfig(), backward, forward, inputs.Step(1.0, 0.1), duration,
                               device3.Setup3("cartesian3", direction=tuple(d)))
     assert result.stopped is None and np.max(np.abs(result.trace["f_contact3"])) == 0.0
-    assert np.isnan(backward.packets()[0].arrival).any() and np.isnan(forward.packets()[0].arrival).any()  # lost
+    assert np.isnan(backward.packets()[0].arrival).any()  # lost packets
+    if "reorder" in forward_netem:  # some sent at once: arriving the instant they leave
+        log = forward.packets()[0]
+        assert np.any(log.arrival == log.send)
+    else:
+        assert np.isnan(forward.packets()[0].arrival).any()
     one_axis_scene = bilateral.resolve_scene("remote_wall.xml", None)  # its wall 0.5 m away: never reached
     for i in range(3):
         ref = bilateral.simulate(P, remote, bilateral.Operator(), device.DeviceConfig(), backward, forward,
@@ -275,6 +286,40 @@ def test_free_space_under_packets_is_the_one_axis_bilateral_loop_per_axis(archit
                                  profiles.Constant(0.015), inputs.Step(1.0, 0.1), duration,
                                  device3.Setup3("cartesian3", direction=tuple(d)))
         assert np.max(np.abs(still.trace["f_wall"] - result.trace["f_wall"])) > 1e-3
+
+
+@pytest.mark.parametrize("architecture", ["position-force", "position-position"])
+def test_pressed_on_the_plane_under_packets_is_the_one_axis_contact_loop_along_its_normal(architecture):
+    """The same packet streams, the master pushed onto the tilted plane: the loop is isotropic (the Cartesian
+    handle m I, the slave, the coupling) and the contact frictionless, and a packet holds the whole 3-vector, so in
+    the plane's frame (-n, x, the tangent (0, 0.8, -0.6)) the normal is the one-axis bilateral loop pressed on its
+    wall at the gap the scene gives (9.6 mm to the plane less the 4 mm tip: wall_x = 5.6 mm) and both tangents are
+    free one-axis loops, each driven by its share of the push. Measured: 2e-13 m, 1.3e-9 N (the plane's normal is
+    rounded: 1e-12 m bound, and wall_k = 1e4 N/m times it for the forces, 1e-8 N)."""
+    import dataclasses
+
+    duration = 1.0
+    backward, forward = packet_channels(duration)
+    n = np.array([0.0, 0.6, 0.8])
+    basis = np.array([-n, [1.0, 0.0, 0.0], [0.0, 0.8, -0.6]])
+    share = np.array([1.0, -0.3, -0.2]) / np.linalg.norm([1.0, -0.3, -0.2])  # the push in the plane's frame
+    remote = bilateral.Remote(kind="mujoco", scene=remote3.SCENE, architecture=architecture)
+    result = remote3.simulate(P, remote, device.DeviceConfig(), backward, forward, inputs.Step(2.0, 0.1), duration,
+                              device3.Setup3("cartesian3", direction=tuple(share @ basis)))
+    f = result.trace["f_contact3"]
+    assert result.stopped is None and np.mean(np.linalg.norm(f, axis=1) > 0) > 0.5  # pressed over half the run
+    assert np.max(np.abs(f - np.outer(f @ n, n))) < 1e-12  # the plane's force only (the sphere, the box untouched)
+    one_axis_scene = bilateral.resolve_scene("remote_wall.xml", None)
+    for i, wall_x in enumerate((0.0096 - 0.004, 0.5, 0.5)):  # the normal pressed, the tangents' wall never reached
+        ref = bilateral.simulate(P, dataclasses.replace(remote, wall_x=wall_x), bilateral.Operator(),
+                                 device.DeviceConfig(), backward, forward, inputs.Step(2.0 * share[i], 0.1), duration,
+                                 scene=one_axis_scene).trace
+        assert np.max(np.abs(ref["x_device"])) > 1e-3
+        assert np.max(np.abs(result.trace["x_device"] @ basis[i] - ref["x_device"])) < 1e-12
+        assert np.max(np.abs(result.trace["slave_position"] @ basis[i] - ref["x_remote"])) < 1e-12
+        assert np.max(np.abs(result.trace["f_wall"] @ basis[i] - ref["f_wall"])) < 1e-8
+        assert np.max(np.abs(f @ -basis[i] - ref["f_contact"])) < 1e-8  # the one-axis wall pushes along -x
+    assert np.max(np.abs(f @ n)) > 1.0  # the normal's contact force was compared: it pressed
 
 
 def test_packet_counts_in_the_summary_are_the_channels_own(tmp_path):

@@ -17,7 +17,10 @@ written every physics step and read tau_f late by the slave's coupling actuators
 contact force as the constraint force on the slave's three world-aligned slides, or the coupling actuators'
 forces) and read tau_b late at the master's tip. The contact is frictionless (condim 1) with the one-axis loop's
 calibration (``bilateral.contact_solref``, constant impedance, exact diagonal). The physics step and both buffers
-are the one-axis loop's plan (``bilateral.plan_channels``). Constant and varying delays; position-force and
+are the one-axis loop's plan (``bilateral.plan_channels``). Constant and varying delays, and packets on either
+channel (``delay.kind`` or ``delay_forward.kind`` "network" or "trace"; one packet a sample carries the 3-vector:
+the sender writes the three commands once a period and holds them, each buffer is read zero-order-held at the
+delay landing on the held sample, the one-axis loop's rule, ``bilateral._channel_delays``); position-force and
 position-position (the four-channel and wave laws are refused at load: ``device3.check_experiment``); shipped as
 ``experiments/cartesian3_contact.toml``.
 """
