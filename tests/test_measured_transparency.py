@@ -292,7 +292,7 @@ def four_channel_pair(tmp_path_factory):
                     FOUR.replace("[run]", f"[device]\nsubsteps = {n}\n[run]")) for n in (8, 16)}
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # four short runs on the device
 def test_the_four_channel_z_t_extrapolated_to_a_zero_physics_step_is_the_sampled_loops(four_channel_pair, capsys):
     """The first-order error in the physics step cancels: the extrapolation from 8 and 16 substeps lies several
     times closer to the estimator's exact value on the sampled loop than the finer run alone."""
@@ -307,6 +307,15 @@ def test_the_four_channel_z_t_extrapolated_to_a_zero_physics_step_is_the_sampled
     assert cli.main(["transparency", coarse, "--coarse", fine]) == 2
     err = capsys.readouterr().err.strip()
     assert "device.substeps" in err and "\n" not in err
+
+
+@pytest.mark.slow  # the pair of runs, and one more
+def test_the_coarse_run_of_another_experiment_is_refused_naming_the_key(four_channel_pair, tmp_path, capsys):
+    other = _run(tmp_path, "ms_four_8", FOUR.replace("[run]", "[device]\nsubsteps = 8\n[run]")
+                 .replace("amplitude = 0.5", "amplitude = 0.4"))
+    assert cli.main(["transparency", str(four_channel_pair[16]), "--coarse", str(other)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "another experiment (input.amplitude = 0.5 there, 0.4 here)" in err and "\n" not in err
 
 
 def test_coarse_applies_to_a_recording_only(capsys):

@@ -313,3 +313,28 @@ def to_table(obj: Any, kinds: Mapping[str, type] | None = None) -> dict[str, Any
             continue
         table[key] = list(value) if isinstance(value, tuple) else value
     return table
+
+
+def _flat(table: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(table, Mapping):
+        return {prefix: table}
+    out: dict[str, Any] = {}
+    for key, value in table.items():
+        out.update(_flat(value, f"{prefix}.{key}" if prefix else str(key)))
+    return out
+
+
+def first_difference(theirs: Mapping[str, Any], ours: Mapping[str, Any]) -> str | None:
+    """The first dotted key whose value differs between two configurations, as ``key = theirs there, ours
+    here`` (and how many more differ), or None when they are the same."""
+    import json
+
+    from testbed.store.provenance import canonical_json
+
+    a, b = _flat(json.loads(canonical_json(theirs))), _flat(json.loads(canonical_json(ours)))
+    keys = [k for k in dict.fromkeys([*a, *b]) if a.get(k, "<absent>") != b.get(k, "<absent>")]
+    if not keys:
+        return None
+    k = keys[0]
+    more = f" (and {len(keys) - 1} more key(s))" if len(keys) > 1 else ""
+    return f"{k} = {a.get(k, '<absent>')!r} there, {b.get(k, '<absent>')!r} here{more}"

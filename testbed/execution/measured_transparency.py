@@ -110,8 +110,8 @@ def _same_but_substeps(fine: dict, coarse: dict, where: str) -> int:
     ``device.substeps`` at half of it; else ConfigError naming the first key that differs."""
     import copy
 
+    from testbed.config.load import first_difference
     from testbed.errors import ConfigError
-    from testbed.sweep.engine import first_difference
 
     steps = (fine.get("device", {}).get("substeps"), coarse.get("device", {}).get("substeps"))
     if not all(isinstance(v, int) and not isinstance(v, bool) for v in steps) or steps[0] != 2 * steps[1]:
@@ -124,8 +124,8 @@ def _same_but_substeps(fine: dict, coarse: dict, where: str) -> int:
         config.pop("output", None)
     differs = first_difference(a, b)
     if differs is not None:
-        raise ConfigError(f"{where}: --coarse is another experiment ({differs} differs): the extrapolation takes "
-                          "two runs of one experiment at two physics steps", key=differs)
+        raise ConfigError(f"{where}: --coarse is another experiment ({differs}): the extrapolation takes two "
+                          "runs of one experiment at two physics steps", key=differs.split(" = ", 1)[0])
     return int(steps[1])
 
 

@@ -37,13 +37,14 @@ from typing import Any
 
 import numpy as np
 
+from testbed.config.load import first_difference
 from testbed.errors import ConfigError
 from testbed.execution.experiment import REPLICATE_KEY, Experiment
 from testbed.execution.plan import Plan, RunPlan, check_outputs, plan, prepare
 from testbed.execution.runner import RunResult, _clean, sweep_csv, sweep_rows
 from testbed.recording.trace import Trace
 from testbed.store.lock import folder_lock
-from testbed.store.provenance import canonical_json, write_atomic
+from testbed.store.provenance import write_atomic
 from testbed.sweep.point import Outcome
 from testbed.sweep.spread import spread_rows
 
@@ -103,27 +104,6 @@ def resolved_jobs(jobs: int | None, points: int, estimated_s: float) -> int:
 
 
 # ------------------------------------------------------------------------------------------ resume
-
-
-def _flat(table: Any, prefix: str = "") -> dict[str, Any]:
-    if not isinstance(table, Mapping):
-        return {prefix: table}
-    out: dict[str, Any] = {}
-    for key, value in table.items():
-        out.update(_flat(value, f"{prefix}.{key}" if prefix else str(key)))
-    return out
-
-
-def first_difference(theirs: Mapping[str, Any], ours: Mapping[str, Any]) -> str | None:
-    """The first dotted key whose value differs between two configurations, as ``key = theirs there, ours
-    here`` (and how many more differ), or None when they are the same."""
-    a, b = _flat(json.loads(canonical_json(theirs))), _flat(json.loads(canonical_json(ours)))
-    keys = [k for k in dict.fromkeys([*a, *b]) if a.get(k, "<absent>") != b.get(k, "<absent>")]
-    if not keys:
-        return None
-    k = keys[0]
-    more = f" (and {len(keys) - 1} more key(s))" if len(keys) > 1 else ""
-    return f"{k} = {a.get(k, '<absent>')!r} there, {b.get(k, '<absent>')!r} here{more}"
 
 
 def _finished(run_plan: RunPlan) -> dict[str, Any] | None:
