@@ -519,6 +519,9 @@ def _run(args) -> int:
         return 0
     for line in (*planned.warnings(), *_loss_warnings(planned)):  # e.g. a model unstable where the delay goes
         print(f"testbed run: warning: {line}", file=sys.stderr)
+    if "workspace" in exp.config:  # a map's file: its [workspace] grid is testbed workspace's, not this run's
+        print(f"testbed run: warning: [workspace] is read by `testbed workspace {args.experiment} --out DIR`; this "
+              "runs the file's single base run at its [device] pose", file=sys.stderr)
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
     bar = _Bar()
 

@@ -135,3 +135,11 @@ def test_testbed_workspace_on_one_and_two_jobs_is_the_same_map(tmp_path, capsys)
     assert cli.main([*args, "--out", str(tmp_path / "2")]) == 2  # neither --resume nor --overwrite: refused at once
     err = capsys.readouterr().err
     assert "exists (an earlier run of this map)" in err and len(err.strip().splitlines()) == 2
+
+
+def test_testbed_run_on_a_map_file_says_that_the_map_is_testbed_workspaces(tmp_path, capsys):
+    """`testbed run` on the map's file runs its one base run (a short one here) and says where the grid goes."""
+    assert cli.main(["run", str(SHIPPED), "--out", str(tmp_path), "--set", "run.duration=0.05",
+                     "--set", "output.record=false"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: [workspace] is read by `testbed workspace" in err
