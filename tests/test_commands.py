@@ -67,6 +67,24 @@ def test_experiments_lists_every_shipped_file_with_its_description(capsys):
     assert listed["table2_constant"]["kind"] == "sweep" and listed["bilateral_step"]["kind"] == "experiment"
 
 
+def test_the_shipped_folder_is_found_when_installed_as_a_namespace_package(tmp_path, monkeypatch):
+    """Installed (not from a checkout), ``testbed.experiments`` has no __init__.py: importlib hands back a
+    MultiplexedPath, whose str() is no path. The listing must still find the folder (it listed nothing)."""
+    import importlib.resources
+    from importlib.resources.readers import MultiplexedPath
+
+    from testbed.config import load
+
+    (tmp_path / "one.toml").write_text('name = "one"\ndescription = "installed"\n')
+    real = importlib.resources.files
+    def files(package):
+        return MultiplexedPath(tmp_path) if package == "testbed.experiments" else real(package)
+
+    monkeypatch.setattr(importlib.resources, "files", files)
+    assert load.shipped_folder() == tmp_path
+    assert load.shipped_experiments() == [("one", "experiment", "installed")]
+
+
 def test_run_finds_a_shipped_experiment_by_name_and_a_local_file_first(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     for name in ("bilateral_step", "bilateral_step.toml"):

@@ -139,11 +139,13 @@ def shipped_folder() -> Path | None:
 
     from testbed.store.provenance import PACKAGE_DIR
 
-    try:
-        folder = Path(str(resources.files("testbed.experiments")))
-        if folder.is_dir():
+    try:  # an installed data folder without __init__.py is a namespace package: a MultiplexedPath, whose str() is
+        # no path; its entries are real paths
+        files = resources.files("testbed.experiments")
+        folder = next((Path(str(entry)).parent for entry in files.iterdir() if entry.name.endswith(".toml")), None)
+        if folder is not None and folder.is_dir():
             return folder
-    except (ModuleNotFoundError, TypeError):
+    except (ModuleNotFoundError, TypeError, FileNotFoundError, NotADirectoryError):
         pass
     folder = PACKAGE_DIR.parent / "experiments"
     return folder if folder.is_dir() else None
