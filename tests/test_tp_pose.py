@@ -200,3 +200,13 @@ def test_a_surrogate_of_the_other_loop_is_refused_at_planning(tmp_path, device, 
     with pytest.raises(ConfigError) as err:
         plan(load_experiment(path))
     assert words in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("q", [(0.0, 0.2, 0.3), (0.0, -0.1, 0.6), (0.0, 0.5, 0.0)])
+def test_the_checks_delay_margin_is_where_the_linearized_loops_rightmost_root_crosses(q):
+    """The closed-form margin of the modal split against the exact rightmost root of the whole 6-state delayed loop
+    (``device3.linearized_phantom``): stable 1 % below it, unstable 1 % above."""
+
+    margin = pose_kind.linearized_margin(q, 100.0, 2000.0)
+    loop = device3.linearized_phantom(q, 100.0, 2000.0)
+    assert loop.roots(0.99 * margin, 1)[0].real < 0 < loop.roots(1.01 * margin, 1)[0].real

@@ -326,11 +326,22 @@ def check(config: TransformConfig) -> None:
     p = config.plant
     for q2 in q2s:
         for q3 in q3s:
-            root = _device3.linearized_phantom((0.0, q2, q3), p.b, p.k).roots(float(s.hi), 1)[0]
-            if not root.real < 0:
+            margin = linearized_margin((0.0, q2, q3), p.b, p.k)
+            if not s.hi < margin:
                 raise ConfigError(f"the linearized loop at q = (0, {q2:.4g}, {q3:.4g}) rad is unstable at tau = "
-                                  f"{s.hi:g} s (rightmost root {root.real:.4g} 1/s): lower the grid's delays",
+                                  f"{s.hi:g} s (its delay margin is {margin:.4g} s): lower the grid's delays",
                                   key="transform.hi", value=s.hi)
+
+
+def linearized_margin(q, b: float, k: float) -> float:
+    """The delay margin (s) of the PHANToM's loop linearized at q (rad), tip damper b (N s/m), spring k (N/m): the
+    loop q'' = -M^-1 J^T J (b q' + k q(t - tau)) splits along the eigenvectors of M^-1 J^T J (similar to
+    J M^-1 J^T, eigenvalues 1 / m_i with m_i the tip-space effective masses) into m_i s^2 + b s + k e^{-s tau},
+    each stable exactly below ``plant.delay_margin``'s tau*; the loop's margin is the smallest (closed form,
+    microseconds, where the rightmost root took 45 ms a pose)."""
+    from testbed.physics.plant import ImpedanceParams, delay_margin
+
+    return min(delay_margin(ImpedanceParams(float(m), b, k)).tau_star for m in _device3.effective_masses(q))
 
 
 def outline(config: TransformConfig) -> str:
