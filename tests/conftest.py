@@ -1,7 +1,7 @@
 """Shared fixtures. The paper's TP model is built once per test session (per xdist worker), into a cache that is
 private to the session, so that every surrogate experiment of the tests reuses it. A test that uses one of
-``SLOW_FIXTURES`` (the whole report) is marked slow: left out by default (pyproject's addopts), run by .ci/run's
-second step (``python3 -m pytest -n 2 -m slow``)."""
+``SLOW_FIXTURES`` (the whole report, the paper's TP model, its design and certificate) is marked slow: left out by
+default (pyproject's addopts), run by .ci/run's second step (``python3 -m pytest -n 2 -m slow``)."""
 
 import os
 import tempfile
@@ -14,8 +14,10 @@ from testbed.tp import transform as _transform  # noqa: E402
 
 #: fixtures that make a test long: tests/test_report.py's ``report`` builds the whole report; ``paper_design``
 #: designs the paper's controller by LMIs (about 9 s of CPU per worker) and test_certificate.py's ``shipped``
-#: certifies it twice (Lyapunov-Krasovskii LMIs, about 15 s)
-SLOW_FIXTURES = {"report", "paper_design", "shipped"}
+#: certifies it twice (Lyapunov-Krasovskii LMIs, about 15 s); ``paper_transform`` builds the paper's TP model (137
+#: identifications, about 10 s of CPU on each worker that needs it: in the default step it was a sixth of the
+#: README command's time, and the second step's other worker has the room while the report's keeps one busy)
+SLOW_FIXTURES = {"report", "paper_design", "shipped", "paper_transform"}
 
 
 #: the longest integration tests of the default run (about 0.7-3.7 s each on a quiet core, measured with
