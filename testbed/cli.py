@@ -393,6 +393,17 @@ def _pressing_runs(command: str, name: str, runs, args, start, resume_hint: str)
         signal.signal(signal.SIGTERM, previous)
 
 
+def _pressing_options(p, jobs_default: str, backend_default: str) -> None:
+    """A map command's options for its pressing runs on the sweep engine (``testbed zwidth``, ``workspace``)."""
+    p.add_argument("--overwrite", action="store_true", help="replace the files of earlier runs of the same names")
+    p.add_argument("--jobs", type=_jobs, default=None, metavar="N",
+                   help=f"pressing runs at once (the sweep engine; default: {jobs_default})")
+    p.add_argument("--backend", choices=("local", "ray"), default=None,
+                   help=f"the sweep engine's backend (default: {backend_default})")
+    p.add_argument("--resume", action="store_true", help="keep the runs already in DIR/runs with the same "
+                                                         "configuration and run the rest")
+
+
 def _on_sigterm(signum, frame):
     """SIGTERM (what ``timeout`` and schedulers send): the run in progress stops at its next block and is
     dropped, like Ctrl-C."""
@@ -1019,13 +1030,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a key, e.g. --set 'sweep.delay.value=[0.015]'")
     p.add_argument("--runs", metavar="DIR", help="map a sweep already run into DIR (testbed run EXP --out DIR) instead "
                                                 "of running it")
-    p.add_argument("--overwrite", action="store_true", help="replace the files of earlier runs of the same names")
-    p.add_argument("--jobs", type=_jobs, default=None, metavar="N",
-                   help="pressing runs at once (the sweep engine; default: [sweep] jobs, else all cores)")
-    p.add_argument("--backend", choices=("local", "ray"), default=None,
-                   help="the sweep engine's backend (default: [sweep] backend, else local)")
-    p.add_argument("--resume", action="store_true", help="keep the runs already in DIR/runs with the same "
-                                                         "configuration and run the rest")
+    _pressing_options(p, "[sweep] jobs, else all cores", "[sweep] backend, else local")
     p.set_defaults(handler=_zwidth)
 
     p = sub.add_parser("workspace", help="the PHANToM's largest stable spring across its workspace: exact, beside "
@@ -1041,13 +1046,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output directory: the map, and the runs under DIR/runs")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a key, e.g. --set 'workspace.delays=[0.01]'")
-    p.add_argument("--overwrite", action="store_true", help="replace the files of earlier runs of the same names")
-    p.add_argument("--jobs", type=_jobs, default=None, metavar="N",
-                   help="pressing runs at once (the sweep engine; default: all cores, or one for a short map)")
-    p.add_argument("--backend", choices=("local", "ray"), default=None,
-                   help="the sweep engine's backend (default: local)")
-    p.add_argument("--resume", action="store_true", help="keep the runs already in DIR/runs with the same "
-                                                         "configuration and run the rest")
+    _pressing_options(p, "all cores, or one for a short map", "local")
     p.set_defaults(handler=_workspace)
 
     p = sub.add_parser("transform", help="extended TP model transformation of the device's delayed loop")

@@ -170,15 +170,7 @@ def maps_of(runs: Iterable[tuple[Mapping[str, Any], Mapping[str, Any]]], *, exac
         groups.setdefault(key, {})[cell] = (config, summary)
     maps = []
     for (arch, kind, damping, tau_f, tau_b), cells in groups.items():
-        ks = tuple(sorted({k for k, _ in cells}))
-        bs = tuple(sorted({b for _, b in cells}))
-        shape = (len(bs), len(ks))
-        measured = np.full(shape, "undecided", dtype=object)
-        reasons = np.full(shape, "missing", dtype=object)
-        rate = np.full(shape, np.nan)
-        stable = np.zeros(shape, dtype=bool)
-        rightmost = np.full(shape, np.nan)
-        names = np.full(shape, "", dtype=object)
+        ks, bs, (measured, reasons, rate, stable, rightmost, names) = _map_grid(cells)
         for (k, b), (config, summary) in cells.items():
             i, j = bs.index(b), ks.index(k)
             facts = (summary.get("bilateral") or {}).get("contact_stability") or {}
@@ -198,6 +190,18 @@ def maps_of(runs: Iterable[tuple[Mapping[str, Any], Mapping[str, Any]]], *, exac
                               else "controller", names.astype(str)))
     order = {"none": 0, "damping": 1, "tdpa": 2}
     return sorted(maps, key=lambda m: (m.architecture, order.get(m.controller, 3), m.round_trip))
+
+
+def _map_grid(cells) -> tuple[tuple[float, ...], tuple[float, ...], tuple[np.ndarray, ...]]:
+    """The stiffnesses and dampings of a map's cells (keys (k, b), each sorted) and its arrays, rows b, columns k:
+    the measured class ("undecided" until set), its reason ("missing"), the decay rate, the exact class (False),
+    the exact figure (the rightmost root's real part, or the spectral radius; NaN) and the run names ("")."""
+    ks = tuple(sorted({k for k, _ in cells}))
+    bs = tuple(sorted({b for _, b in cells}))
+    shape = (len(bs), len(ks))
+    return ks, bs, (np.full(shape, "undecided", dtype=object), np.full(shape, "missing", dtype=object),
+                    np.full(shape, np.nan), np.zeros(shape, dtype=bool), np.full(shape, np.nan),
+                    np.full(shape, "", dtype=object))
 
 
 def largest_stable_stiffness(params: ImpedanceParams, remote: _bilateral.Remote, operator: _bilateral.Operator,
@@ -575,15 +579,7 @@ def sampled_maps_of(runs: Iterable[tuple[Mapping[str, Any], Mapping[str, Any]]])
         groups.setdefault(key, {})[(loop.k, loop.damping)] = (loop, config, summary)
     maps = []
     for (period, delay, m, b, velocity, cutoff), cells in groups.items():
-        ks = tuple(sorted({k for k, _ in cells}))
-        bs = tuple(sorted({d for _, d in cells}))
-        shape = (len(bs), len(ks))
-        measured = np.full(shape, "undecided", dtype=object)
-        reasons = np.full(shape, "missing", dtype=object)
-        rate = np.full(shape, np.nan)
-        stable = np.zeros(shape, dtype=bool)
-        rho = np.full(shape, np.nan)
-        names = np.full(shape, "", dtype=object)
+        ks, bs, (measured, reasons, rate, stable, rho, names) = _map_grid(cells)
         base = None
         for (k, d), (loop, config, summary) in cells.items():
             i, j = bs.index(d), ks.index(k)

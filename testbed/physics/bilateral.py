@@ -250,6 +250,14 @@ def _scene_error(path, reason: str) -> ConfigError:
     return ConfigError(reason, key="remote.scene", value=str(path))
 
 
+def _loop_ids(model: mujoco.MjModel) -> tuple[int, int, int, int, int]:
+    """The bilateral scene's ids a stepper reads every step: the operator's and the wall's actuators (the
+    handle's), the slave's coupling actuator, and the slave joint's qpos and dof addresses."""
+    joint = model.joint(PREFIX + "slave_slide").id
+    return (model.actuator("operator").id, model.actuator("wall").id, model.actuator(PREFIX + "coupling").id,
+            int(model.jnt_qposadr[joint]), int(model.jnt_dofadr[joint]))
+
+
 def _read_scene(path: str) -> mujoco.MjSpec:
     return _device.read_mjcf(path, _scene_error, "MJCF scene")
 
@@ -814,10 +822,7 @@ def _stepper(model, data, remote: Remote, plan: ChannelPlan, u: list, taus_b: li
     forward pass writes no history: only advancing the state does)."""
     qpos, qvel, ctrl, frc, sensordata = data.qpos, data.qvel, data.ctrl, data.actuator_force, data.sensordata
     delay = model.actuator_delay
-    op, back = model.actuator("operator").id, model.actuator("wall").id
-    couple = model.actuator(PREFIX + "coupling").id
-    joint = model.joint(PREFIX + "slave_slide").id
-    qs, vs = int(model.jnt_qposadr[joint]), int(model.jnt_dofadr[joint])
+    op, back, couple, qs, vs = _loop_ids(model)
     forward_pass, runge_kutta, step, contact_force = mujoco.mj_forward, mujoco.mj_RungeKutta, mujoco.mj_step, \
         mujoco.mj_contactForce
     kc, bc, sub, pf = remote.coupling_k, remote.coupling_b, plan.physics.substeps, remote.position_force
@@ -890,10 +895,7 @@ def _four_channel_prepare(model, data, remote: Remote, params: ImpedanceParams, 
     (the map from the commands' accelerations to MuJoCo's is affine)."""
     qpos, qvel, qacc, ctrl, frc = data.qpos, data.qvel, data.qacc, data.ctrl, data.actuator_force
     delay = model.actuator_delay
-    op, back = model.actuator("operator").id, model.actuator("wall").id
-    couple = model.actuator(PREFIX + "coupling").id
-    joint = model.joint(PREFIX + "slave_slide").id
-    qs, vs = int(model.jnt_qposadr[joint]), int(model.jnt_dofadr[joint])
+    op, back, couple, qs, vs = _loop_ids(model)
     forward_pass = mujoco.mj_forward
     g = remote.gains
     kc, bc, ms, ds = remote.coupling_k, remote.coupling_b, remote.mass, remote.damping

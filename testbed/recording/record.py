@@ -412,6 +412,15 @@ def _chunks(path: Path):
         raise RecordingError(f"{path}: unreadable recording: {reason}") from None
 
 
+def _steps(batch, column: str) -> np.ndarray | None:
+    """A chunk's ``step`` timeline (int64) where it also holds ``column``, else None (a static chunk, another
+    component)."""
+    names = batch.schema.names
+    if "step" not in names or column not in names:
+        return None
+    return np.asarray(batch.column("step").to_numpy(zero_copy_only=False), dtype=np.int64)
+
+
 def _meta_from(chunks, path: Path) -> dict[str, Any]:
     for chunk in chunks:
         if chunk.entity_path == _META:
@@ -505,10 +514,9 @@ def load_body_poses(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
         if parent != BODIES:
             continue
         batch = chunk.to_record_batch()
-        names = batch.schema.names
-        if "step" not in names or "Transform3D:translation" not in names:
+        step = _steps(batch, "Transform3D:translation")
+        if step is None:
             continue
-        step = np.asarray(batch.column("step").to_numpy(zero_copy_only=False), dtype=np.int64)
         translation = np.array(batch.column("Transform3D:translation").flatten().to_pylist(), dtype=float)
         quaternion = np.array(batch.column("Transform3D:quaternion").flatten().to_pylist(), dtype=float)
         parts.setdefault(body, []).append((step, translation.reshape(-1, 3), quaternion.reshape(-1, 4)))
@@ -555,10 +563,9 @@ def _trace_from(chunks, meta: dict[str, Any], path: Path) -> _trace.Trace:
         if key is None:
             continue
         batch = chunk.to_record_batch()
-        names = batch.schema.names
-        if "step" not in names or "Scalars:scalars" not in names:
+        step = _steps(batch, "Scalars:scalars")
+        if step is None:
             continue
-        step = np.asarray(batch.column("step").to_numpy(zero_copy_only=False), dtype=np.int64)
         values = batch.column("Scalars:scalars").flatten().to_numpy(zero_copy_only=False)
         if len(values) != len(step):
             raise RecordingError(f"{path}: {entity} has {len(values)} values for {len(step)} steps")
