@@ -232,6 +232,29 @@ def test_a_loopback_session_with_one_clock(listener, tmp_path):
     np.testing.assert_allclose([t for t, _ in rows], (np.sort(ex.t1) - ex.t1.min()) / 1e9, rtol=0, atol=1e-12)
 
 
+def _allowed(ex, x_ends):
+    """What the stamps alone allow, by linear programming over every line theta(x) = base + a + b x (listener
+    minus sender, us; x in s since the first send; b in us/s, i.e. ppm) that leaves both one-way delays >= 0:
+    theta(t1) <= t2 - t1 for every packet that arrived, theta(t4) >= t3 - t4 for every echo. Returns the least and
+    the greatest theta (ns) at each of ``x_ends`` and the least and greatest slope (s/s)."""
+    from scipy.optimize import linprog
+
+    t0, r = int(ex.t1.min()), ex.returned
+    xf, xb = (ex.t1 - t0) / 1e9, (ex.t4[r] - t0) / 1e9
+    upper, lower = (ex.t2 - ex.t1) / 1e3, (ex.t3[r] - ex.t4[r]) / 1e3
+    base = float(np.median(upper))
+    a_ub = np.vstack([np.column_stack([np.ones_like(xf), xf]), -np.column_stack([np.ones_like(xb), xb])])
+    b_ub = np.concatenate([upper - base, base - lower])
+
+    def least(c):
+        res = linprog(c, A_ub=a_ub, b_ub=b_ub, bounds=[(None, None)] * 2, method="highs")
+        assert res.status == 0, res.message
+        return float(res.fun)
+
+    thetas = [((base + least([1.0, x])) * 1e3, (base - least([-1.0, -x])) * 1e3) for x in x_ends]
+    return thetas, (least([0.0, 1.0]) * 1e-6, -least([0.0, -1.0]) * 1e-6)
+
+
 def test_an_offset_and_drifting_listener_clock_is_recovered():
     base = time.perf_counter_ns()
     offset, drift = 7_300_000_000, 5e-4  # 7.3 s ahead, 500 ppm fast (five times a quartz's tolerance)
@@ -250,12 +273,26 @@ def test_an_offset_and_drifting_listener_clock_is_recovered():
         stop.set()
         thread.join(2)
         lst.close()
-    assert result.clock.drift == pytest.approx(drift, rel=0.1)
-    ex = result.exchanges
-    true = (base + (ex.t2 - offset - base) / (1 + drift)) - ex.t1  # the listener's stamp on the sender's clock
+    ex, fit = result.exchanges, result.clock
+    t0, r = int(ex.t1.min()), ex.returned
+    true_theta = lambda x: offset + drift * (t0 + np.asarray(x, float) * 1e9 - base)  # noqa: E731  ns, x in s
+    true_forward = (base + (ex.t2 - offset - base) / (1 + drift)) - ex.t1  # the listener's stamp on the sender's clock
+    true_return = ex.t4[r] - (base + (ex.t3[r] - offset - base) / (1 + drift))
+    assert true_forward.min() >= -2 and true_return.min() >= -2  # the reference itself: no negative delay
+    # How well the stamps pin the line depends on how fast the fastest exchanges were, which a loaded host decides;
+    # the tolerances are the stamps' own: the set of every line they allow, by linear programming.
+    ends = (0.0, float((ex.t4[r].max() - t0) / 1e9))
+    thetas, (b_lo, b_hi) = _allowed(ex, ends)
+    assert b_lo - 1e-9 <= drift <= b_hi + 1e-9 and b_lo - 1e-9 <= fit.drift <= b_hi + 1e-9
+    assert b_lo > 0  # the stamps do see the listener run fast (or the checks below could not fail)
+    assert fit.drift_fitted and abs(fit.drift - drift) <= b_hi - b_lo
+    # the one-way delays: off by the fitted line's error, which is linear in time and, like the true line, inside
+    # the allowed band, so at most the band's reach from the true line at the session's two ends
+    reach = max(max(hi - true_theta(x), true_theta(x) - lo) for x, (lo, hi) in zip(ends, thetas, strict=True))
     estimate = result.packets.delay[~result.packets.duplicate][ex.seq] * 1e9
-    # within twice the margin the stamps leave (the drift alone moves the offset by 0.3 ms over 0.6 s)
-    assert np.abs(estimate - true).max() <= 2 * result.clock.margin * 1e9 + 2
+    assert np.abs(estimate - true_forward).max() <= reach + 2
+    # the fitted line leaves the fastest packets at least the room the true line leaves them (it maximizes it)
+    assert fit.margin * 1e9 >= min(true_forward.min(), true_return.min()) - 2
 
 
 # --- the command and its bad input ------------------------------------------------------------------------------
