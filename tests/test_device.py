@@ -104,6 +104,24 @@ def test_unstable_run_stops_cleanly_at_the_position_bound():
     assert all(len(v) == len(x) for v in run.trace.values())
 
 
+def test_a_run_on_a_kept_mjdata_is_the_run_on_a_new_one():
+    # the loop keeps a finished run's MjData for the next run of its scene, reset by mj_resetData: after a run
+    # that stopped past its bound mid-swing (its state, buffers and histories far from rest), the next run of the
+    # scene must give the bits of the same run on a newly allocated MjData
+    args = (P, device.Environment(), device.DeviceConfig(position_bound=0.01), profiles.Constant(0.075))
+    device._DATA.free.clear()
+    unstable = device.simulate(*args, inputs.Step(1.0, 0.1), 60.0)
+    assert unstable.stopped is not None
+    (kept,) = [data for _, data in device._DATA.free.values()]
+    after = device.simulate(*args, inputs.PRBS(0.5, seed=2), 1.5)
+    assert [data for _, data in device._DATA.free.values()] == [kept]  # the same MjData served the second run
+    device._DATA.free.clear()
+    new = device.simulate(*args, inputs.PRBS(0.5, seed=2), 1.5)
+    assert [data for _, data in device._DATA.free.values()] != [kept]
+    for key in new.trace:
+        assert np.array_equal(after.trace[key], new.trace[key]), key
+
+
 def test_same_inputs_same_numbers():
     args = (P, device.Environment(), device.DeviceConfig(), profiles.Uniform(0.001, 0.07, seed=3),
             inputs.PRBS(1.0, seed=5), 0.5)

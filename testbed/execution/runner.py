@@ -759,6 +759,8 @@ def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: 
                                    on_block=on_block, controller=control.law if control is not None else None,
                                    live=packets.link if packets is not None else None)
         _check_stop()
+        if writer is not None:  # the trace's columns to Rerun's threads, encoded while the summary is computed
+            writer.send_queued()
         if dev.link is not None:  # a deadband: from here on the experiment's delay holds the samples it sent
             exp = dataclasses.replace(exp, delay=dev.link.decided())
             assert packets is not None

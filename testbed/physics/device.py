@@ -24,6 +24,7 @@ import bisect
 import copy
 import dataclasses
 import math
+import threading
 import time as _time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -359,6 +360,38 @@ def plan_delays(lo: float, hi: float, environment: Environment, device: DeviceCo
 CONTROL_ACTUATORS = ("motor", "energy")
 
 
+class _DataPool(threading.local):
+    """Each thread's MjData of its finished runs, one per compiled scene (at most ``SCENES``): a run of a scene
+    that this thread has run before takes the last one back, reset by ``mj_resetData``, which is what MjData's
+    constructor does after its allocation (state, history buffers, warning counters: the same bits as a new one,
+    checked in the tests). 3 us instead of the 0.5 ms that allocating the delay and sensor histories takes, 0.4 %
+    of a 20 s run and 4 % of a sweep's 1.5 s point. Per thread, so that concurrent runs never share one; a run that
+    raises gives nothing back."""
+
+    SCENES = 8
+
+    def __init__(self) -> None:
+        self.free: dict[int, tuple[mujoco.MjModel, mujoco.MjData]] = {}
+
+    def take(self, compiled: mujoco.MjModel, model: mujoco.MjModel) -> mujoco.MjData:
+        """An MjData for ``model`` (a copy of ``compiled``), in MuJoCo's initial state."""
+        kept = self.free.pop(id(compiled), None)
+        if kept is None or kept[0] is not compiled:
+            return mujoco.MjData(model)
+        mujoco.mj_resetData(model, kept[1])
+        return kept[1]
+
+    def give(self, compiled: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """A finished run's MjData, kept for the next run of ``compiled`` in this thread."""
+        self.free.pop(id(compiled), None)
+        self.free[id(compiled)] = (compiled, data)  # the newest last: the oldest scene goes first
+        while len(self.free) > self.SCENES:
+            del self.free[next(iter(self.free))]
+
+
+_DATA = _DataPool()
+
+
 @lru_cache(maxsize=64)
 def _compiled(params: ImpedanceParams, environment: Environment, plan: PhysicsPlan, interp: str,
               record_steps: int, control: int = 0, servo: ServoConfig | None = None) -> mujoco.MjModel:
@@ -453,7 +486,13 @@ def build_model(params: ImpedanceParams, environment: Environment, plan: Physics
     control: how many of ``CONTROL_ACTUATORS`` to add (0: none, the scene as it is; 1: the motor; 2: both).
     servo: a sampled device's settings (``device_spec``).
     """
-    model = copy.copy(_compiled(params, environment, plan, interp, int(record_steps), int(control), servo))
+    return _fresh_model(_compiled(params, environment, plan, interp, int(record_steps), int(control), servo), plan,
+                        tau0, control)
+
+
+def _fresh_model(compiled: mujoco.MjModel, plan: PhysicsPlan, tau0: float, control: int) -> mujoco.MjModel:
+    """A copy of a compiled scene with the run's first delay (s) in its delayed actuators."""
+    model = copy.copy(compiled)
     if plan.delayed:
         model.actuator_delay[model.actuator("wall").id] = tau0
         if control > 1:
@@ -577,9 +616,10 @@ def simulate(params: ImpedanceParams, environment: Environment, device: DeviceCo
     # the delay at the control instants, as recorded (a deadband's: the link's ages, filled block by block)
     tau_t = profile.sample(t, device.control_dt) if link is None else np.zeros(n + 1)
     control = 0 if controller is None else 2 if getattr(controller, "energy", False) else 1
-    model = build_model(params, environment, plan, interp="zoh" if plan.network else device.interp,
-                        tau0=float(taus_phys[0]), record_steps=min(BLOCK, n) * sub, control=control)
-    data = mujoco.MjData(model)
+    compiled = _compiled(params, environment, plan, "zoh" if plan.network else device.interp, min(BLOCK, n) * sub,
+                         control, None)
+    model = _fresh_model(compiled, plan, float(taus_phys[0]), control)
+    data = _DATA.take(compiled, model)
     rows = np.empty((n + 1, len(SENSORS)))
     history = _SensorHistory(model, data, sub)
     u = None
@@ -613,6 +653,7 @@ def simulate(params: ImpedanceParams, environment: Environment, device: DeviceCo
     stopped, last, simulated, wall_time = drive(n, steps, last_instant, checked,
                                                 lambda k0, k1: _slice(t, rows, tau_t, k0, k1, u), on_block)
     trace = _slice(t, rows, tau_t, 0, last + 1, u)
+    _DATA.give(compiled, data)
     return DeviceRun({k: v.copy() for k, v in trace.items()}, stopped, plan, wall_time, steps=simulated * sub,
                      link=link)
 
@@ -821,10 +862,9 @@ def _slice(t, rows, tau_t, k0: int, k1: int, u=None) -> dict[str, np.ndarray]:
 def _check_bound(rows, k0: int, k1: int, bound: float, control_dt: float) -> tuple[str | None, int]:
     """(None, k1 - 1) if |x| < bound on rows k0..k1-1, else (why, the first row past the bound)."""
     x = rows[k0:k1, 0]
-    bad = ~(np.abs(x) < bound)
-    if not bad.any():
+    if np.abs(x).max(initial=0.0) < bound:  # two NumPy calls after each block (a NaN makes the peak NaN: not <)
         return None, k1 - 1
-    k = k0 + int(np.argmax(bad))
+    k = k0 + int(np.argmax(~(np.abs(x) < bound)))
     value = rows[k, 0]
     what = "not finite" if not math.isfinite(value) else f"|x| = {abs(value):.3g} m"
     return (f"stopped at t = {k * control_dt:.3f} s: {what} passed device.position_bound = {bound:g} m "

@@ -244,9 +244,11 @@ class RecordingWriter:
         self._pending.append({key: np.array(values, copy=True) for key, values in block.items()})
         self._pending_rows += len(block["t"])
         if self._pending_rows >= self.BATCH_ROWS:
-            self._send_pending()
+            self.send_queued()
 
-    def _send_pending(self) -> None:
+    def send_queued(self) -> None:
+        """Send the queued blocks now (``finish`` does it too): a run calls it as its loop ends, so that Rerun's
+        threads encode the columns while the run computes its summary, instead of after it."""
         if not self._pending:
             return
         keys = set.intersection(*(set(b) for b in self._pending))
@@ -347,7 +349,7 @@ class RecordingWriter:
                versions: Mapping[str, str]) -> Path:
         """Store the metadata that makes the recording self-describing, flush, and rename into place."""
         try:
-            self._send_pending()
+            self.send_queued()
             meta: dict[str, Any] = {
                 "layout_version": LAYOUT_VERSION,
                 "config_json": json.dumps(config, sort_keys=True),
