@@ -417,18 +417,17 @@ def test_design_cli_and_loading_writes_nothing(paper_transform, tmp_path, monkey
     from testbed.execution.experiment import load_experiment
 
     config = shipped_experiment("tp_design.toml")
-    assert main(["design", str(config), "--out", str(tmp_path / "d")]) == 0
-    c = closedloop.load(tmp_path / "d")
+    # (one design, about 6 s: into a directory whose name has a dot, a directory and not a file stem)
+    assert main(["design", str(config), "--out", str(tmp_path / "design.v2")]) == 0
+    c = closedloop.load(tmp_path / "design.v2")
     assert c.feedforward == "static_gain" and c.metadata["verification"]["meets_target"]
+    assert (tmp_path / "design.v2" / "controller.npz").is_file() and not (tmp_path / "controller.npz").exists()
     assert main(["design", str(config), "--out", str(tmp_path / "e"), "--set", "design.rounds=0"]) == 2
     assert "design.rounds" in capsys.readouterr().err
     for bad in ("-1", "500"):  # negative, or more than the model plant's b = 100 N s/m (the device's b < 0)
         assert main(["design", str(config), "--out", str(tmp_path / "f"), "--set", f"design.pre_damping={bad}"]) == 2
         assert "design.pre_damping" in capsys.readouterr().err
     assert not (tmp_path / "f").exists()
-    # a directory name with a dot is a directory, not a file stem
-    assert main(["design", str(config), "--out", str(tmp_path / "design.v2")]) == 0
-    assert (tmp_path / "design.v2" / "controller.npz").is_file() and not (tmp_path / "controller.npz").exists()
     # loading the shipped controller experiment resolves its design config but designs nothing yet
     empty = tmp_path / "cache"
     empty.mkdir()
