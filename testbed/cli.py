@@ -878,6 +878,9 @@ def _live_serve(args, exp, remote) -> int:
     SIGINT / SIGTERM (exit 0)."""
     import signal
 
+    from testbed.live.loop import check_live
+
+    check_live(exp)  # what the device side would refuse is not served either
     law = remote.environment_law(exp.environment, exp.plant)
     sock = remote.bind(args.serve, args.host or "127.0.0.1")
     caught: list[int] = []

@@ -328,6 +328,19 @@ def test_bad_live_values_are_one_line_and_write_nothing(tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("shipped", ["cartesian3_spring.toml", "phantom_wall.toml"])
+def test_a_three_axis_device_is_refused_on_both_sides_in_one_line(shipped, tmp_path, capsys):
+    # the live loop's safety layer, wire format and remote side are one-axis: a three-axis experiment used to run
+    # as the slider without a word
+    path = ROOT / "experiments" / shipped
+    out = tmp_path / "out"
+    for extra in (["--out", str(out)], ["--serve", "0"]):
+        assert main(["live", str(path), *extra]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "device.model" in err[0] and "one-axis" in err[0], err
+    assert not out.exists()
+
+
 def _free_port() -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))

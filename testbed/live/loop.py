@@ -244,6 +244,10 @@ def check_live(exp) -> None:
         raise ConfigError("a sweep: the live loop runs one point (pin the swept keys with --set)", key="sweep")
     if exp.bilateral:
         raise ConfigError("the live loop runs the single-channel loop (spring or virtual wall)", key="remote.kind")
+    if exp.device.model != "slider":  # its safety layer, wire format and remote side carry one axis
+        raise ConfigError("the live loop runs the one-axis slider: its safety layer, wire format and remote side "
+                          "are one-axis (three-axis devices run simulated: testbed run)", key="device.model",
+                          value=exp.device.model)
     if exp.controller is not None:
         raise ConfigError("a local controller is not in the live loop yet", key="controller.kind")
     if exp.environment.kind == "wall":
