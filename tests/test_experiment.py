@@ -141,3 +141,25 @@ def test_loading_and_the_workers_preload_import_no_heavy_package(what, code):
              f"print(','.join(m for m in {HEAVY!r} if m in sys.modules))")
     proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300, check=True)
     assert proc.stdout.strip() == "", f"{what} imported {proc.stdout.strip()}"
+
+
+def test_the_time_estimate_counts_a_three_axis_servos_own_physics_steps():
+    # the PHANToM's joint servo advances its own physics steps per servo period ("auto": ceil((b / m_tip) T /
+    # SERVO_STEP)), which the delay buffer's plan does not count (substeps 1 there); the estimate counted those and
+    # was 45x under the measured time (benchmarks/plan_estimate.py)
+    from testbed.execution import plan as _plan
+    from testbed.physics import device3, servo3
+
+    def estimate(*extra):
+        exp = load_experiment(shipped_experiment("phantom_servo.toml"), ["run.duration=1.0", *extra])
+        return exp, _plan.plan(exp).runs[0]
+
+    exp, auto = estimate()
+    setup = device3.setup_of(exp.device, exp.environment)
+    assert setup is not None and auto.physics.substeps == 1
+    sub = servo3.substeps(exp.plant, exp.device, setup.pose, setup.model)
+    assert sub > 10  # the linkage's damping over its tip mass at 1 kHz
+    assert auto.estimated_s == pytest.approx(estimate(f"device.substeps={sub}")[1].estimated_s, rel=1e-12)
+    # each physics step of the servo's period counts, 1000 control steps of ten more each
+    ten, twenty = estimate("device.substeps=10")[1], estimate("device.substeps=20")[1]
+    assert twenty.estimated_s - ten.estimated_s == pytest.approx(1000 * 10 * _plan.STEP_COST_S["linkage"], rel=1e-9)

@@ -328,11 +328,11 @@ def test_bad_live_values_are_one_line_and_write_nothing(tmp_path, capsys):
     assert not out.exists()
 
 
-@pytest.mark.parametrize("shipped", ["cartesian3_spring.toml", "phantom_wall.toml"])
-def test_a_three_axis_device_is_refused_on_both_sides_in_one_line(shipped, tmp_path, capsys):
+@pytest.mark.parametrize("name", ["cartesian3_spring.toml", "phantom_wall.toml"])
+def test_a_three_axis_device_is_refused_on_both_sides_in_one_line(name, tmp_path, capsys):
     # the live loop's safety layer, wire format and remote side are one-axis: a three-axis experiment used to run
     # as the slider without a word
-    path = ROOT / "experiments" / shipped
+    path = ROOT / "experiments" / name
     out = tmp_path / "out"
     for extra in (["--out", str(out)], ["--serve", "0"]):
         assert main(["live", str(path), *extra]) == 2

@@ -32,8 +32,19 @@ from testbed.store.files import check_folder_path
 
 #: the longest file name most file systems take (bytes); a run's temporary name adds ``.<pid>.tmp``
 NAME_MAX = 255
-#: rough cost of one physics step with the surrogate and the recording beside it (s), for the time estimate
-STEP_COST_S = 15e-6
+#: rough costs of a run (s), for its time estimate (``run_cost_s``), measured on a quiet 2-core machine
+#: (``benchmarks/plan_estimate.py`` prints every shipped experiment's time beside its estimate): per physics step
+#: with the surrogate and the recording beside it, by loop (the slider's 15 us is a 7 us ``mj_step`` with the
+#: Python and the recording around it; the bilateral loop steps master and slave, in Python at each step)
+STEP_COST_S = {"slider": 15e-6, "bilateral": 20e-6, "cartesian3": 10e-6, "linkage": 22e-6}
+#: per control step of the three-axis loops' own Python (kinematics, J^T F, the servo's per-joint reads)
+CONTROL_COST_S = {"slider": 0.0, "bilateral": 0.0, "cartesian3": 10e-6, "linkage": 35e-6}
+#: per control step of the pose-scheduled TP surrogate (its schedule, weights and one matrix exponential a step)
+POSE_SURROGATE_COST_S = 0.4e-3
+#: per control step of a packet delay (the channel's reception, the receiver's hold, the packet log)
+NETWORK_COST_S = 8e-6
+#: once per run with a designed controller: its design read and its closed loop's exact delay margin in the summary
+DESIGNED_CONTROLLER_COST_S = 0.25
 #: rough cost of building the paper's TP model (s), for the time estimate
 BUILD_COST_S = 30.0
 
@@ -503,6 +514,32 @@ def _check_design_file(path: Path, mtime_ns: int, size: int) -> None:
     load_config(path)
 
 
+def run_cost_s(exp: Experiment, physics, steps: int) -> float:
+    """A rough estimate of a run's time (s): ``steps`` control steps of its loop, each of its physics steps at the
+    loop's cost (``STEP_COST_S``) beside the loop's own cost per control step (``CONTROL_COST_S``, the pose
+    surrogate's, a packet delay's), and once a designed controller's summary. A three-axis sampled servo advances
+    its own physics steps per servo period, which its plan (``physics``, the delay buffer's) does not count: they
+    are taken from ``servo3.substeps``. An estimate for the plan's display and the sweep engine's choice of
+    workers, within about 2x of the measured times (``benchmarks/plan_estimate.py``)."""
+    model = exp.device.model
+    kind = "bilateral" if exp.bilateral else "slider" if model == "slider" else \
+        "cartesian3" if model == "cartesian3" else "linkage"  # the PHANToM or a device file of the user's
+    substeps = physics.substeps
+    if kind in ("cartesian3", "linkage") and exp.device.servo(exp.environment) is not None:
+        from testbed.physics import device3, servo3
+
+        setup = device3.setup_of(exp.device, exp.environment)
+        assert setup is not None  # a three-axis model
+        substeps = servo3.substeps(exp.plant, exp.device, setup.pose, setup.model)
+    per_step = substeps * STEP_COST_S[kind] + CONTROL_COST_S[kind]
+    if exp.surrogate is not None and kind in ("cartesian3", "linkage"):
+        per_step += POSE_SURROGATE_COST_S
+    if getattr(exp.delay, "network", False):
+        per_step += NETWORK_COST_S
+    designed = exp.controller is not None and exp.controller.config_path is not None
+    return steps * per_step + (DESIGNED_CONTROLLER_COST_S if designed else 0.0)
+
+
 def _model_key(exp: Experiment) -> tuple:
     """What a run's model plan depends on: sweep points that share it share one plan (checking a sweep stays
     linear in its size, with one model look-up per distinct model)."""
@@ -532,7 +569,7 @@ def plan_run(exp: Experiment, out_dir: Path | None = None, *, models: dict | Non
     samples = round(exp.duration / exp.device.control_dt) + 1
     # the estimate the experiment's limit is checked with at load (schema.MAX_RUN_MEMORY), not checked again
     memory = schema.run_memory(samples - 1, physics.substeps, not exp.delay.constant)
-    estimated = (samples - 1) * physics.substeps * STEP_COST_S
+    estimated = run_cost_s(exp, physics, samples - 1)
     outputs = _outputs(exp, out_dir) if out_dir is not None else ()
     return RunPlan(exp, physics, model, samples, memory, estimated, outputs)
 
