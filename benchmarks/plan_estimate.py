@@ -7,7 +7,7 @@ at ``run.duration = --seconds``: the run is planned (``testbed.plan``, with an o
 or load its models and compile its scenes, then run again, timed (``runner.run_one``, its recording and JSON
 written). Printed per experiment: the loop (``plan.run_cost_s``' kind), physics steps per control step, the
 measured wall time, the plan's estimate (``RunPlan.estimated_s``) and their ratio; last, the range of the ratios.
-The estimate is meant to be within about 2x (``testbed run --plan`` says "about"; the sweep engine picks its
+The estimate is meant to be within 0.5-2.5x (``testbed run --plan`` says "about"; the sweep engine picks its
 workers by it): a ratio far from 1 names a loop whose cost constants in ``testbed/execution/plan.py`` are off.
 """
 

@@ -236,7 +236,8 @@ def _allowed(ex, x_ends):
     """What the stamps alone allow, by linear programming over every line theta(x) = base + a + b x (listener
     minus sender, us; x in s since the first send; b in us/s, i.e. ppm) that leaves both one-way delays >= 0:
     theta(t1) <= t2 - t1 for every packet that arrived, theta(t4) >= t3 - t4 for every echo. Returns the least and
-    the greatest theta (ns) at each of ``x_ends`` and the least and greatest slope (s/s)."""
+    the greatest theta (ns) at each of ``x_ends``, the least and greatest slope (s/s), and the largest room (ns) a
+    line can leave the fastest packet of either leg."""
     from scipy.optimize import linprog
 
     t0, r = int(ex.t1.min()), ex.returned
@@ -252,7 +253,12 @@ def _allowed(ex, x_ends):
         return float(res.fun)
 
     thetas = [((base + least([1.0, x])) * 1e3, (base - least([-1.0, -x])) * 1e3) for x in x_ends]
-    return thetas, (least([0.0, 1.0]) * 1e-6, -least([0.0, -1.0]) * 1e-6)
+    # the largest room m any line leaves the fastest packet of either leg: theta(t1) + m <= t2 - t1 and
+    # theta(t4) - m >= t3 - t4, m maximized
+    with_room = np.hstack([a_ub, np.ones((len(a_ub), 1))])
+    room = linprog([0.0, 0.0, -1.0], A_ub=with_room, b_ub=b_ub, bounds=[(None, None)] * 3, method="highs")
+    assert room.status == 0, room.message
+    return thetas, (least([0.0, 1.0]) * 1e-6, -least([0.0, -1.0]) * 1e-6), -room.fun * 1e3
 
 
 def test_an_offset_and_drifting_listener_clock_is_recovered():
@@ -282,10 +288,15 @@ def test_an_offset_and_drifting_listener_clock_is_recovered():
     # How well the stamps pin the line depends on how fast the fastest exchanges were, which a loaded host decides;
     # the tolerances are the stamps' own: the set of every line they allow, by linear programming.
     ends = (0.0, float((ex.t4[r].max() - t0) / 1e9))
-    thetas, (b_lo, b_hi) = _allowed(ex, ends)
+    thetas, (b_lo, b_hi), room = _allowed(ex, ends)
     assert b_lo - 1e-9 <= drift <= b_hi + 1e-9 and b_lo - 1e-9 <= fit.drift <= b_hi + 1e-9
-    assert b_lo > 0  # the stamps do see the listener run fast (or the checks below could not fail)
-    assert fit.drift_fitted and abs(fit.drift - drift) <= b_hi - b_lo
+    assert b_lo > 0 and fit.drift_fitted  # the stamps do see the listener run fast (or the checks below could not fail)
+    # the fitted line is the one farthest inside: its margin is the largest room, and it leaves that room to the
+    # fastest packet of each leg (the delays it reports: both legs' least equal, the offset centred)
+    assert abs(fit.margin * 1e9 - room) <= 1.0
+    forward = result.packets.delay[~result.packets.duplicate & ~result.packets.lost] * 1e9
+    back = result.return_packets.delay[~result.return_packets.duplicate & ~result.return_packets.lost] * 1e9
+    assert abs(forward.min() - room) <= 2.0 + drift * room and abs(back.min() - room) <= 2.0 + drift * room
     # the one-way delays: off by the fitted line's error, which is linear in time and, like the true line, inside
     # the allowed band, so at most the band's reach from the true line at the session's two ends
     reach = max(max(hi - true_theta(x), true_theta(x) - lo) for x, (lo, hi) in zip(ends, thetas, strict=True))

@@ -520,7 +520,7 @@ def run_cost_s(exp: Experiment, physics, steps: int) -> float:
     surrogate's, a packet delay's), and once a designed controller's summary. A three-axis sampled servo advances
     its own physics steps per servo period, which its plan (``physics``, the delay buffer's) does not count: they
     are taken from ``servo3.substeps``. An estimate for the plan's display and the sweep engine's choice of
-    workers, within about 2x of the measured times (``benchmarks/plan_estimate.py``)."""
+    workers, within 0.5-2.5x of the measured times on a quiet machine (``benchmarks/plan_estimate.py``)."""
     model = exp.device.model
     kind = "bilateral" if exp.bilateral else "slider" if model == "slider" else \
         "cartesian3" if model == "cartesian3" else "linkage"  # the PHANToM or a device file of the user's
@@ -534,9 +534,8 @@ def run_cost_s(exp: Experiment, physics, steps: int) -> float:
     per_step = substeps * STEP_COST_S[kind] + CONTROL_COST_S[kind]
     if exp.surrogate is not None and kind in ("cartesian3", "linkage"):
         per_step += POSE_SURROGATE_COST_S
-    if getattr(exp.delay, "network", False):
-        per_step += NETWORK_COST_S
-    designed = exp.controller is not None and exp.controller.config_path is not None
+    per_step += NETWORK_COST_S * sum(bool(getattr(d, "network", False)) for d in (exp.delay, exp.delay_forward))
+    designed = exp.controller is not None and exp.controller.kind == "tp"  # a design file, or its folder
     return steps * per_step + (DESIGNED_CONTROLLER_COST_S if designed else 0.0)
 
 

@@ -365,8 +365,8 @@ class _DataPool(threading.local):
     that this thread has run before takes the last one back, reset by ``mj_resetData``, which is what MjData's
     constructor does after its allocation (state, history buffers, warning counters: the same bits as a new one,
     checked in the tests). 3 us instead of the 0.5 ms that allocating the delay and sensor histories takes, 0.4 %
-    of a 20 s run and 4 % of a sweep's 1.5 s point. Per thread, so that concurrent runs never share one; a run that
-    raises gives nothing back."""
+    of a 20 s run and 4 % of a 1.5 s run that repeats a scene (a sweep over the input or the seed). Per thread, so
+    that concurrent runs never share one; a run that raises gives nothing back."""
 
     SCENES = 8
 
