@@ -96,3 +96,28 @@ def test_theil_sen_slope_by_hand():
     assert stability.theil_sen_slope(x, y) == 2.0
     # equal x carry no slope: the pairs with x_j > x_i only (1, 1), (1, 3) and (2, 0): slopes -1, -3
     assert stability.theil_sen_slope(np.array([1.0, 1.0, 2.0]), np.array([1.0, 3.0, 0.0])) == -2.0
+
+
+def test_a_tp_designs_first_unstable_delay_is_computed_once_per_design_and_scan():
+    # the tp loop's summary scans 31 exact roots per run (about 0.3 s); the result is kept per process, keyed by
+    # every number the closed loop is built from: a changed gain, plant or scan end must compute again
+    from types import SimpleNamespace
+
+    calls = []
+
+    def design(k=1.0, b=100.0):
+        return SimpleNamespace(grid=np.linspace(0.0, 0.1, 5), weights_table=np.ones((5, 2)) / 2,
+                               vertices=np.zeros((2, 2, 3)), K=np.full((2, 1, 2), k), X=np.eye(2),
+                               plant=ImpedanceParams(1.0, b, 2000.0), mapping="state", feedforward="none",
+                               pre_damping=0.0)
+
+    def first(d, top):
+        return stability._first_unstable(d, top, lambda: calls.append((d.K[0, 0, 0], d.plant.b, top)) or 0.07)
+
+    stability._FIRST_UNSTABLE.clear()
+    assert first(design(), 0.3) == 0.07 and first(design(), 0.3) == 0.07 and len(calls) == 1
+    first(design(k=1.0 + 1e-15), 0.3)  # a gain changed in its last digits
+    first(design(b=101.0), 0.3)
+    first(design(), 0.4)
+    assert calls == [(1.0, 100.0, 0.3), (1.0 + 1e-15, 100.0, 0.3), (1.0, 101.0, 0.3), (1.0, 100.0, 0.4)]
+    stability._FIRST_UNSTABLE.clear()

@@ -209,6 +209,26 @@ def _rightmost(a0: bytes, a1: bytes, n: int, tau: float) -> complex:
     return complex(characteristic_roots(A0, A1, tau, count=1)[0])
 
 
+#: the tp designs' first unstable constant delays computed in this process (``_first_unstable``)
+_FIRST_UNSTABLE: dict[tuple, float] = {}
+
+
+def _first_unstable(design, top: float, compute) -> float:
+    """A tp design's first unstable constant delay scanned to ``top`` (s): ``compute()`` once per distinct design
+    and scan in a process (31 exact roots, about 0.3 s: a sweep's points at any delay up to 0.15 s, a run repeated,
+    the report's control rows), keyed by the bytes of everything its closed loop is built from, so that the same
+    doubles go in and the same number comes out."""
+    parts = [np.ascontiguousarray(a, dtype=float).tobytes() for a in (design.grid, design.weights_table,
+                                                                       design.vertices, design.K, design.X)]
+    key = (tuple(parts), design.plant, design.mapping, design.feedforward, float(design.pre_damping), float(top),
+           TP_SCAN_STEP)
+    if key not in _FIRST_UNSTABLE:
+        if len(_FIRST_UNSTABLE) >= 64:
+            _FIRST_UNSTABLE.clear()
+        _FIRST_UNSTABLE[key] = compute()
+    return _FIRST_UNSTABLE[key]
+
+
 def margin_summary(exp) -> dict[str, Any]:
     """The run summary's ``margin`` of the spring loop with its controller (``ExactLoop``).
 
@@ -236,7 +256,8 @@ def margin_summary(exp) -> dict[str, Any]:
 
             design = load(exp.controller.resolve_design())
             top = max(0.3, 2.0 * loop.tau)
-            first = largest_stable_delay(design.closed_loop, 0.0, top, step=TP_SCAN_STEP)
+            first = _first_unstable(design, top, lambda: largest_stable_delay(design.closed_loop, 0.0, top,
+                                                                              step=TP_SCAN_STEP))
             tau_star: float | None = first if first < top else None
             out.update(tau_star=tau_star, omega_c=None, scanned_to=top, scan_step=TP_SCAN_STEP)
         else:
