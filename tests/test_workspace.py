@@ -6,7 +6,7 @@ import pytest
 
 from testbed.errors import ConfigError
 from testbed.execution import workspace
-from testbed.physics import phantom, plant
+from testbed.physics import device3, phantom, plant
 from testbed.physics.plant import ImpedanceParams
 
 B, TAU = 20.0, 0.01
@@ -33,7 +33,12 @@ def test_k_max_elsewhere_is_the_heaviest_tip_mode():
     q = (0.4, 0.5, 0.9)
     j = phantom.jacobian(q)
     masses = np.linalg.eigvalsh(np.linalg.inv(j @ np.linalg.inv(phantom.mass_matrix(q)) @ j.T))
-    assert workspace.stiffness_max(q, B, 0.02) == pytest.approx(scalar_k_max(masses, B, 0.02), rel=1e-8)
+    k_max = workspace.stiffness_max(q, B, 0.02)
+    assert k_max == pytest.approx(scalar_k_max(masses, B, 0.02), rel=1e-8)
+    # the whole 6-state loop's rightmost root crosses the axis there (no modal split assumed)
+    for factor, sign in ((0.999, -1.0), (1.001, 1.0)):
+        root = device3.linearized_phantom(q, B, factor * k_max).roots(0.02, 1)[0]
+        assert sign * root.real > 0.0
 
 
 def test_pressing_runs_either_side_of_k_max_are_classed_as_the_exact_loop():

@@ -3,11 +3,11 @@ across the workspace"): the exact K_max of the loop linearized at each pose per 
 device beside it, classed by the decay of their spring force.
 
 Exact: at a pose q the paper's spring per axis, linearized (``device3.linearized_phantom``: M(q) dq'' = J^T (F_h -
-b J dq' - K J dq(t - tau))), is stable exactly for 0 < K < K_max(q, tau); K_max is the root in K of the real part
-of the loop's rightmost root (``LinearizedLoop.roots``), found by Brent's method on a bracket grown by doubling
-(the real part is continuous in K and negative below K_max, positive above). Poses: M(q) and J(q)^T J(q) do
-not depend on q1 (a turn of the whole arm about the vertical axis), so the map is over (q2, q3) at
-q1 = 0, where the tip moves in the workspace's (x, z) plane.
+b J dq' - K J dq(t - tau))), is stable exactly for 0 < K < K_max(q, tau); the loop splits along the tip-space
+effective masses into scalar loops, so K_max is the smallest of their closed-form stiffness margins (the tests
+check it against the whole loop's rightmost root, ``LinearizedLoop.roots``, either side of K_max). Poses: M(q)
+and J(q)^T J(q) do not depend on q1 (a turn of the whole arm about the vertical axis), so the map is over (q2, q3)
+at q1 = 0, where the tip moves in the workspace's (x, z) plane.
 
 Measured: a step push along a direction at the pose, the spring at K = factor x K_max, a constant delay; the class
 of the run from the decay of f_wall (the spring's force along the push, ``decay.contact_stability``; a run's
@@ -33,18 +33,13 @@ from testbed.physics import device, device3, inputs, phantom, profiles
 from testbed.physics.plant import ImpedanceParams
 
 
-def rightmost_real(q: Sequence[float], b: float, k: float, tau: float) -> float:
-    """The real part (1/s) of the rightmost root of the PHANToM's loop linearized at q (rad), tip damper b
-    (N s/m), spring k (N/m) per axis, delay tau (s)."""
-    return float(device3.linearized_phantom(q, b, k).roots(tau, 1)[0].real)
-
-
-def stiffness_max(q: Sequence[float], b: float, tau: float, rtol: float = 1e-9, guess: float | None = None) -> float:
+def stiffness_max(q: Sequence[float], b: float, tau: float) -> float:
     """The largest stable spring K_max (N/m) of the PHANToM's linearized loop at q (rad) with tip damper b
-    (N s/m) and delay tau (s) (module docstring); rtol: relative tolerance on K; guess (N/m): where the bracket
-    starts (0.9 and 1.1 x guess, halved or doubled until it holds the root; e.g. a neighbouring pose's K_max: fewer
-    roots; default pi b / (2 tau), the K_max of the massless loop b s + k e^{-s tau})."""
-    from scipy.optimize import brentq
+    (N s/m) and delay tau (s) (module docstring): the loop splits along the tip-space effective masses m_i
+    (``device3.effective_masses``) into m_i s^2 + b s + k e^{-s tau} (as ``pose_kind.linearized_margin``), each
+    stable exactly below ``plant.stiffness_margin``'s closed-form k_max; K_max is the smallest (the heaviest mode).
+    Microseconds a pose, where Brent's method on the loop's rightmost root took about ten roots."""
+    from testbed.physics.plant import stiffness_margin
 
     if not (math.isfinite(tau) and tau > 0.0):
         raise ConfigError("must be a finite delay > 0 (s)", key="tau", value=tau)
@@ -52,18 +47,7 @@ def stiffness_max(q: Sequence[float], b: float, tau: float, rtol: float = 1e-9, 
         raise ConfigError("must be a finite tip damping > 0 (N s/m)", key="b", value=b)
     if not phantom.within_limits(q):
         raise ConfigError("outside the PHANToM's joint limits", key="pose", value=tuple(q))
-    guess = 0.5 * math.pi * b / tau if guess is None else guess
-    lo, shrunk = 0.9 * guess, False
-    while rightmost_real(q, b, lo, tau) >= 0.0:
-        lo, shrunk = lo / 2.0, True
-        if lo < 1e-6:
-            raise ConfigError("no stable spring at this pose and delay", key="pose", value=tuple(q))
-    hi = 2.0 * lo if shrunk else 1.1 * guess
-    while rightmost_real(q, b, hi, tau) < 0.0:
-        lo, hi = hi, 2.0 * hi
-        if hi > 1e9:
-            raise ConfigError("no bound on the stable spring at this pose and delay", key="pose", value=tuple(q))
-    return float(brentq(lambda k: rightmost_real(q, b, k, tau), lo, hi, rtol=rtol, xtol=1e-12))
+    return min(stiffness_margin(ImpedanceParams(float(m), b, 1.0), tau).k_max for m in device3.effective_masses(q))
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,7 +75,6 @@ def stiffness_map(q2: Sequence[float], q3: Sequence[float], delays: Sequence[flo
     q2a, q3a, da = (np.asarray(v, dtype=float) for v in (q2, q3, delays))
     k_max = np.full((len(q2a), len(q3a), len(da)), np.nan)
     tip = np.full((len(q2a), len(q3a), 3), np.nan)
-    last: list[float | None] = [None] * len(da)  # the previous pose's K_max per delay: the next bracket's start
     for i, a in enumerate(q2a):
         for j, c in enumerate(q3a):
             q = (0.0, float(a), float(c))
@@ -99,7 +82,7 @@ def stiffness_map(q2: Sequence[float], q3: Sequence[float], delays: Sequence[flo
             if not phantom.within_limits(q):
                 continue
             for n, tau in enumerate(da):
-                k_max[i, j, n] = last[n] = stiffness_max(q, b, float(tau), guess=last[n])
+                k_max[i, j, n] = stiffness_max(q, b, float(tau))
     return StiffnessMap(q2a, q3a, da, float(b), k_max, tip)
 
 

@@ -21,7 +21,7 @@ def run_map(exp, out_dir: str | Path | None = None, *, jobs: int | None = None, 
     the exact map is known. Returns the ``WorkspaceMap``. A failed run raises ``PointsFailed`` after the others
     finished, as a sweep does; bad input a ConfigError before anything is written."""
     spec = _workspace.workspace_spec(exp)
-    if out_dir is not None and not (resume or overwrite):  # refused before the exact map's minute, not after it
+    if out_dir is not None and not (resume or overwrite):  # refused before anything is computed
         earlier = sorted(Path(out_dir).glob(f"{exp.name}__q2=*")) if Path(out_dir).is_dir() else []
         if earlier:
             from testbed.errors import ConfigError
