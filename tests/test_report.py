@@ -681,3 +681,26 @@ def test_a_warm_report_gives_the_cold_reports_numbers_and_rebuilds_a_corrupt_sec
     assert any(p.suffix == ".rrd" for p in files)
     for rel in files:  # every run file and figure, the rebuilt section's too
         assert (warm_out / rel).read_bytes() == (out / rel).read_bytes(), rel
+
+
+def test_the_workspace_section_is_the_exact_map_of_the_shipped_grid(report):
+    # the PHANToM's K_max at the section's extreme poses against the scalar loops of its tip-space masses, from the
+    # paper's closed-form M(q) and J(q) (eigenvalues of (J M^-1 J^T)^-1), each m s^2 + b s + k e^{-s tau}
+    from testbed.physics import phantom, plant
+    from testbed.physics.plant import ImpedanceParams
+
+    out, numbers, _, _ = report
+    assert (out / "workspace_kmax.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    w = numbers["workspace"]
+    shipped = _toml("workspace_phantom.toml")
+    assert [r["tau"] for r in w["rows"]] == shipped["workspace"]["delays"] and w["b"] == shipped["plant"]["b"]
+    for r in w["rows"]:
+        for key, pose in (("k_min", r["pose_min"]), ("k_max", r["pose_max"])):
+            q = (0.0, *pose)
+            j = phantom.jacobian(q)
+            masses = np.linalg.eigvalsh(np.linalg.inv(j @ np.linalg.inv(phantom.mass_matrix(q)) @ j.T))
+            ref = min(plant.stiffness_margin(ImpedanceParams(float(m), w["b"], 1.0), r["tau"]).k_max for m in masses)
+            assert r[key] == pytest.approx(ref, rel=1e-12), (r["tau"], key)
+        assert r["k_min"] < r["k_max"]
+    assert [r["k_max"] for r in w["rows"]] == sorted((r["k_max"] for r in w["rows"]), reverse=True)  # falls with tau
+    assert "## The PHANToM across its workspace (new)" in (out / "report.md").read_text()

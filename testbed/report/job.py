@@ -253,7 +253,8 @@ def _all_figures() -> tuple[tuple[str, str], ...]:
     return (*ORDER, *NEW_ORDER, *CONTROL_ORDER, *network.ORDER, *network_control.ORDER,
             (network_models.FIGURE, "Under a packet network, the surrogates beside the device"),
             ("zwidth_edges.png", "Z-width (new)"), ("servo_limit_cycles.png", "The sampled wall's limit cycles (new)"),
-            ("frontier_transparency.png", "Stability-transparency frontier (new)"))
+            ("frontier_transparency.png", "Stability-transparency frontier (new)"),
+            ("workspace_kmax.png", "The PHANToM across its workspace (new)"))
 
 
 def assemble(done: _Done) -> dict[str, Any]:
@@ -280,6 +281,7 @@ def assemble(done: _Done) -> dict[str, Any]:
     numbers.update(s["zwidth"])
     numbers.update(s["servo"])
     numbers.update(s["frontier"])
+    numbers.update(s["workspace"])
     pngs = {p.name for stored in done.sections.values() for p in stored.files.glob("*.png")}
     numbers["figures"] = [{"file": file, "paper": ref, "caption": caption(file, numbers)}
                           for file, ref in _all_figures() if file in pngs]

@@ -116,6 +116,10 @@ def caption(file: str, n: N) -> str:
         from testbed.report import frontier
 
         return frontier.caption(file, n)
+    if file.startswith("workspace_"):
+        from testbed.report import workspace
+
+        return workspace.caption(n)
     exps = {e["name"]: e for e in n["experiments"]}
     m = n["model"]
     if file == "fig4_step_delays.png":
@@ -1179,11 +1183,18 @@ def _frontier(n: N) -> list[str]:
     return frontier.markdown(n)
 
 
+def _workspace(n: N) -> list[str]:
+    from testbed.report import workspace
+
+    lines = workspace.markdown(n)
+    return [*lines, *_figure(n, workspace.FIGURE)] if lines else []
+
+
 def render(n: N) -> str:
     """The whole ``report.md`` from the numbers of ``report.json``."""
     lines = [*_intro(n), *_summary(n), *_new_summary(n), *_experiments(n), *_fig4(n), *_transformation(n),
              *_vertices(n), *_table2(n), *_varying(n), *_new_models(n), *_conformity(n), *_control(n),
              *_stability_maps(n), *_network(n), *_network_models(n), *_network_control(n), *_zwidth(n),
-             *_servo(n), *_frontier(n), *_differences(n),
+             *_servo(n), *_frontier(n), *_workspace(n), *_differences(n),
              *_reproduce(n)]
     return "\n".join(lines)

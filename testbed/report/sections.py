@@ -53,6 +53,7 @@ SECTIONS = (
     Section("frontier", ()),
     Section("network_certificate", ("paper",), ("tp",)),
     Section("servo", ()),
+    Section("workspace", ()),
 )
 
 
@@ -232,10 +233,21 @@ def frontier_section(files: Path, say: Say, progress: Progress | None, timings: 
     return numbers
 
 
+def workspace_section(files: Path, say: Say, progress: Progress | None, timings: dict[str, float]) -> dict[str, Any]:
+    """The PHANToM's exact K_max across the shipped workspace grid and its figure."""
+    from testbed.report import workspace
+
+    say(f"[workspace] the PHANToM's largest stable spring across its workspace, exact (experiments/"
+        f"{workspace.EXPERIMENT}; its pressing runs: testbed workspace)")
+    numbers, exact = workspace.report_section()
+    _write_pngs(files, {workspace.FIGURE: workspace.map_figure(exact)})
+    return numbers
+
+
 COMPUTE: dict[str, Callable[[Path, Say, Progress | None, dict[str, float]], dict[str, Any]]] = {
     "paper": paper_section, "conformity": conformity_section, "control": control_section,
     "network": network_section, "network_certificate": certificate_section, "zwidth": zwidth_section,
-    "servo": servo_section, "frontier": frontier_section}
+    "servo": servo_section, "frontier": frontier_section, "workspace": workspace_section}
 
 
 def compute(name: str, key: str, say: Say, progress: Progress | None) -> tuple[str, dict[str, float]]:

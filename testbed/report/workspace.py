@@ -1,6 +1,8 @@
 """The PHANToM's workspace map on disk: the figure (the tips of the grid's poses in the arm's vertical plane,
 coloured by the exact K_max, one panel per delay, a cross where a measured run away from the boundary disagrees),
-the map's JSON and its CSV (one row per pressing run), written atomically."""
+the map's JSON and its CSV (one row per pressing run), written atomically; and the report's section of it: the
+exact map of the shipped grid (closed form, well under a second), its figure, caption and markdown (the pressing
+runs beside it are ``testbed workspace``'s: 666 runs, minutes)."""
 
 from __future__ import annotations
 
@@ -14,6 +16,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from testbed.execution import workspace as _ws  # noqa: E402
+
+#: the report section's experiment (its grid, delays and tip damper) and figure
+EXPERIMENT = "workspace_phantom.toml"
+FIGURE = "workspace_kmax.png"
 
 
 def map_figure(exact: _ws.StiffnessMap, wrong: np.ndarray | None = None) -> bytes:
@@ -55,3 +61,53 @@ def write_map(m: _ws.WorkspaceMap, out_dir: str | Path, name: str) -> list[Path]
     return [write_json(out / f"{name}_workspace.json", {**m.to_json(), "lines": _ws.map_lines(m)}),
             write_atomic(out / f"{name}_workspace.csv", sweep_csv(m.rows())),
             write_atomic(out / f"{name}_workspace.png", map_figure(m.exact, m.disagree_away()))]
+
+
+def report_section() -> tuple[dict, _ws.StiffnessMap]:
+    """The report's numbers of the shipped map's exact K_max (``workspace``: per delay the smallest and largest over
+    the poses within the joint limits, and where), and the map for its figure."""
+    from testbed.config.load import shipped_experiment
+    from testbed.execution.experiment import load_experiment
+
+    exp = load_experiment(shipped_experiment(EXPERIMENT))
+    spec = _ws.workspace_spec(exp)
+    exact = _ws.stiffness_map(spec.q2, spec.q3, spec.delays, exp.plant.b)
+    rows = []
+    for n, tau in enumerate(exact.delays):
+        k = exact.k_max[..., n]
+        lo, hi = np.unravel_index(np.nanargmin(k), k.shape), np.unravel_index(np.nanargmax(k), k.shape)
+        rows.append({"tau": float(tau), "k_min": float(k[lo]), "k_max": float(k[hi]),
+                     "pose_min": [float(exact.q2[lo[0]]), float(exact.q3[lo[1]])],
+                     "pose_max": [float(exact.q2[hi[0]]), float(exact.q3[hi[1]])]})
+    poses = int(np.isfinite(exact.k_max[..., 0]).sum())
+    return {"workspace": {"file": f"experiments/{EXPERIMENT}", "b": exact.b, "poses": poses,
+                          "grid": [len(exact.q2), len(exact.q3)],
+                          "pressing_runs": poses * len(spec.delays) * len(spec.factors), "rows": rows}}, exact
+
+
+def caption(n) -> str:
+    """The caption of the section's figure."""
+    w = n["workspace"]
+    return (f"The PHANToM Premium 1.5's largest stable spring per axis K_max over its workspace, exact from the loop "
+            f"linearized at each of the {w['poses']} poses of the {w['grid'][0]} x {w['grid'][1]} grid of (q2, q3) "
+            f"inside the joint limits ({w['file']}), tip damper {w['b']:g} N s/m, one panel per delay; each point is "
+            "the tip at that pose (q1 = 0), its colour K_max.")
+
+
+def markdown(n) -> list[str]:
+    """The section's markdown (empty without ``workspace`` numbers)."""
+    w = n.get("workspace")
+    if not w:
+        return []
+    lines = ["## The PHANToM across its workspace (new)", "",
+             f"The largest stable spring per axis of the PHANToM Premium 1.5 behind a constant delay, exact from its "
+             f"loop linearized at each of {w['poses']} poses inside the joint limits ({w['file']}, tip damper "
+             f"{w['b']:g} N s/m): the loop splits along the tip-space effective masses, and the heaviest sets K_max. "
+             f"The pressing runs measured beside it (`testbed workspace`, {w['pressing_runs']} runs, minutes on two "
+             "cores) agree away from the boundary (docs/devices.md, \"Stability across the workspace\").", "",
+             "| delay (ms) | smallest K_max (N/m) | at (q2, q3) (rad) | largest K_max (N/m) | at (q2, q3) (rad) |",
+             "|---:|---:|---|---:|---|"]
+    for r in w["rows"]:
+        lines.append(f"| {1e3 * r['tau']:g} | {r['k_min']:.4g} | ({r['pose_min'][0]:g}, {r['pose_min'][1]:g}) | "
+                     f"{r['k_max']:.4g} | ({r['pose_max'][0]:g}, {r['pose_max'][1]:g}) |")
+    return [*lines, ""]
