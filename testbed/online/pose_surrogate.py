@@ -70,7 +70,13 @@ def simulate(model: ModesTPModel, force: np.ndarray, tau_hat: np.ndarray, q: np.
     n = model.states
     M = np.zeros((len(A), n + 3, n + 3))
     M[:, :n, :n], M[:, :n, n:] = A, B
-    E = expm_batch(M * dt)
+    # one exponential per distinct frozen model (a held pose and delay repeat it at every step), as
+    # ``surrogate.transitions`` does: the rows compared by their bytes, and expm_batch's scaling is the batch's
+    # largest norm, the same over the distinct rows, so every exponential has the bits of the whole batch's
+    rows = np.ascontiguousarray(M).reshape(len(M), -1)
+    _, first, inverse = np.unique(rows.view(np.dtype((np.void, rows.shape[1] * rows.itemsize))).ravel(),
+                                         return_index=True, return_inverse=True)
+    E = expm_batch(M[first] * dt)[inverse.ravel()]
     z = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float).copy()
     states, z = affine_scan(E[:, :n, :n], np.einsum("kij,kj->ki", E[:, :n, n:], force), z)
     return PoseSurrogateTrace(np.einsum("kin,kn->ki", C, states), W, clamped, z)
