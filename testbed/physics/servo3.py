@@ -59,7 +59,41 @@ SERIES = ("joint_counts", "motor_current")
 FRAME3 = "the workspace frame: x toward the operator, y to the right, z up; origin at the tip where the run starts"
 
 
-class MujocoPhantom:
+class _SimulatedArm3:
+    """What the simulated three-axis arms share (``MujocoPhantom``, ``MujocoCartesian3``): their motors
+    (``motors``, actuator ids) zeroed at ``open`` and ``close``, and per tick the operator's force ``fh[k] d`` on the
+    tip's ``operator_x/y/z`` and one servo period of ``plan.substeps`` RK4 steps (``_advance``), after the tick's
+    motor command; ``_reading()`` is what a tick returns."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, plan: PhysicsPlan, fh: Sequence[float],
+                 direction: Sequence[float], spec: DeviceSpec, motors: list[int]) -> None:
+        self.model, self.data, self.plan, self.spec = model, data, plan, spec
+        self._fh, self._d = list(fh), np.asarray(direction, dtype=float)
+        self._motors = motors
+        self._op = [model.actuator(f"operator_{a}").id for a in device3.AXES]
+        self._k = 0
+
+    def _reading(self) -> DeviceState:
+        raise NotImplementedError
+
+    def _advance(self) -> DeviceState:
+        data, k = self.data, self._k
+        data.ctrl[self._op] = self._fh[k] * self._d
+        for _ in range(self.plan.substeps):
+            mujoco.mj_step(self.model, data)
+        self._k = k + 1
+        return self._reading()
+
+    def open(self) -> DeviceState:
+        self._k = 0
+        self.data.ctrl[self._motors] = 0.0
+        return self._reading()
+
+    def close(self) -> None:
+        self.data.ctrl[self._motors] = 0.0
+
+
+class MujocoPhantom(_SimulatedArm3):
     """The simulated PHANToM as a three-axis ``HapticDevice`` (module docstring, 1 and 3): ``open()`` and every
     ``tick(force)`` return the tip as the device reads it (m, from x0; m/s), ``tick`` maps the tip force (N,
     workspace frame) to its motors and advances one servo period (``plan.substeps`` RK4 steps) with the operator's
@@ -71,8 +105,7 @@ class MujocoPhantom:
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, plan: PhysicsPlan, fh: Sequence[float],
                  direction: Sequence[float], pose: Sequence[float], n: int, *, joint_encoders: bool,
                  spec: DeviceSpec) -> None:
-        self.model, self.data, self.plan, self.spec = model, data, plan, spec
-        self._fh, self._d = list(fh), np.asarray(direction, dtype=float)
+        super().__init__(model, data, plan, fh, direction, spec, [model.actuator(f"motor{i + 1}").id for i in range(3)])
         self._joints = device3.devices3.PhantomJoints.of(model)
         self._joints.set_pose(data, pose)
         mujoco.mj_forward(model, data)
@@ -82,16 +115,13 @@ class MujocoPhantom:
         self._p = phantom.PAPER
         self._ratio_kt = np.asarray(self._p.ratios) * self._p.kt  # N m per A at the joint
         self._resolution = phantom.encoder_resolution(self._p) if joint_encoders else None
-        self._motors = [model.actuator(f"motor{i + 1}").id for i in range(3)]
         self._lo, self._hi = model.actuator_ctrlrange[self._motors, 0], model.actuator_ctrlrange[self._motors, 1]
-        self._op = [model.actuator(f"operator_{a}").id for a in device3.AXES]
         self._jacp = np.zeros((3, model.nv))
         self._jac = np.zeros((3, 3))  # J(q_read), workspace frame: the map of the tick's force
-        self._k = 0
         # per tick: true tip (3), q (3), counts (3), joint torque (3), applied current (3), applied tip force (3)
         self.rows = np.full((n + 1, 18), np.nan)
 
-    def _read(self) -> DeviceState:
+    def _reading(self) -> DeviceState:
         """The tick's reading (module docstring, 1), its rows recorded."""
         model, data, k = self.model, self.data, self._k
         mujoco.mj_kinematics(model, data)
@@ -110,11 +140,6 @@ class MujocoPhantom:
         row[0:3], row[3:6], row[6:9] = data.site_xpos[self._tip_id], q, counts
         return DeviceState(float(data.time), tuple(x), tuple(v))
 
-    def open(self) -> DeviceState:
-        self._k = 0
-        self.data.ctrl[self._motors] = 0.0
-        return self._read()
-
     def command(self, force: Sequence[float]) -> np.ndarray:
         """The motor currents (A) of the tip force (N) at this tick's reading, clipped, written to the motors and
         recorded (module docstring, 3)."""
@@ -129,18 +154,10 @@ class MujocoPhantom:
 
     def tick(self, force: Sequence[float]) -> DeviceState:
         self.command(force)
-        data, k = self.data, self._k
-        data.ctrl[self._op] = self._fh[k] * self._d
-        for _ in range(self.plan.substeps):
-            mujoco.mj_step(self.model, data)
-        self._k = k + 1
-        return self._read()
-
-    def close(self) -> None:
-        self.data.ctrl[self._motors] = 0.0
+        return self._advance()
 
 
-class MujocoCartesian3:
+class MujocoCartesian3(_SimulatedArm3):
     """The simulated Cartesian 3-DOF handle as a three-axis ``HapticDevice``: its joints are the workspace axes, so
     it reports its true position (m, from the origin where it starts) and velocity (m/s), as the slider does, and
     the servo's encoder, estimate and limit apply per axis; ``tick(force)`` writes the tip force (N) on its motors
@@ -150,35 +167,19 @@ class MujocoCartesian3:
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, plan: PhysicsPlan, fh: Sequence[float],
                  direction: Sequence[float], *, spec: DeviceSpec) -> None:
-        self.model, self.data, self.plan, self.spec = model, data, plan, spec
-        self._fh, self._d = list(fh), np.asarray(direction, dtype=float)
-        self._motors = [model.actuator(f"motor_{a}").id for a in device3.AXES]
-        self._op = [model.actuator(f"operator_{a}").id for a in device3.AXES]
+        motors = [model.actuator(f"motor_{a}").id for a in device3.AXES]
+        super().__init__(model, data, plan, fh, direction, spec, motors)
         limited = math.isfinite(spec.max_force)
         for i in self._motors:
             model.actuator_forcelimited[i] = int(limited)
             model.actuator_forcerange[i] = [-spec.max_force, spec.max_force] if limited else [0.0, 0.0]
-        self._k = 0
 
-    def _state(self) -> DeviceState:
+    def _reading(self) -> DeviceState:
         return DeviceState(float(self.data.time), tuple(self.data.qpos[:3]), tuple(self.data.qvel[:3]))
 
-    def open(self) -> DeviceState:
-        self._k = 0
-        self.data.ctrl[self._motors] = 0.0
-        return self._state()
-
     def tick(self, force: Sequence[float]) -> DeviceState:
-        data, k = self.data, self._k
-        data.ctrl[self._motors] = force
-        data.ctrl[self._op] = self._fh[k] * self._d
-        for _ in range(self.plan.substeps):
-            mujoco.mj_step(self.model, data)
-        self._k = k + 1
-        return self._state()
-
-    def close(self) -> None:
-        self.data.ctrl[self._motors] = 0.0
+        self.data.ctrl[self._motors] = force
+        return self._advance()
 
 
 def substeps(params: ImpedanceParams, device: DeviceConfig, pose, model: str = "phantom_premium_1_5") -> int:
@@ -223,15 +224,16 @@ def simulate_servo3(params: ImpedanceParams, environment: Environment, device: D
     data = mujoco.MjData(model)
     servo = device.servo(environment) or ServoConfig(period, compute_delay=int(device.compute_delay))
     arm: MujocoPhantom | MujocoCartesian3
+    forces = fh.tolist()
     if is_phantom:
         spec = DeviceSpec("PHANToM Premium 1.5 (MuJoCo)", 3, period, damping=params.b, frame=FRAME3)
-        arm = MujocoPhantom(model, data, plan, fh.tolist(), setup.direction, setup.pose, n,
+        arm = MujocoPhantom(model, data, plan, forces, setup.direction, setup.pose, n,
                             joint_encoders=device.joint_encoders, spec=spec)
     else:
         limit = servo.force_limit if servo.force_limit > 0 else math.inf
         spec = DeviceSpec("Cartesian 3-DOF (MuJoCo)", 3, period, max_force=limit, damping=params.b, frame=FRAME3)
-        arm = MujocoCartesian3(model, data, plan, fh.tolist(), setup.direction, spec=spec)
-    loop = ServoLoop(arm, servo, n, fh.tolist(), wall=VirtualSpring(float(params.k)), lag=lags(tau_t, period).tolist())
+        arm = MujocoCartesian3(model, data, plan, forces, setup.direction, spec=spec)
+    loop = ServoLoop(arm, servo, n, forces, wall=VirtualSpring(float(params.k)), lag=lags(tau_t, period).tolist())
     d = np.asarray(setup.direction)
     rows = arm.rows if isinstance(arm, MujocoPhantom) else loop.x
     x0 = arm.x0 if isinstance(arm, MujocoPhantom) else np.zeros(3)
