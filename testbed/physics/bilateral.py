@@ -739,7 +739,9 @@ def simulate(params: ImpedanceParams, remote: Remote, operator: Operator, device
     model = build_model(params, remote, operator, plan, interp=device.interp, scene=scene,
                         tau_b0=float(taus_b[0]), tau_f0=float(taus_f[0]) if plan.forward_delayed else 0.0,
                         control=0 if controller is None else 1)
-    _hold_packets(model, every_b is not None, every_f is not None and plan.forward_delayed)
+    hold_packets(model, [*([model.actuator("wall").id] if every_b is not None else []),
+                         *([model.actuator(name).id for name in forward_actuators(model)]
+                           if every_f is not None and plan.forward_delayed else [])])
     data = mujoco.MjData(model)
     rows = np.zeros((n + 1, 8))
     u_control = None if controller is None else np.zeros(n + 1)
@@ -771,13 +773,13 @@ def _channel_delays(profile: DelayProfile, dt: float, steps: int,
     return profile.sample(mid, device.control_dt), None
 
 
-def _hold_packets(model: mujoco.MjModel, backward: bool, forward: bool) -> None:
-    """Read a packet channel's buffer zero-order-held (its samples are held between packets): the ``wall``
-    actuator for the backward channel, the slave's coupling for the forward one (``actuator_history``'s interp)."""
+def hold_packets(model: mujoco.MjModel, actuators) -> None:
+    """Read a packet channel's buffers zero-order-held (its samples are held between packets): the delayed
+    ``actuators`` (ids) of the channels that carry packets (``actuator_history``'s interp; the one-axis and the
+    three-axis bilateral loops)."""
     zoh = schema.INTERPOLATIONS.index("zoh")
-    for names, held in ((("wall",), backward), (forward_actuators(model), forward)):
-        for name in names if held else ():
-            model.actuator_history[model.actuator(name).id, 1] = zoh
+    for i in actuators:
+        model.actuator_history[i, 1] = zoh
 
 
 #: the columns of the loop's sample rows

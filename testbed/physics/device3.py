@@ -464,10 +464,15 @@ def phantom_rest_tip(pose: Sequence[float]) -> np.ndarray:
     return phantom.PAPER_TO_WORLD @ phantom.forward_kinematics(pose)
 
 
-def effective_masses(pose: Sequence[float]) -> np.ndarray:
-    """The eigenvalues (kg) of the PHANToM's tip-space inertia (J M^-1 J^T)^-1 at q0, smallest first."""
+def tip_inertia(pose: Sequence[float]) -> np.ndarray:
+    """The PHANToM's tip-space inertia (J M^-1 J^T)^-1 (kg, 3 x 3, workspace frame) at the pose q0 (rad)."""
     j = phantom.PAPER_TO_WORLD @ phantom.jacobian(pose)
-    return np.sort(np.linalg.eigvalsh(np.linalg.inv(j @ np.linalg.inv(phantom.mass_matrix(pose)) @ j.T)))
+    return np.linalg.inv(j @ np.linalg.inv(phantom.mass_matrix(pose)) @ j.T)
+
+
+def effective_masses(pose: Sequence[float]) -> np.ndarray:
+    """The eigenvalues (kg) of the PHANToM's tip-space inertia (``tip_inertia``) at q0, smallest first."""
+    return np.sort(np.linalg.eigvalsh(tip_inertia(pose)))
 
 
 

@@ -152,8 +152,8 @@ def simulate(params: ImpedanceParams, remote: bilateral.Remote, device: DeviceCo
                or every_f is not None)
     built = build(params, remote, setup, plan, device.interp, float(taus_b[0]), float(taus_f[0]))
     model = built.model
-    _hold_packets(model, built.back if every_b is not None else (),
-                  built.coupling if every_f is not None and plan.forward_delayed else ())
+    bilateral.hold_packets(model, [*(built.back if every_b is not None else ()),
+                                   *(built.coupling if every_f is not None and plan.forward_delayed else ())])
     data = mujoco.MjData(model)
     is_phantom = setup.model == "phantom_premium_1_5"
     joints = device3.devices3.PhantomJoints.of(model) if is_phantom else None
@@ -233,14 +233,6 @@ def simulate(params: ImpedanceParams, remote: bilateral.Remote, device: DeviceCo
                      steps=simulated * sub)
 
 
-def _hold_packets(model: mujoco.MjModel, backward: tuple[int, ...], forward: tuple[int, ...]) -> None:
-    """Read a packet channel's buffers zero-order-held (its samples are held between packets): the backward
-    channels at the master's tip, the slave's coupling actuators for the forward one (as ``bilateral``'s)."""
-    zoh = INTERPOLATIONS.index("zoh")
-    for i in (*backward, *forward):
-        model.actuator_history[i, 1] = zoh
-
-
 def summary(trace, remote: bilateral.Remote) -> dict:
     """The ``axes3.bilateral`` part of a run's summary: the architecture, and of the contact force on the slave
     (N): the first instant of contact (s, None without), the time in contact (s), the peak and final magnitude, the
@@ -282,8 +274,7 @@ def tip_mass(params: ImpedanceParams, setup: device3.Setup3) -> np.ndarray:
     (J M^-1 J^T)^-1 at its pose q0 (its linearization: gravity compensated, the velocity terms second order)."""
     if setup.model == "cartesian3":
         return params.m * np.eye(3)
-    j = device3.phantom.PAPER_TO_WORLD @ device3.phantom.jacobian(setup.pose)
-    return np.linalg.inv(j @ np.linalg.inv(device3.phantom.mass_matrix(setup.pose)) @ j.T)
+    return device3.tip_inertia(setup.pose)
 
 
 def plane_normal() -> np.ndarray:
