@@ -136,7 +136,6 @@ def main() -> None:
             compare(f"with surrogate / bare ({label} delay)", e, full(planned, tmp, model), r, 1.25)
             if not args.targets:
                 compare(f"  the same run without output ({label})", e, full(planned, None, model), r)
-            if not args.targets:
                 compare(f"  the same, planned and loaded each run ({label})", e, full(e, tmp), r)
         start = clocks()
         result = run_one(fig4, tmp, overwrite=True)

@@ -314,7 +314,7 @@ def _zwidth(args) -> int:
         maps = zwidth.maps_from_folder(exp, Path(args.runs))
     else:
         runs = out / "runs"
-        maps = _pressing_runs("zwidth", exp.name, runs, args, lambda started, progress: run_maps(
+        maps = _pressing_runs("zwidth", exp.name, runs, lambda started, progress: run_maps(
             exp, runs, jobs=args.jobs, backend=args.backend, resume=args.resume, overwrite=args.overwrite,
             on_start=started, progress=progress), f"testbed zwidth {args.experiment} --runs {runs} --out DIR maps "
             "them once complete")
@@ -348,7 +348,7 @@ def _workspace(args) -> int:
     print(f"{exp.name}: the exact K_max at {len(spec.poses())} poses x {len(spec.delays)} delays", file=sys.stderr,
           flush=True)
 
-    result = _pressing_runs("workspace", exp.name, runs, args, lambda started, progress: run_map(
+    result = _pressing_runs("workspace", exp.name, runs, lambda started, progress: run_map(
         exp, runs, jobs=args.jobs, backend=args.backend, resume=args.resume, overwrite=args.overwrite,
         on_start=started, progress=progress), "--resume runs the rest")
     if isinstance(result, int):
@@ -362,7 +362,7 @@ def _workspace(args) -> int:
     return 0
 
 
-def _pressing_runs(command: str, name: str, runs, args, start, resume_hint: str):
+def _pressing_runs(command: str, name: str, runs, start, resume_hint: str):
     """The pressing runs of a map (``testbed zwidth``, ``testbed workspace``) on the sweep engine: ``start(started,
     progress)`` runs them, with a line when they start and one per finished run on stderr; returns its result, or
     the exit code (1: runs failed, kept for --resume; 143: SIGTERM, finished runs kept)."""

@@ -2,7 +2,6 @@
 lists it, SIGTERM exits 143 and says the finished runs are kept, and the SIGTERM handler is restored either way."""
 
 import signal
-import types
 
 import pytest
 
@@ -24,8 +23,7 @@ def _raise(err):
 ])
 def test_a_failed_or_terminated_map_says_so_and_restores_sigterm(capsys, tmp_path, err, code, words):
     before = signal.getsignal(signal.SIGTERM)
-    got = cli._pressing_runs("workspace", "demo", tmp_path / "runs", types.SimpleNamespace(), _raise(err),
-                             "--resume runs the rest")
+    got = cli._pressing_runs("workspace", "demo", tmp_path / "runs", _raise(err), "--resume runs the rest")
     assert got == code
     text = capsys.readouterr().err
     assert "running demo: 3 pressing run(s)" in text and "1 finished run(s) kept (--resume)" in text
@@ -35,4 +33,4 @@ def test_a_failed_or_terminated_map_says_so_and_restores_sigterm(capsys, tmp_pat
 
 
 def test_a_finished_map_returns_its_result():
-    assert cli._pressing_runs("zwidth", "demo", "runs", None, lambda started, progress: {"maps": 1}, "") == {"maps": 1}
+    assert cli._pressing_runs("zwidth", "demo", "runs", lambda started, progress: {"maps": 1}, "") == {"maps": 1}

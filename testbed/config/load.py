@@ -211,7 +211,7 @@ def command_line_overrides(overrides, cwd: Path | None = None) -> list[tuple[str
     for item in overrides:
         key, value = parse_override(item) if isinstance(item, str) else item
         shipped = COMMAND_LINE_PATHS.get(key)
-        if key == "device.model" and isinstance(value, str) and not value.lower().endswith(".xml"):
+        if key == "device.model" and isinstance(value, str) and not schema.is_device_file(value):
             shipped = None  # a device's name, not a file
         if shipped is not None and isinstance(value, str) and value and value != "auto" \
                 and not Path(value).is_absolute() and (not shipped or os.path.lexists(base / value)):

@@ -618,6 +618,12 @@ DEVICE_MODELS = ("slider", "cartesian3", "phantom_premium_1_5")
 a user's device file (``.xml``, ``testbed.physics.devices3.user_device``)."""
 
 VELOCITY_ESTIMATES = ("exact", "backward", "filtered")
+
+
+def is_device_file(model) -> bool:
+    """Whether ``[device] model`` names an MJCF file of the user's (a path ending in ``.xml``) rather than a
+    shipped device."""
+    return isinstance(model, str) and model.lower().endswith(".xml")
 """The sampled device's velocity estimates (``testbed.physics.servo``)."""
 
 INTERPOLATIONS = ("zoh", "linear", "cubic")
@@ -673,7 +679,7 @@ DEVICE = Table("device", "How the device is simulated (MuJoCo RK4 behind its nat
                lambda v: v["model"] != "slider" or tuple(v["direction"]) == (1.0, 0.0, 0.0)),
           Rule("pose", "must hold the 3 joint angles (q1, q2, q3) ({pose!r} given)", lambda v: len(v["pose"]) == 3),
           Rule("pose", "applies to model = 'phantom_premium_1_5' or a device file only (device.model = {model!r})",
-               lambda v: v["model"] == "phantom_premium_1_5" or v["model"].lower().endswith(".xml")
+               lambda v: v["model"] == "phantom_premium_1_5" or is_device_file(v["model"])
                or tuple(v["pose"]) == (0.0, 0.0, 0.0)),
           Rule("joint_encoders", "needs model = 'phantom_premium_1_5' and sampled = true (the PHANToM's joint servo)",
                lambda v: not v["joint_encoders"] or (v["model"] == "phantom_premium_1_5" and v["sampled"])),

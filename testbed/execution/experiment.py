@@ -397,7 +397,7 @@ def _single(raw: dict, source: str, *, resolve: bool,
     if environment.kind == "virtual_wall" and environment.k is None:  # resolved: the plant's k, written out
         environment = dataclasses.replace(environment, k=plant.k)
     device = build_dataclass(DeviceConfig, _section(raw, "device"), "device")
-    if device.model.lower().endswith(".xml"):  # a device file: found as a remote scene is (read by device3)
+    if schema.is_device_file(device.model):  # a device file: found as a remote scene is (read by device3)
         device = dataclasses.replace(device, model=_scene_file(device.model, source, "device.model")[0])
     run = build_dataclass(RunConfig, _section(raw, "run"), "run")
     for required in ("input", "delay"):

@@ -103,12 +103,13 @@ def _clean(value: Any) -> Any:
     return value
 
 
-def summarize(exp: Experiment, dev: _device.DeviceRun, trace: _trace.Trace) -> dict[str, Any]:
+def summarize(exp: Experiment, dev: _device.DeviceRun, trace: _trace.Trace, one_axis=None) -> dict[str, Any]:
     """The device part of a run's summary: status, step-response metrics, delay statistics, physics plan. A
     three-axis device's one-axis keys are those of its components along the operator's direction
-    (``trace.along``); its ``axes3`` section has the vectors."""
+    (``trace.along``; ``one_axis``: that trace when the caller has it, ``_one_axis``); its ``axes3`` section has
+    the vectors."""
     setup = _device3.setup_of(exp.device, exp.environment)
-    full, trace = trace, _one_axis(exp, trace)
+    full, trace = trace, _one_axis(exp, trace) if one_axis is None else one_axis
     t, x = trace["t"], trace["x_device"]
     summary: dict[str, Any] = {
         "name": exp.name,
@@ -771,7 +772,8 @@ def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: 
         if packets is not None:
             series.update(packets.series(len(dev.trace["t"])))
         trace = _trace.Trace.of(series)
-        summary = _mujoco_warnings.mark(summarize(exp, dev, trace))  # "diverged" where MuJoCo reset its state
+        one_axis = _one_axis(exp, trace)
+        summary = _mujoco_warnings.mark(summarize(exp, dev, trace, one_axis))  # "diverged" where MuJoCo reset its state
         if stage is not None:
             summary.update(stage.summary(trace, run_plan.model))
         if control is not None:
@@ -783,7 +785,7 @@ def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: 
             from testbed.execution.stability import stability_measures
 
             summary["stability"] = stability_measures(exp, trace["t"], trace["x_device"])
-        summary["verdict"] = run_verdict(exp, _one_axis(exp, trace), dev.stopped,
+        summary["verdict"] = run_verdict(exp, one_axis, dev.stopped,
                                          (summary.get("bilateral") or (summary.get("axes3") or {}).get("bilateral")
                                           or {}).get("contact_stability"))
         if packets is not None:

@@ -94,7 +94,7 @@ def pressing_class(q: Sequence[float], b: float, k: float, tau: float, direction
     push. bound (m): a run whose tip leaves the start by more is stopped (``device.position_bound``) and classed
     unstable (``diverged``): the linearization holds for small motions only, and an unstable loop's large swing
     through the nonlinear linkage says nothing more."""
-    setup = device3.Setup3("phantom_premium_1_5", direction=tuple(direction), pose=tuple(q))
+    setup = device3.Setup3(MODEL, direction=tuple(direction), pose=tuple(q))
     config = device.DeviceConfig(position_bound=bound)
     run = device3.simulate3(ImpedanceParams(1.0, b, k), device.Environment(), config, profiles.Constant(tau),
                             inputs.Step(force, 0.05), duration, setup)

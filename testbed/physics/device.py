@@ -983,10 +983,10 @@ def _stepper(model, data, params, environment, plan, force: np.ndarray,
             pass
 
     changes = _input_changes(force)
-    fh: Any = force  # the same doubles, from the array where only the changes are read, else as a list
-    if not (sub == 1 and taus is None and environment.kind == "spring" and plan.delayed and changes is not None):
-        fh = force.tolist()
-    if sub == 1 and taus is None and environment.kind == "spring" and plan.delayed and changes is not None:
+    sparse = sub == 1 and taus is None and environment.kind == "spring" and plan.delayed and changes is not None
+    fh: Any = force if sparse else force.tolist()  # the same doubles: the array where only its changes are read
+    if sparse:
+        assert changes is not None  # (for the type checker: sparse says so)
         def steps(k0: int, k1: int) -> None:  # the common case with a piecewise-constant operator force (a step,
             k = k0                            # a square wave, a PRBS): written where it changes, not every step
             for end in (*changes[bisect.bisect_right(changes, k0):bisect.bisect_left(changes, k1)], k1):

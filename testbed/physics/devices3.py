@@ -398,10 +398,8 @@ LOOP_NAMES = {"site": ("frame",),
               "sensor": ("loop_tip", "loop_tip_velocity", *(f"loop_remote_{a}" for a in (*AXES, "n")))}
 
 
-def is_device_file(model: str) -> bool:
-    """Whether ``[device] model`` names an MJCF file of the user's (a path ending in ``.xml``) rather than a
-    shipped device."""
-    return isinstance(model, str) and model.lower().endswith(".xml")
+#: whether ``[device] model`` names an MJCF file of the user's (the configuration's rule)
+is_device_file = schema.is_device_file
 
 
 def device_file(model: str) -> Path:

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.optimize
 
+from testbed.config import schema
 from testbed.errors import ConfigError
 
 __all__ = [
@@ -47,7 +48,7 @@ __all__ = [
     "predict_limit_cycles",
 ]
 
-VELOCITY_ESTIMATES = ("exact", "backward", "filtered")
+VELOCITY_ESTIMATES = schema.VELOCITY_ESTIMATES
 
 #: beyond this many encoder steps of amplitude the quantizer is taken as the identity (N = 1, mean = x0): the
 #: error of that is below (Delta / A)^1.5 (under 4e-4 here), and the sums stay short

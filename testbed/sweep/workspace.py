@@ -13,13 +13,12 @@ from testbed.sweep import engine as _engine
 
 def run_map(exp, out_dir: str | Path | None = None, *, jobs: int | None = None, backend: str | None = None,
             resume: bool = False, overwrite: bool = False, progress: Callable | None = None,
-            on_start: Callable | None = None,
-            on_exact: Callable[[_workspace.StiffnessMap], None] | None = None) -> _workspace.WorkspaceMap:
+            on_start: Callable | None = None) -> _workspace.WorkspaceMap:
     """Run a workspace-map experiment (``execution.workspace.workspace_spec``): its exact map (the tip damper is
     ``[plant] b``), then its pressing runs on the sweep engine (``testbed.sweep.engine.run``: jobs, backend,
-    resume, progress, on_start as there; traces not kept: a run's class is in its summary); on_exact(exact) once
-    the exact map is known. Returns the ``WorkspaceMap``. A failed run raises ``PointsFailed`` after the others
-    finished, as a sweep does; bad input a ConfigError before anything is written."""
+    resume, progress, on_start as there; traces not kept: a run's class is in its summary). Returns the
+    ``WorkspaceMap``. A failed run raises ``PointsFailed`` after the others finished, as a sweep does; bad input a
+    ConfigError before anything is written."""
     spec = _workspace.workspace_spec(exp)
     if out_dir is not None and not (resume or overwrite):  # refused before anything is computed
         earlier = sorted(Path(out_dir).glob(f"{exp.name}__q2=*")) if Path(out_dir).is_dir() else []
@@ -30,8 +29,6 @@ def run_map(exp, out_dir: str | Path | None = None, *, jobs: int | None = None, 
                               "pass --overwrite to replace the runs, or --resume to keep the finished ones and run "
                               "the rest")
     exact = _workspace.stiffness_map(spec.q2, spec.q3, spec.delays, exp.plant.b)
-    if on_exact is not None:
-        on_exact(exact)
     runs, cells = _workspace.pressing_runs(exp, spec, exact)
     results = _engine.run(runs, out_dir, overwrite=overwrite, progress=progress, jobs=jobs, backend=backend,
                           resume=resume, load_traces=False, on_start=on_start)
