@@ -352,7 +352,7 @@ def simulate3(params: ImpedanceParams, environment: Environment, device: DeviceC
     if joints is not None:
         joints.set_pose(data, setup.pose)
     if setup.user:  # a device file: its joints j1, j2, j3 start at the pose
-        data.qpos[[model.jnt_qposadr[model.joint(name).id] for name in devices3.USER_JOINTS]] = setup.pose
+        data.qpos[devices3.user_qpos(model)] = setup.pose
     mujoco.mj_forward(model, data)
     tip_id = model.site("tip").id
     x0 = data.site_xpos[tip_id].copy()
@@ -370,8 +370,7 @@ def simulate3(params: ImpedanceParams, environment: Environment, device: DeviceC
     qpos, qvel, ctrl, delay, sdata = data.qpos, data.qvel, data.ctrl, model.actuator_delay, data.sensordata
     rows = np.full((n + 1, 12), np.nan)  # tip position (3), velocity (3), operator force (3), remote force (3)
     angles = np.full((n + 1, 3), np.nan) if is_phantom or setup.user else None
-    user_qpos = ([int(model.jnt_qposadr[model.joint(name).id]) for name in devices3.USER_JOINTS] if setup.user
-                 else None)
+    user_qpos = devices3.user_qpos(model) if setup.user else None
     taus = taus_phys.tolist()
     samples = np.zeros(((n * sub) // every + 2, len(remote)))  # packets: the samples taken; [-1] stays 0 N
 
@@ -529,7 +528,7 @@ def scene_view(params: ImpedanceParams, environment: Environment, setup: Setup3)
     elif setup.user:  # a device file: its own bodies at the pose, moved by its recorded joints
         model = devices3.user_spec(setup.model).compile()
         data = mujoco.MjData(model)
-        data.qpos[[model.jnt_qposadr[model.joint(name).id] for name in devices3.USER_JOINTS]] = setup.pose
+        data.qpos[devices3.user_qpos(model)] = setup.pose
         mujoco.mj_kinematics(model, data)
         start = data.site("tip").xpos.copy()
     else:

@@ -380,8 +380,7 @@ def device_sources(model: mujoco.MjModel, tip_series: str, angle_series: str = "
     if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "q1") >= 0:
         return (JointSource(angle_series, PhantomJoints.of(model).qpos, _PAPER_TO_JOINTS),)
     if _has_joints(model, USER_JOINTS):  # a device file: its joints j1, j2, j3 as recorded
-        return (JointSource("joint_positions", tuple(int(model.jnt_qposadr[model.joint(name).id])
-                                                     for name in USER_JOINTS), np.eye(3)),)
+        return (JointSource("joint_positions", tuple(user_qpos(model)), np.eye(3)),)
     qpos = tuple(int(model.jnt_qposadr[model.joint(axis).id]) for axis in AXES)
     return (JointSource(tip_series, qpos, np.eye(3)),)
 
@@ -391,6 +390,11 @@ def device_sources(model: mujoco.MjModel, tip_series: str, angle_series: str = "
 #: the tip, and its three joints (hinge or slide), the joint vector's order
 USER_SITE = "tip"
 USER_JOINTS = ("j1", "j2", "j3")
+
+
+def user_qpos(model: mujoco.MjModel) -> list[int]:
+    """The qpos addresses of a device file's joints ``USER_JOINTS``, in their order."""
+    return [int(model.jnt_qposadr[model.joint(name).id]) for name in USER_JOINTS]
 #: the names the loop adds to a device's scene (``device3.loop_spec``): a user's file must not use them
 LOOP_NAMES = {"site": ("frame",),
               "actuator": tuple(f"{kind}_{a}" for kind in ("operator", "damper", "remote") for a in AXES)
