@@ -16,6 +16,7 @@ of the period average, and the fitted mass, damping and stiffness beside the exa
 
 from __future__ import annotations
 
+import json
 import sys
 import tempfile
 from pathlib import Path
@@ -40,63 +41,79 @@ CASES = (("transparency_wall", "position-force", (), ""), ("transparency_wall", 
 STEPS = ("auto", 8, 32, 64, 128)
 
 
-def extrapolated() -> None:
+#: every run made in this process: its resolved configuration -> its recording (the step study's 40 ms rows and
+#: the extrapolation's runs at 64 and 128 substeps are runs of the tables above, made once)
+_RUNS: dict[str, Path] = {}
+
+
+def _recording(out: str, name: str, sets: list) -> Path:
+    """The recording of ``name`` with ``sets``: run into a folder of its own under ``out``, unless a run of the
+    same resolved configuration was made already."""
+    exp = load_experiment(shipped_experiment(f"{name}.toml"), sets)
+    key = json.dumps(exp.config, sort_keys=True, default=str)
+    if key not in _RUNS:
+        folder = Path(out) / f"run{len(_RUNS)}"
+        run(exp, folder, overwrite=True)
+        _RUNS[key] = folder / f"{exp.name}.rrd"
+    return _RUNS[key]
+
+
+def extrapolated(out: str) -> None:
     """The four-channel cases, free and pressed, at every round trip: Z_t from runs at 64 and 128 substeps and
     extrapolated (``measured_transparency.richardson``), each beside the exact continuous and the exact sampled."""
     print("| case | T (ms) | 64: vs exact, vs sampled | 128: vs exact, vs sampled | extrapolated: vs exact, vs "
           "sampled |")
     print("|---|---:|---|---|---|")
-    with tempfile.TemporaryDirectory() as out:
-        for extra, label in (((), "pressed"), (FREE, "free")):
-            for trip in TRIPS:
-                paths, cells = {}, []
-                for steps in (64, 128):
-                    sets = [("device.substeps", steps), ("delay.value", trip / 2), ("delay_forward.value", trip / 2),
-                            *extra]
-                    exp = load_experiment(shipped_experiment("transparency_four_channel.toml"), sets)
-                    folder = Path(out) / f"{label}{trip}_{steps}"
-                    run(exp, folder, overwrite=True)
-                    paths[steps] = folder / "transparency_four_channel.rrd"
-                try:
-                    for m in (recording_transparency(paths[64]), recording_transparency(paths[128]),
-                              recording_transparency(paths[128], coarse=paths[64])):
-                        s = m["summary"]
-                        cells.append(f"{s['max_relative_error']:.2e}, {s['max_relative_error_sampled']:.2e}")
-                except TestbedError as err:
-                    cells = [str(err).split(": ", 1)[1], "", ""]
-                print(f"| {label} | {1e3 * trip:g} | " + " | ".join(cells) + " |", flush=True)
+    for extra, label in (((), "pressed"), (FREE, "free")):
+        for trip in TRIPS:
+            paths, cells = {}, []
+            for steps in (64, 128):
+                sets = [("device.substeps", steps), ("delay.value", trip / 2), ("delay_forward.value", trip / 2),
+                        *extra]
+                paths[steps] = _recording(out, "transparency_four_channel", sets)
+            try:
+                for m in (recording_transparency(paths[64]), recording_transparency(paths[128]),
+                          recording_transparency(paths[128], coarse=paths[64])):
+                    s = m["summary"]
+                    cells.append(f"{s['max_relative_error']:.2e}, {s['max_relative_error_sampled']:.2e}")
+            except TestbedError as err:
+                cells = [str(err).split(": ", 1)[1], "", ""]
+            print(f"| {label} | {1e3 * trip:g} | " + " | ".join(cells) + " |", flush=True)
 
 
 def main() -> None:
-    if "--extrapolated-only" in sys.argv[1:]:
-        extrapolated()
-        return
+    with tempfile.TemporaryDirectory() as out:
+        if "--extrapolated-only" in sys.argv[1:]:
+            extrapolated(out)
+            return
+        tables(out)
+        print()
+        extrapolated(out)
+
+
+def tables(out: str) -> None:
+    """The shipped cases at every round trip, then the four-channel loop's physics-step study."""
     print("| experiment | architecture | T (ms) | periods | max error vs exact Z_t | max error vs exact sampled | "
           "max std error (N s/m) | fit: mass (kg) | damping (N s/m) | stiffness (N/m) | exact fit |")
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|")
-    with tempfile.TemporaryDirectory() as out:
-        for name, arch, extra, label in CASES:
-            for trip in TRIPS:
-                sets = [("remote.architecture", arch), ("delay.value", trip / 2), ("delay_forward.value", trip / 2),
-                        *extra]
-                _row(out, name + label, arch, f"{1e3 * trip:g}", name, sets)
-        print()
-        print("| experiment | architecture | substeps | periods | max error vs exact Z_t | max error vs exact sampled |"
-              " max std error (N s/m) | fit: mass (kg) | damping (N s/m) | stiffness (N/m) | exact fit |")
-        print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|")
-        for steps in STEPS:
-            sets = [("device.substeps", steps), ("delay.value", 0.02), ("delay_forward.value", 0.02)]
-            _row(out, "transparency_four_channel", "four-channel", str(steps), "transparency_four_channel", sets)
+    for name, arch, extra, label in CASES:
+        for trip in TRIPS:
+            sets = [("remote.architecture", arch), ("delay.value", trip / 2), ("delay_forward.value", trip / 2),
+                    *extra]
+            _row(out, name + label, arch, f"{1e3 * trip:g}", name, sets)
     print()
-    extrapolated()
+    print("| experiment | architecture | substeps | periods | max error vs exact Z_t | max error vs exact sampled |"
+          " max std error (N s/m) | fit: mass (kg) | damping (N s/m) | stiffness (N/m) | exact fit |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    for steps in STEPS:
+        sets = [("device.substeps", steps), ("delay.value", 0.02), ("delay_forward.value", 0.02)]
+        _row(out, "transparency_four_channel", "four-channel", str(steps), "transparency_four_channel", sets)
 
 
 def _row(out: str, label: str, arch: str, column: str, name: str, sets: list) -> None:
-    """Run ``name`` with ``sets`` into ``out``, measure its recording and print one table row."""
-    exp = load_experiment(shipped_experiment(f"{name}.toml"), sets)
-    run(exp, out, overwrite=True)
+    """Measure the recording of ``name`` with ``sets`` (``_recording``) and print one table row."""
     try:
-        m = recording_transparency(Path(out) / f"{name}.rrd")
+        m = recording_transparency(_recording(out, name, sets))
     except TestbedError as err:  # e.g. the contact released: not a linear loop
         print(f"| {label} | {arch} | {column} | {str(err).split(': ', 1)[1]} |||||||", flush=True)
         return
