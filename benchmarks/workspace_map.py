@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 from testbed.execution.experiment import load_experiment  # noqa: E402
 from testbed.execution.workspace import map_lines  # noqa: E402
-from testbed.report.workspace import map_figure, write_map  # noqa: E402
+from testbed.report.workspace import write_map  # noqa: E402
 from testbed.store.provenance import write_atomic  # noqa: E402
 from testbed.sweep.workspace import run_map  # noqa: E402
 
@@ -46,7 +46,8 @@ def main() -> None:
         started = time.perf_counter()
         m = run_map(exp, out / "runs", jobs=args.jobs, resume=args.out is not None)
         took = time.perf_counter() - started
-        write_map(m, out, exp.name)
+        written = write_map(m, out, exp.name)  # the map's JSON, CSV and figure: the figure's bytes copied below
+        figure = next(p for p in written if p.suffix == ".png").read_bytes()
     e = m.exact
     print(f"exact K_max (N/m), tip damper {e.b:g} N s/m, q1 = 0; rows q2, columns q3 (rad)")
     for n, tau in enumerate(e.delays):
@@ -63,7 +64,7 @@ def main() -> None:
     for r in wrong:
         print(f"  disagrees: q2 = {r['q2']:g}, q3 = {r['q3']:g}, delay {r['delay'] * 1e3:g} ms, factor "
               f"{r['factor']:g}: {r['measured']} ({r['reason']})")
-    write_atomic(FIGURE, map_figure(e, m.disagree_away()))
+    write_atomic(FIGURE, figure)
     print(f"figure: {FIGURE.relative_to(ROOT)}")
 
 
