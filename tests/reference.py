@@ -249,3 +249,27 @@ def held_force_reference(m: float, b: float, k: float, *, send, arrival, period:
         u = -damping * z[(i // substeps) * substeps, 1]
         z[i + 1] = phi @ z[i] + gamma * (operator[i // substeps] - f + u)
     return z
+
+
+def newton_zeros_right(q, re_seeds, im_seeds, *, tol: float = 1e-9, re_min: float = 1e-9) -> set[tuple[float, float]]:
+    """The zeros of the analytic function ``q`` (complex -> complex) right of the imaginary axis that Newton's
+    method (scipy's ``fsolve`` on the real and imaginary parts) reaches from the grid of seeds re_seeds x im_seeds:
+    each as (re, |im|) rounded to 1e-6 (one per conjugate pair), kept where |q| < ``tol`` and re > ``re_min``."""
+    import warnings
+
+    from scipy.optimize import fsolve
+
+    found = set()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for re in re_seeds:
+            for im in im_seeds:
+                z = complex(*fsolve(lambda v: [q(complex(*v)).real, q(complex(*v)).imag], [re, im], xtol=1e-13))
+                if abs(q(z)) < tol and z.real > re_min:
+                    found.add((round(z.real, 6), round(abs(z.imag), 6)))
+    return found
+
+
+def zero_count(found: set[tuple[float, float]]) -> int:
+    """How many zeros ``newton_zeros_right``'s pairs stand for: two for a complex pair, one on the real axis."""
+    return sum(2 if im > 1e-6 else 1 for _, im in found)

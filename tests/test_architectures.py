@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 import pytest
+from reference import newton_zeros_right, zero_count
 from scipy.integrate import solve_ivp
 from scipy.special import lambertw
 
@@ -338,23 +339,12 @@ def test_right_half_plane_zeros_of_neutral_scalars_are_newtons(p0, p1):
     """q(s) = P0(s) - P1(s) e^{-s} of first degree with |lead P1| < |lead P0| (a neutral chain left of the axis):
     the count right of the axis against the zeros Newton finds there from a grid of seeds (every zero there has
     |s| below the Cauchy radius, well inside the grid)."""
-    import warnings
-
-    from scipy.optimize import fsolve
-
     def q(z):
         return np.polyval(p0, z) - np.polyval(p1, z) * np.exp(-z)
 
-    found = set()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        for re in np.linspace(0.02, 20.0, 8):  # the Cauchy radius is 17.5 at most here
-            for im in np.linspace(0.0, 20.0, 21):
-                z = complex(*fsolve(lambda v: [q(complex(*v)).real, q(complex(*v)).imag], [re, im], xtol=1e-13))
-                if abs(q(z)) < 1e-9 and z.real > 1e-9:
-                    found.add((round(z.real, 6), round(abs(z.imag), 6)))
-    count = sum(2 if im > 1e-6 else 1 for _, im in found)
-    assert right_half_plane_zeros(p0, p1, 1.0) == count
+    # the Cauchy radius is 17.5 at most here
+    found = newton_zeros_right(q, np.linspace(0.02, 20.0, 8), np.linspace(0.0, 20.0, 21))
+    assert right_half_plane_zeros(p0, p1, 1.0) == zero_count(found)
 
 
 def test_right_half_plane_zeros_of_a_polynomial_and_a_marginal_chain():

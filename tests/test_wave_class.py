@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 import pytest
+from reference import newton_zeros_right, zero_count
 from scipy.special import lambertw
 
 from testbed.errors import ConfigError, ConvergenceError
@@ -60,10 +61,6 @@ def test_gain_one_count_against_newton_inside_the_certified_radius(p0, p1):
     """Gain-1 quasi-polynomials without a factor structure: the count right of the axis against the zeros Newton
     finds there from a grid of seeds over the half disk of ``_unit_gain_radius`` (no zero right of the axis
     beyond it: checked on its arc too)."""
-    import warnings
-
-    from scipy.optimize import fsolve
-
     tau = 1.0
 
     def q(z):
@@ -73,16 +70,8 @@ def test_gain_one_count_against_newton_inside_the_certified_radius(p0, p1):
     radius = _unit_gain_radius(p0, p1)
     arc = radius * np.exp(1j * np.linspace(-math.pi / 2, math.pi / 2, 2001))
     assert np.all(np.abs(np.polyval(p1, arc)) < np.abs(np.polyval(p0, arc)))  # no zero can sit there
-    found = set()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        for re in np.linspace(0.02, radius, 6):
-            for im in np.linspace(0.0, radius, 15):
-                z = complex(*fsolve(lambda v: [q(complex(*v)).real, q(complex(*v)).imag], [re, im], xtol=1e-13))
-                if abs(q(z)) < 1e-9 and z.real > 1e-9:
-                    found.add((round(z.real, 6), round(abs(z.imag), 6)))
-    count = sum(2 if im > 1e-6 else 1 for _, im in found)
-    assert right_half_plane_zeros(p0, p1, tau) == count
+    found = newton_zeros_right(q, np.linspace(0.02, radius, 6), np.linspace(0.0, radius, 15))
+    assert right_half_plane_zeros(p0, p1, tau) == zero_count(found)
 
 
 def test_decay_margin_is_the_rightmost_lambert_w_root_of_a_retarded_scalar():
@@ -211,22 +200,11 @@ def test_a_known_zero_at_the_origin_is_left_out_of_the_count():
         right_half_plane_zeros(p0, p1, 0.2)  # q = 0 exactly at a corner of the contour
     count = right_half_plane_zeros(p0, p1, 0.2, origin=True)
     # Newton over the half disk finds the zeros right of the axis (0 excluded) independently
-    import warnings
-
-    from scipy.optimize import fsolve
-
     def f(z):
         return np.polyval(p0, z) - np.polyval(p1, z) * np.exp(-0.2 * z)
 
-    found = set()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        for re in np.linspace(0.05, 30.0, 8):
-            for im in np.linspace(0.0, 30.0, 12):
-                z = complex(*fsolve(lambda v: [f(complex(*v)).real, f(complex(*v)).imag], [re, im], xtol=1e-13))
-                if abs(f(z)) < 1e-8 and z.real > 1e-6:
-                    found.add((round(z.real, 6), round(abs(z.imag), 6)))
-    assert count == sum(2 if im > 1e-6 else 1 for _, im in found) and (2.0, 0.0) in found
+    found = newton_zeros_right(f, np.linspace(0.05, 30.0, 8), np.linspace(0.0, 30.0, 12), tol=1e-8, re_min=1e-6)
+    assert count == zero_count(found) and (2.0, 0.0) in found
 
 
 def test_a_hand_pressing_the_wall_through_the_wave_channel_has_its_force_level_drift_left_out():
