@@ -259,12 +259,14 @@ def test_measured_z_t_of_a_free_four_channel_run_skips_its_counted_decay(tmp_pat
 
 
 @pytest.mark.slow
-def test_the_four_channel_measured_z_t_converges_at_first_order_in_the_physics_step(tmp_path, capsys):
+def test_the_four_channel_measured_z_t_converges_at_first_order_in_the_physics_step(four_channel_pair, tmp_path,
+                                                                                      capsys):
     # the channels carry the held operator force and the accelerations, which the delay buffer's cubic read spreads
     # over a physics step: four times more physics steps, about four times closer to the estimator's exact value
     errors = []
-    for substeps in (8, 32):
-        rrd = _run(tmp_path, f"ms_four_{substeps}", FOUR.replace("[run]", f"[device]\nsubsteps = {substeps}\n[run]"))
+    for substeps in (8, 32):  # the run at 8 is the fixture's
+        rrd = four_channel_pair[8] if substeps == 8 else _run(
+            tmp_path, f"ms_four_{substeps}", FOUR.replace("[run]", f"[device]\nsubsteps = {substeps}\n[run]"))
         assert cli.main(["transparency", str(rrd), "--json"]) == 0
         errors.append(json.loads(capsys.readouterr().out)["summary"]["max_relative_error_sampled"])
     assert 2.5 < errors[0] / errors[1] < 6.0
