@@ -112,14 +112,30 @@ def test_a_run_on_a_kept_mjdata_is_the_run_on_a_new_one():
     device._DATA.free.clear()
     unstable = device.simulate(*args, inputs.Step(1.0, 0.1), 60.0)
     assert unstable.stopped is not None
-    (kept,) = [data for _, data in device._DATA.free.values()]
+    (kept,) = [data for _, _, data in device._DATA.free.values()]
     after = device.simulate(*args, inputs.PRBS(0.5, seed=2), 1.5)
-    assert [data for _, data in device._DATA.free.values()] == [kept]  # the same MjData served the second run
+    assert [data for _, _, data in device._DATA.free.values()] == [kept]  # the same MjData served the second run
     device._DATA.free.clear()
     new = device.simulate(*args, inputs.PRBS(0.5, seed=2), 1.5)
-    assert [data for _, data in device._DATA.free.values()] != [kept]
+    assert [data for _, _, data in device._DATA.free.values()] != [kept]
     for key in new.trace:
         assert np.array_equal(after.trace[key], new.trace[key]), key
+
+
+def test_a_kept_model_gets_the_next_runs_delay_back():
+    # the kept model is the one a varying delay wrote its delays into, step by step (ending at 0.03 s): the next
+    # run of the same compiled scene at a constant 0.06 s writes no delay as it goes, and must read its own
+    env, cfg = device.Environment(), device.DeviceConfig()
+    varying, constant = profiles.Table((0.0, 0.5), (0.06, 0.03)), profiles.Constant(0.06)
+    assert device.plan_physics(varying, env, cfg) == device.plan_physics(constant, env, cfg)  # one scene
+    device._DATA.free.clear()
+    device.simulate(P, env, cfg, varying, inputs.Step(1.0, 0.1), 0.5)
+    (model,) = [m for _, m, _ in device._DATA.free.values()]
+    assert model.actuator_delay[model.actuator("wall").id] == pytest.approx(0.03, abs=1e-4)
+    run = device.simulate(P, env, cfg, constant, inputs.Step(1.0, 0.1), 0.5)
+    assert [m for _, m, _ in device._DATA.free.values()] == [model]  # the kept model served the run
+    x, f = run.trace["x_device"], run.trace["f_wall"]
+    assert np.max(np.abs(f[60:] - P.k * x[:-60])) < 1e-12 * P.k  # k x of 60 control steps before: 0.06 s
 
 
 def test_same_inputs_same_numbers():
@@ -128,3 +144,53 @@ def test_same_inputs_same_numbers():
     a, b = device.simulate(*args), device.simulate(*args)
     for key in a.trace:
         assert np.array_equal(a.trace[key], b.trace[key])
+
+
+def _step_by_step(params, env, device_config, tau, force, duration):
+    """The loop by its definition, on the same compiled scene: before every physics step the operator's force and
+    the spring's command k x of the current position, one ``mj_step`` at a time; the sensors of each control instant
+    (those of the step's first forward pass), and the last instant's after a forward pass."""
+    plan = device.plan_physics(profiles.Constant(tau), env, device_config)
+    model = device.build_model(params, env, plan, interp=device_config.interp, tau0=tau)
+    data = mujoco.MjData(model)
+    t = device.control_times(duration, device_config.control_dt)
+    fh = force.sample(t, device_config.control_dt)
+    rows = np.empty((len(t), len(device.SENSORS)))
+    for k in range(len(t) - 1):
+        data.ctrl[0] = fh[k]
+        for i in range(plan.substeps):
+            data.ctrl[1] = params.k * data.qpos[0]
+            mujoco.mj_step(model, data)
+            if i == 0:
+                rows[k] = data.sensordata
+    data.ctrl[0], data.ctrl[1] = fh[-1], params.k * data.qpos[0]
+    mujoco.mj_forward(model, data)
+    rows[-1] = data.sensordata
+    return rows
+
+
+@pytest.mark.parametrize("tau, interp", [(0.0205, "cubic"), (0.02, "cubic"), (0.0199999, "linear"),
+                                         (0.04752, "cubic"), (0.007, "zoh"), (0.0045, "cubic")])
+def test_the_loop_in_chunks_leaves_the_bits_of_the_step_by_step_loop(tau, interp):
+    # a constant delay and a step: the loop steps MuJoCo in chunks shorter than the delay and writes the spring's
+    # command k x of each step into the buffer after each chunk; the buffer, so the run, must be bit for bit the
+    # loop that writes it before every step (20.5 ms: a chunk at the edge of its length, 4.5 ms: steps one by one)
+    cfg = device.DeviceConfig(interp=interp)
+    run = device.simulate(P, device.Environment(), cfg, profiles.Constant(tau), inputs.Step(1.0, 0.1), 1.5)
+    reference = _step_by_step(P, device.Environment(), cfg, tau, inputs.Step(1.0, 0.1), 1.5)
+    assert device.chunk_steps(tau, 0.001, 1000) == max(1, math.floor(tau / 0.001 + 1e-9) - device.CHUNK_ROOM)
+    for col, name in enumerate(("x_device", "v_device", "f_operator", "f_wall")):
+        assert np.array_equal(run.trace[name], reference[:, col]), name
+
+
+def test_a_chunk_as_long_as_the_delay_would_read_what_it_has_not_written(monkeypatch):
+    # the room CHUNK_ROOM keeps between a chunk and the delay is needed: at tau = 20.5 steps a chunk of 20 reads,
+    # in its last step's cubic, a sample the chunk wrote with a stale command; the run then leaves the reference
+    cfg = device.DeviceConfig()
+    reference = _step_by_step(P, device.Environment(), cfg, 0.0205, inputs.Step(1.0, 0.1), 1.5)
+    monkeypatch.setattr(device, "CHUNK_ROOM", 0)
+    run = device.simulate(P, device.Environment(), cfg, profiles.Constant(0.0205), inputs.Step(1.0, 0.1), 1.5)
+    assert not np.array_equal(run.trace["x_device"], reference[:, 0])
+    monkeypatch.setattr(device, "CHUNK_ROOM", 1)  # floor(tau / h) - 1: the measured edge, still the same bits
+    run = device.simulate(P, device.Environment(), cfg, profiles.Constant(0.0205), inputs.Step(1.0, 0.1), 1.5)
+    assert np.array_equal(run.trace["x_device"], reference[:, 0])

@@ -188,6 +188,10 @@ class TDPA:
         self.observed_remote = np.zeros(n)
         self.drifts = np.zeros(n)
         self.received = np.zeros(n)  # two-port: the remote input energy the device holds at each instant, J
+        # the same arrays as memoryviews, written at every control instant: a Python float goes in without NumPy's
+        # scalar conversion (20 ns a write instead of 33)
+        self._rec: Any = tuple(memoryview(a) for a in (self.observed, self.damping, self.observed_remote, self.drifts,
+                                                        self.received))
 
     def remote(self, x: float, v: float, force) -> tuple[float, float]:
         """The remote side, every physics step: the environment's force at the contact point x_r = x - drift,
@@ -209,6 +213,7 @@ class TDPA:
 
     def __call__(self, k: int, x: float, v: float, f_h: float, f_delayed: float, e_delayed: float) -> float:
         p = f_delayed * v  # power into the channel at the handle (the delayed force pushes towards -x)
+        observed, damping, observed_remote, drifts, received = self._rec
         if self._one_port:
             self.e_port += p * self.dt
             w = self.e_port
@@ -221,11 +226,11 @@ class TDPA:
             # device keeps the largest energy received so far (Artigas et al.: the newest packet's counter)
             if e_delayed > self.e_received:
                 self.e_received = e_delayed
-            self.received[k] = self.e_received
+            received[k] = self.e_received
             w = self.e_received - self.e_out_left
-            self.observed_remote[k] = self.e_in_left - self.e_out_remote
-            self.drifts[k] = self.drift
-        self.observed[k] = w
+            observed_remote[k] = self.e_in_left - self.e_out_remote
+            drifts[k] = self.drift
+        observed[k] = w
         if w < 0.0 and v != 0.0:
             alpha = min(-w / (v * v * self.dt), self.cap)
             dissipated = alpha * v * v * self.dt
@@ -233,7 +238,7 @@ class TDPA:
                 self.e_port += dissipated
             else:
                 self.e_out_left -= dissipated
-            self.damping[k] = alpha
+            damping[k] = alpha
             return -alpha * v
         return 0.0
 

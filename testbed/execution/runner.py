@@ -371,7 +371,10 @@ def _scene_geometry(exp: Experiment, plan_: _device.PhysicsPlan) -> dict:
     else:  # the compiled scene the loop itself uses, read, not copied: no second compile for the 3D view
         plain = exp.controller is None or exp.controller.kind == "none"
         model = _device.loop_scene(exp.plant, exp.environment, exp.device, plan_, exp.duration, plain)
-    data = mujoco.MjData(model)
+    kept = _GEOMETRY.get(id(model))
+    if kept is not None and kept[0] is model:  # the loop's compiled scene, from its cache: its boxes are known
+        return dict(kept[1])
+    data = mujoco.MjData(model)  # (0.5 ms: the scene's delay and sensor histories)
     mujoco.mj_kinematics(model, data)
     wall = model.geom("wall")
     geometry = {
@@ -381,7 +384,15 @@ def _scene_geometry(exp: Experiment, plan_: _device.PhysicsPlan) -> dict:
     }
     if exp.bilateral:  # the remote wall is MuJoCo's own, on the remote side: the device's drawn wall is left out
         geometry = {"handle_half_size": geometry["handle_half_size"], **_bilateral.scene_geometry(model)}
+    else:
+        _GEOMETRY[id(model)] = (model, geometry)
+        while len(_GEOMETRY) > 16:
+            _GEOMETRY.pop(next(iter(_GEOMETRY)), None)
     return geometry
+
+
+#: the one-axis scene's boxes per compiled scene of the device loop's cache (``device.loop_scene``), kept with it
+_GEOMETRY: dict[int, tuple[Any, dict]] = {}
 
 
 class _SurrogateStage:

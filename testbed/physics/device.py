@@ -361,30 +361,37 @@ CONTROL_ACTUATORS = ("motor", "energy")
 
 
 class _DataPool(threading.local):
-    """Each thread's MjData of its finished runs, one per compiled scene (at most ``SCENES``): a run of a scene
-    that this thread has run before takes the last one back, reset by ``mj_resetData``, which is what MjData's
-    constructor does after its allocation (state, history buffers, warning counters: the same bits as a new one,
-    checked in the tests). 3 us instead of the 0.5 ms that allocating the delay and sensor histories takes, 0.4 %
-    of a 20 s run and 4 % of a 1.5 s run that repeats a scene (a sweep over the input or the seed). Per thread, so
-    that concurrent runs never share one; a run that raises gives nothing back."""
+    """Each thread's model and MjData of its finished runs, one pair per compiled scene (at most ``SCENES``): a run
+    of a scene that this thread has run before takes the last pair back, its delays set again and its data reset by
+    ``mj_resetData``, which is what MjData's constructor does after its allocation (state, history buffers,
+    warning counters: the same bits as a new one, checked in the tests). The model is the run's copy of the
+    compiled scene, of which a run changes only the delays (``_fresh_model`` sets them): 3 us instead of 0.33 ms
+    for the copy and 0.5 ms for allocating the delay and sensor histories, 0.6 % of a 20 s run and 6 % of a 1.5 s
+    run that repeats a scene (a sweep over the input or the seed). Per thread, so that concurrent runs never share
+    one; a run that raises gives nothing back."""
 
     SCENES = 8
 
     def __init__(self) -> None:
-        self.free: dict[int, tuple[mujoco.MjModel, mujoco.MjData]] = {}
+        self.free: dict[int, tuple[mujoco.MjModel, mujoco.MjModel, mujoco.MjData]] = {}
 
-    def take(self, compiled: mujoco.MjModel, model: mujoco.MjModel) -> mujoco.MjData:
-        """An MjData for ``model`` (a copy of ``compiled``), in MuJoCo's initial state."""
+    def take(self, compiled: mujoco.MjModel, plan: PhysicsPlan, tau0: float,
+             control: int) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        """A model of ``compiled`` with the run's first delay (``_fresh_model``) and its MjData in MuJoCo's initial
+        state."""
         kept = self.free.pop(id(compiled), None)
         if kept is None or kept[0] is not compiled:
-            return mujoco.MjData(model)
-        mujoco.mj_resetData(model, kept[1])
-        return kept[1]
+            model = _fresh_model(compiled, plan, tau0, control)
+            return model, mujoco.MjData(model)
+        _, model, data = kept
+        _set_delays(model, plan, tau0, control)
+        mujoco.mj_resetData(model, data)
+        return model, data
 
-    def give(self, compiled: mujoco.MjModel, data: mujoco.MjData) -> None:
-        """A finished run's MjData, kept for the next run of ``compiled`` in this thread."""
+    def give(self, compiled: mujoco.MjModel, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """A finished run's model and MjData, kept for the next run of ``compiled`` in this thread."""
         self.free.pop(id(compiled), None)
-        self.free[id(compiled)] = (compiled, data)  # the newest last: the oldest scene goes first
+        self.free[id(compiled)] = (compiled, model, data)  # the newest last: the oldest scene goes first
         while len(self.free) > self.SCENES:
             del self.free[next(iter(self.free))]
 
@@ -493,11 +500,16 @@ def build_model(params: ImpedanceParams, environment: Environment, plan: Physics
 def _fresh_model(compiled: mujoco.MjModel, plan: PhysicsPlan, tau0: float, control: int) -> mujoco.MjModel:
     """A copy of a compiled scene with the run's first delay (s) in its delayed actuators."""
     model = copy.copy(compiled)
+    _set_delays(model, plan, tau0, control)
+    return model
+
+
+def _set_delays(model: mujoco.MjModel, plan: PhysicsPlan, tau0: float, control: int) -> None:
+    """The run's first delay (s) in the model's delayed actuators (the wall's, and the energy channel's)."""
     if plan.delayed:
         model.actuator_delay[model.actuator("wall").id] = tau0
         if control > 1:
             model.actuator_delay[model.actuator("energy").id] = tau0
-    return model
 
 
 @dataclass(frozen=True)
@@ -618,8 +630,7 @@ def simulate(params: ImpedanceParams, environment: Environment, device: DeviceCo
     control = 0 if controller is None else 2 if getattr(controller, "energy", False) else 1
     compiled = _compiled(params, environment, plan, "zoh" if plan.network else device.interp, min(BLOCK, n) * sub,
                          control, None)
-    model = _fresh_model(compiled, plan, float(taus_phys[0]), control)
-    data = _DATA.take(compiled, model)
+    model, data = _DATA.take(compiled, plan, float(taus_phys[0]), control)
     rows = np.empty((n + 1, len(SENSORS)))
     history = _SensorHistory(model, data, sub)
     u = None
@@ -653,7 +664,7 @@ def simulate(params: ImpedanceParams, environment: Environment, device: DeviceCo
     stopped, last, simulated, wall_time = drive(n, steps, last_instant, checked,
                                                 lambda k0, k1: _slice(t, rows, tau_t, k0, k1, u), on_block)
     trace = _slice(t, rows, tau_t, 0, last + 1, u)
-    _DATA.give(compiled, data)
+    _DATA.give(compiled, model, data)
     return DeviceRun({k: v.copy() for k, v in trace.items()}, stopped, plan, wall_time, steps=simulated * sub,
                      link=link)
 
@@ -691,8 +702,8 @@ class MujocoSlider:
             return self._spring * self._qpos[0]
         if self._taus is not None:
             self._delay[self._wall] = self._taus[self._k * self.plan.substeps]
-        return float(mujoco.mj_readCtrl(self.model, self.data, self._wall, self.data.time, self._scratch,
-                                        self._interp)[0])
+        return mujoco.mj_readCtrl(self.model, self.data, self._wall, self.data.time, self._scratch,
+                                  self._interp).item()
 
     def tick(self, force: Sequence[float]) -> DeviceState:
         ctrl, qpos, k, sub = self._ctrl, self._qpos, self._k, self.plan.substeps
@@ -987,13 +998,13 @@ def _stepper(model, data, params, environment, plan, force: np.ndarray,
     fh: Any = force if sparse else force.tolist()  # the same doubles: the array where only its changes are read
     if sparse:
         assert changes is not None  # (for the type checker: sparse says so)
+        advance = _spring_chunks(model, data, wall_id, k_spring)
+
         def steps(k0: int, k1: int) -> None:  # the common case with a piecewise-constant operator force (a step,
             k = k0                            # a square wave, a PRBS): written where it changes, not every step
             for end in (*changes[bisect.bisect_right(changes, k0):bisect.bisect_left(changes, k1)], k1):
                 ctrl[0] = fh[k]
-                for _ in range(end - k):
-                    ctrl[1] = k_spring * qpos[0]
-                    step(model, data)
+                advance(end - k)
                 k = end
     elif sub == 1 and taus is None and environment.kind == "spring" and plan.delayed:
         def steps(k0: int, k1: int) -> None:  # the common case, kept tight
@@ -1056,6 +1067,53 @@ def _stepper(model, data, params, environment, plan, force: np.ndarray,
         mujoco.mj_forward(model, data)
 
     return steps, finish
+
+
+#: physics steps kept between the longest chunk ``_spring_chunks`` steps in one call and the constant delay: a step
+#: at t reads the wall's buffer up to t + h - tau (its last RK4 stage), and the cubic read there takes the sample
+#: after the next one, so a chunk of floor(tau / h) - 1 steps reads only samples written before it (measured: at
+#: tau = 20.5 h, 19 steps give the same bits and 20 do not); two more steps of room for the rounding of times
+CHUNK_ROOM = 3
+
+
+def chunk_steps(delay: float, dt: float, ring: int) -> int:
+    """The most physics steps one ``mj_step`` call may take with the spring's command written once before it
+    (``_spring_chunks``): the delay's whole steps less ``CHUNK_ROOM``, and at most ``ring``, the x sensor's history
+    (where the chunk's positions are read back); at least 1 (a step at a time). delay and dt in s."""
+    return max(1, min(math.floor(delay / dt * (1 + 1e-12)) - CHUNK_ROOM, ring))
+
+
+def _spring_chunks(model, data, wall_id: int, k_spring: float) -> Callable[[int], None]:
+    """advance(count): ``count`` physics steps of the delayed linear spring at a constant delay, in chunks of
+    ``chunk_steps`` steps, each one ``mj_step(model, data, nstep)`` call (MuJoCo's loop in C, not one Python call
+    per step: about 2.5 % of the loop's time).
+
+    The wall's command k x must be in the buffer at every step, and inside a chunk nobody writes it: the chunk
+    starts with the right command, and each of its later steps records the one it held. None of those is read
+    inside the chunk (a chunk is shorter than the delay by ``CHUNK_ROOM``), so once the chunk is done they are
+    written over with k x of the position at each of their steps, read from the x sensor's own history (MuJoCo
+    recorded it at the same steps): the buffer then holds, bit for bit, what a loop writing k x before every step
+    leaves in it (checked in the tests against that loop, at the edge of the chunk's length too)."""
+    qpos, ctrl = memoryview(data.qpos), memoryview(data.ctrl)
+    step = mujoco.mj_step
+    x_sensor = model.sensor(SENSORS[0]).id
+    ring_a, adr_a = int(model.actuator_history[wall_id][0]), int(model.actuator_historyadr[wall_id])
+    ring_s, adr_s = int(model.sensor_history[x_sensor][0]), int(model.sensor_historyadr[x_sensor])
+    chunk = chunk_steps(float(model.actuator_delay[wall_id]), float(model.opt.timestep), ring_s) if ring_s else 1
+    history = memoryview(data.history)  # each ring: [user, cursor (the newest slot), times[ring], values[ring]]
+    cursor_a, values_a, cursor_s, values_s = adr_a + 1, adr_a + 2 + ring_a, adr_s + 1, adr_s + 2 + ring_s
+
+    def advance(count: int) -> None:
+        while count > 0:
+            m = chunk if count > chunk else count
+            ctrl[1] = k_spring * qpos[0]
+            step(model, data, m)
+            if m > 1:  # the chunk's m - 1 newest slots of the wall's ring, from the x ring's m - 1 newest
+                a, s = int(history[cursor_a]), int(history[cursor_s])
+                for j in range(m - 1):
+                    history[values_a + (a - j) % ring_a] = k_spring * history[values_s + (s - j) % ring_s]
+            count -= m
+    return advance
 
 
 def _held_source(plan: PhysicsPlan, every: int, source: list | None, link) -> Callable[[int], int]:
@@ -1174,7 +1232,7 @@ def _controlled_stepper(model, data, params, environment, plan, fh: list, taus: 
             return forces[now[0]] if actuator == wall_id else values[now[0]]
         if not plan.delayed:
             return ctrl[actuator] if actuator != wall_id else remote_force()
-        return float(read(model, data, actuator, data.time, scratch, how)[0])
+        return read(model, data, actuator, data.time, scratch, how).item()  # a float (half the time of [0])
 
     if isinstance(controller, LinearControl):
         kx, kv, kf = (np.asarray(a, dtype=float).tolist() for a in (controller.kx, controller.kv, controller.kf))
@@ -1240,8 +1298,8 @@ def _controlled_stepper(model, data, params, environment, plan, fh: list, taus: 
             for k in range(k0, k1):          # inlined, the step's time read once
                 ctrl[0] = fh[k]
                 t = data.time
-                e = float(read(model, data, energy_id, t, scratch, 0)[0]) if energy_id >= 0 else 0.0
-                f = float(read(model, data, wall_id, t, scratch, interp)[0])
+                e = read(model, data, energy_id, t, scratch, 0).item() if energy_id >= 0 else 0.0
+                f = read(model, data, wall_id, t, scratch, interp).item()
                 uv[k] = ctrl[motor_id] = float(controller(k, qpos[0], qvel[0], fh[k], f, e))
                 for _ in range(sub):
                     if remote is not None:
