@@ -12,23 +12,65 @@ import numpy as np
 __all__ = ["affine_scan", "expm_batch"]
 
 
+#: 1/k!, k = 0..16: the Taylor coefficients of ``expm_batch``
+_TAYLOR = tuple(1.0 / math.factorial(k) for k in range(17))
+
+
 def expm_batch(M: np.ndarray) -> np.ndarray:
     """expm of a stack of small matrices (K, p, p): scaling and squaring with a degree-16 Taylor polynomial.
 
     Used for whole traces, where scipy's per-matrix overhead dominates; agrees with scipy.linalg.expm to ~1e-14
-    (tests). Scaling brings every norm below 1/4, where 16 terms leave a remainder below 1e-20.
+    (tests). Scaling brings every norm below 1/4, where 16 terms leave a remainder below 1e-20. The polynomial is
+    evaluated by Paterson and Stockmeyer's scheme (powers X^2, X^3, X^4, then Horner's rule in X^4 over blocks of
+    four terms): 6 batched products instead of 16, half the time for the surrogate's 3 x 3 stacks, as accurate.
     """
     norm = float(np.max(np.abs(M).sum(axis=-1))) if M.size else 0.0
     squarings = max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
     X = M / (2.0**squarings)
-    eye = np.broadcast_to(np.eye(M.shape[-1]), M.shape)
-    result, term = eye.copy(), eye.copy()
-    for k in range(1, 17):
-        term = term @ X / k
-        result = result + term
+    eye = np.eye(M.shape[-1])
+    X2 = X @ X
+    X3, X4 = X2 @ X, X2 @ X2
+    c = _TAYLOR
+
+    def block(j: int) -> np.ndarray:  # the terms 4j .. 4j + 3 over X^4j
+        return c[4 * j] * eye + c[4 * j + 1] * X + c[4 * j + 2] * X2 + c[4 * j + 3] * X3
+    result = block(3) + c[16] * X4
+    for j in (2, 1, 0):
+        result = block(j) + X4 @ result
     for _ in range(squarings):
         result = result @ result
     return result
+
+
+#: states up to which ``affine_scan`` multiplies its stacks entry by entry (NumPy's products and sums, in index
+#: order) rather than by batched matmul: a 2 x 2 product is then 12 vector operations over the stack, 3x faster
+#: than a BLAS call per matrix; at 4 states the 112 operations are slower than the calls (docs/benchmarks.md)
+SMALL_STATES = 3
+
+
+def _products(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A @ B for stacks of small matrices (K, p, p), entry by entry (each one the same sum on every machine)."""
+    p = A.shape[-1]
+    out = np.empty(A.shape)
+    for i in range(p):
+        for j in range(p):
+            acc = A[:, i, 0] * B[:, 0, j]
+            for m in range(1, p):
+                acc += A[:, i, m] * B[:, m, j]
+            out[:, i, j] = acc
+    return out
+
+
+def _images(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """A_k b_k for a stack of small matrices (K, p, p) and vectors (K, p), entry by entry."""
+    p = A.shape[-1]
+    out = np.empty(b.shape)
+    for i in range(p):
+        acc = A[:, i, 0] * b[:, 0]
+        for m in range(1, p):
+            acc += A[:, i, m] * b[:, m]
+        out[:, i] = acc
+    return out
 
 
 def affine_scan(Phi: np.ndarray, g: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -51,6 +93,13 @@ def affine_scan(Phi: np.ndarray, g: np.ndarray, x0: np.ndarray) -> tuple[np.ndar
         while shift < K:
             b[shift:] += b[:-shift] @ power.T
             power = power @ power
+            shift *= 2
+    elif len(x0) <= SMALL_STATES:
+        A = Phi.copy()
+        while shift < K:
+            A_later = A[shift:]
+            b[shift:] += _images(A_later, b[:-shift])
+            A[shift:] = _products(A_later, A[:-shift])
             shift *= 2
     else:
         A = Phi.copy()
