@@ -11,8 +11,9 @@ shared machine). Printed (the figures of docs/benchmarks.md, each with its targe
 - device loop / bare mj_step (target <= 1.03): the hot loop alone (wall force written every physics step,
   sensors sampled at 1 kHz), ``device.simulate``;
 - with recording / bare (target <= 1.15): ``testbed.runner.run_one`` with an output directory, i.e. the device
-  loop, summary, streamed Rerun recording and JSON; beside it the same run without an output directory (the
-  difference is the recording's and the JSON's);
+  loop, summary, streamed Rerun recording and JSON, each repeat into a new folder (as runs write new files);
+  beside it the same run without an output directory (the difference is the recording's and the JSON's), and
+  the same run written over the last repeat's files (what the file system adds to free the old ones);
 - with surrogate / bare (target <= 1.25), for a constant and a random delay: the full run with the TP surrogate
   and the delay estimator (device, delay, estimator, surrogate, recording), its TP model planned and loaded once
   (as a sweep plans its points before they run); beside it the same run planned and loaded each time (what a
@@ -118,10 +119,16 @@ def main() -> None:
             return since(start)
         return work
 
-    def full(exp, out, model=None):
+    fresh = iter(range(10**9))
+
+    def full(exp, out, model=None, into_fresh=True):
         def work():
+            # each repeat into a folder of its own, as a run writes new files: a file written over the last repeat's
+            # costs ext4 0.5-2 ms to flush and free the old blocks, the file system's cost, not the recording's
+            # (printed apart as "over the last repeat's files")
+            folder = None if out is None else Path(out) / str(next(fresh)) if into_fresh else out
             start = clocks()
-            run_one(exp, out, model=model, overwrite=True)  # the same run, repeated into one folder
+            run_one(exp, folder, model=model, overwrite=True)
             return since(start)
         return work
 
@@ -130,6 +137,7 @@ def main() -> None:
         compare("with recording / bare (constant delay)", fig4, full(fig4, tmp), r, 1.15)
         if not args.targets:  # the run without its files: what the recording (Rerun's stream, the JSON) adds
             compare("  the same run without output", fig4, full(fig4, None), r)
+            compare("  the same run over the last repeat's files", fig4, full(fig4, tmp, into_fresh=False), r)
         for label, e in (("constant", table2), ("random", fig11)):
             (planned,) = plan(e, tmp, overwrite=True).runs
             model = next(iter(prepare(Plan((planned,))).values()))

@@ -18,6 +18,7 @@ temporary name and renamed on success, so a failed run leaves no partial ``.rrd`
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import warnings
@@ -72,6 +73,17 @@ def _shape(shape) -> Any:
                               quaternions=quat, colors=color)
     return rr.Boxes3D(centers=[shape.pos], half_sizes=[shape.half_sizes()], quaternions=quat, colors=color,
                       fill_mode="solid")
+
+
+HANDLE_COLOR, WALL_COLOR = (51, 115, 204), (191, 77, 64)
+
+
+@functools.lru_cache(maxsize=32)
+def _box(center: tuple[float, ...] | None, half_size: tuple[float, ...], color: tuple[int, ...]) -> Any:
+    """A static box of the one-axis scene (m), built once per geometry (Rerun's archetype costs 0.2 ms to build;
+    logging a built one again sends the same components)."""
+    return rr.Boxes3D(centers=None if center is None else [list(center)], half_sizes=[list(half_size)],
+                      colors=[list(color)])
 
 
 def _changes(values: np.ndarray) -> np.ndarray | None:
@@ -204,12 +216,10 @@ class RecordingWriter:
                         f"{WORLD}/{_part(shape.name)}"
                     self.rec.log(entity, _shape(shape), static=True)
             elif scene is not None:
-                half = np.asarray(scene["handle_half_size"], dtype=float)
-                self.rec.log("/scene/handle", rr.Boxes3D(half_sizes=[half], colors=[[51, 115, 204]]), static=True)
+                self.rec.log("/scene/handle", _box(None, tuple(scene["handle_half_size"]), HANDLE_COLOR), static=True)
                 if "wall_center" in scene:  # the single-channel loop's wall, drawn beside the handle
-                    self.rec.log("/scene/wall", rr.Boxes3D(centers=[scene["wall_center"]],
-                                                           half_sizes=[scene["wall_half_size"]],
-                                                           colors=[[191, 77, 64]]), static=True)
+                    self.rec.log("/scene/wall", _box(tuple(scene["wall_center"]), tuple(scene["wall_half_size"]),
+                                                     WALL_COLOR), static=True)
                 if "slave_center" in scene:  # the bilateral loop's remote side: the slave's tip and the wall
                     r = float(scene["slave_radius"])
                     self.rec.log("/scene/slave", rr.Ellipsoids3D(centers=[scene["slave_center"]],
