@@ -190,8 +190,8 @@ class TDPA:
         self.received = np.zeros(n)  # two-port: the remote input energy the device holds at each instant, J
         # the same arrays as memoryviews, written at every control instant: a Python float goes in without NumPy's
         # scalar conversion (20 ns a write instead of 33)
-        self._rec: Any = tuple(memoryview(a) for a in (self.observed, self.damping, self.observed_remote, self.drifts,
-                                                        self.received))
+        self._rec: Any = tuple(memoryview(a.data) for a in (self.observed, self.damping, self.observed_remote,
+                                                             self.drifts, self.received))
 
     def remote(self, x: float, v: float, force) -> tuple[float, float]:
         """The remote side, every physics step: the environment's force at the contact point x_r = x - drift,

@@ -13,6 +13,11 @@ substeps = ceil(3 control_dt / tau_min). With this rule the trace matches the ex
 equation to ~1e-10 m for every constant delay (see tests/test_exactness.py). With no delay at all the linear
 spring is an affine bias actuator, force = k x inside every stage: an ordinary ODE, integrated by RK4 at 1 kHz.
 
+At a constant delay with a piecewise-constant operator force the spring's loop steps MuJoCo in chunks of up to
+floor(tau / h) - 3 physics steps per ``mj_step`` call and writes the chunk's commands k x into the buffer after it,
+from the x sensor's own history (``_spring_chunks``): no step of a chunk reads a sample written inside it, so the
+buffer, and the run, are bit for bit those of a loop writing k x before every step (``tests/test_device.py``).
+
 Under packets (``delay.kind = "network"``, ``"trace"``) the buffer is not read: the remote side samples its force
 once a period and the sample the receiver holds is written as the wall command at every physics step, so every RK4
 stage reads it and the period needs one physics step (``plan_network``, ``held_samples``, ``_held_stepper``).
@@ -971,7 +976,8 @@ def _stepper(model, data, params, environment, plan, force: np.ndarray,
              taus: list | None) -> tuple[Callable, Callable]:
     """The hot loop, specialised: returns ``(steps, finish)``; steps(k0, k1) advances control steps k0..k1-1,
     finish(n) prepares and forwards the last instant. Per physics step it writes the wall command from the remote
-    side's position (and the delay, if it varies) and calls mj_step; MuJoCo buffers, delays and records.
+    side's position (and the delay, if it varies) and calls mj_step; MuJoCo buffers, delays and records. At a
+    constant delay with a piecewise-constant force the steps go in chunks (``_spring_chunks``: the same bits).
     force: the operator force at the control instants (N), read as a list by the loops that write it every step
     (a piecewise-constant one is read at its changes only: no list of the whole run)."""
     qpos, qvel, ctrl, delay = _views(model, data)
@@ -1094,13 +1100,13 @@ def _spring_chunks(model, data, wall_id: int, k_spring: float) -> Callable[[int]
     written over with k x of the position at each of their steps, read from the x sensor's own history (MuJoCo
     recorded it at the same steps): the buffer then holds, bit for bit, what a loop writing k x before every step
     leaves in it (checked in the tests against that loop, at the edge of the chunk's length too)."""
-    qpos, ctrl = memoryview(data.qpos), memoryview(data.ctrl)
+    qpos, _, ctrl, _ = _views(model, data)
     step = mujoco.mj_step
     x_sensor = model.sensor(SENSORS[0]).id
     ring_a, adr_a = int(model.actuator_history[wall_id][0]), int(model.actuator_historyadr[wall_id])
     ring_s, adr_s = int(model.sensor_history[x_sensor][0]), int(model.sensor_historyadr[x_sensor])
     chunk = chunk_steps(float(model.actuator_delay[wall_id]), float(model.opt.timestep), ring_s) if ring_s else 1
-    history = memoryview(data.history)  # each ring: [user, cursor (the newest slot), times[ring], values[ring]]
+    history: Any = memoryview(data.history)  # each ring: [user, cursor (newest slot), times[ring], values[ring]]
     cursor_a, values_a, cursor_s, values_s = adr_a + 1, adr_a + 2 + ring_a, adr_s + 1, adr_s + 2 + ring_s
 
     def advance(count: int) -> None:
