@@ -326,20 +326,28 @@ def _band(system: _System, sigma: float, crude: float) -> float:
     for g, (a, _), z in zip(grids, system.terms, big_z, strict=True):
         pencil += z * g[..., None, None] * a
     radii = np.geomspace(crude * 1e-4, crude, _BAND_RADII)
-    last = -1
+    # every radius at once (in groups that keep the stack under ~2e6 matrix entries): the same numbers as one
+    # radius at a time, without its dozen NumPy calls per radius (4.8 s of the report's 90 s of CPU)
+    live = [i for i, r in enumerate(radii) if not sigma > r]  # Re s >= sigma on |s| = r: phi in [0, top]
+    tops = np.array([math.acos(max(-1.0, min(1.0, sigma / radii[i]))) for i in live])
     eye = np.eye(n)
+    group = max(1, 2_000_000 // (_BAND_ANGLES * pencil[..., 0, 0].size * n * n))
+    last = -1
     with np.errstate(all="ignore"):
-        for i, r in enumerate(radii):
-            top = math.acos(max(-1.0, min(1.0, sigma / r)))  # Re s >= sigma on |s| = r: phi in [0, top]
-            if sigma > r:
-                continue
-            s = r * np.exp(1j * np.linspace(0.0, top, _BAND_ANGLES))
-            mats = (s[:, None, None] * eye - a0)[(slice(None),) + (None,) * K] - pencil[None]
-            coef = np.abs(np.fft.fftn(np.linalg.det(mats), axes=tuple(range(1, K + 1)))) / (n + 1) ** K
-            q0 = coef[(slice(None),) + (0,) * K]
-            rest = coef.reshape(len(s), -1).sum(axis=1) - q0
-            if not np.all(np.isfinite(rest)) or np.any(rest >= q0):
-                last = i
+        for start in range(0, len(live), group):
+            rows = live[start:start + group]
+            top = tops[start:start + group]
+            phi = np.arange(_BAND_ANGLES) * (top / (_BAND_ANGLES - 1))[:, None]  # np.linspace(0, top, ...) each
+            phi[:, -1] = top
+            s = radii[rows][:, None] * np.exp(1j * phi)
+            mats = (s[..., None, None] * eye - a0)[(slice(None), slice(None)) + (None,) * K] - pencil[None, None]
+            axes = tuple(range(2, K + 2))
+            coef = np.abs(np.fft.fftn(np.linalg.det(mats), axes=axes)) / (n + 1) ** K
+            q0 = coef[(slice(None), slice(None)) + (0,) * K]
+            rest = coef.reshape(len(rows), _BAND_ANGLES, -1).sum(axis=2) - q0
+            fails = ~np.all(np.isfinite(rest), axis=1) | np.any(rest >= q0, axis=1)
+            if fails.any():
+                last = rows[int(np.flatnonzero(fails)[-1])]
     if last + 1 >= len(radii):
         return crude
     return float(radii[last + 1])
