@@ -630,8 +630,6 @@ def prepare(planned: Plan, progress=None) -> dict[Path, Any]:
     """Build (or load) every TP model the plan names, before any run starts: path -> TPModel (one the planning
     read already, ``Plan.loaded``, is not read again). Temporary files in the output folder that no live process
     owns (left by a killed run) are removed."""
-    from testbed.tp import tpmodel, transform
-
     if planned.out_dir is not None:
         for path in stale_temporaries(planned.out_dir):
             path.unlink(missing_ok=True)
@@ -640,6 +638,10 @@ def prepare(planned: Plan, progress=None) -> dict[Path, Any]:
         m = r.model
         if m is None or m.path in models:
             continue
+        # imported here, for a run with a model: the transform's imports (SciPy's optimizers, 0.35 s) are not a
+        # plain sweep's, whose first point they would hold back
+        from testbed.tp import tpmodel, transform
+
         if m.path in planned.loaded:
             models[m.path] = planned.loaded[m.path]
         elif m.source == "auto":  # any kind: the cache builds through the kind the config carries
