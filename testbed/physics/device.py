@@ -1299,6 +1299,19 @@ def _controlled_stepper(model, data, params, environment, plan, fh: list, taus: 
         mujoco.mj_forward(model, data)
 
     uv: Any = u.data  # a memoryview of u
+    if (not packets and taus is None and plan.delayed and remote is not None and sub == 1
+            and not isinstance(controller, LinearControl | ScheduledControl)):
+        def two_port_steps(k0: int, k1: int) -> None:  # TDPA two-port, one physics step a control step: the loop
+            for k in range(k0, k1):                    # below with its branches taken and the state read once
+                ctrl[0] = f_h = fh[k]
+                t = data.time
+                e = read(model, data, energy_id, t, scratch, 0).item()
+                f = read(model, data, wall_id, t, scratch, interp).item()
+                x, v = qpos[0], qvel[0]
+                uv[k] = ctrl[motor_id] = float(controller(k, x, v, f_h, f, e))
+                ctrl[wall_id], ctrl[energy_id] = remote(x, v, force)
+                step(model, data)
+        return two_port_steps, finish
     if not packets and taus is None and plan.delayed and not isinstance(controller, LinearControl | ScheduledControl):
         def fast_steps(k0: int, k1: int) -> None:  # a Python law over a constant delay (TDPA): ``law``, ``command``
             for k in range(k0, k1):          # inlined, the step's time read once
