@@ -225,6 +225,48 @@ def _contains(pool: np.ndarray, z: complex, tau: float) -> bool:
     return pool.size > 0 and bool(np.any(np.abs(pool - z) * tau <= _MATCH_TOL * (1.0 + abs(z) * tau)))
 
 
+#: LAPACK's bounds of the scaling (dgebal): the safe minimum over the precision, its inverse, and both one radix in
+_SFMIN1 = float(np.finfo(float).tiny / (np.finfo(float).eps / 2))
+_SFMAX1, _SFMIN2 = 1.0 / _SFMIN1, 2.0 * _SFMIN1
+_SFMAX2 = 1.0 / _SFMIN2
+
+
+def balance_scale(matrix: np.ndarray) -> np.ndarray:
+    """The diagonal scaling (powers of 2) that balances the rows and columns of a square matrix: LAPACK's dgebal
+    without permutation (``scipy.linalg.matrix_balance(A, permute=False, separate=True)[1][0]``, the same factors:
+    its loop, the 2-norms of whole rows and columns, the 0.95 test), in NumPy, so that a run's summary, whose exact
+    margin asks ``_polynomial_only``, needs no SciPy (its import is 0.3 s: each sweep worker and each ``testbed
+    run`` paid it). Checked against SciPy's in the tests."""
+    a = np.array(matrix, dtype=float)
+    n = a.shape[0]
+    scale = np.ones(n)
+    moved = True
+    while moved:
+        moved = False
+        for i in range(n):
+            c, r = float(np.linalg.norm(a[:, i])), float(np.linalg.norm(a[i, :]))
+            ca, ra = float(np.abs(a[:, i]).max()), float(np.abs(a[i, :]).max())
+            if c == 0.0 or r == 0.0:
+                continue
+            g, f, s = r / 2.0, 1.0, c + r
+            while c < g and max(f, c, ca) < _SFMAX2 and min(r, g, ra) > _SFMIN2:
+                f, c, ca, r, g, ra = f * 2.0, c * 2.0, ca * 2.0, r / 2.0, g / 2.0, ra / 2.0
+            g = c / 2.0
+            while g >= r and max(r, ra) < _SFMAX2 and min(f, c, g, ca) > _SFMIN2:
+                f, c, g, ca, r, ra = f / 2.0, c / 2.0, g / 2.0, ca / 2.0, r * 2.0, ra * 2.0
+            if c + r >= 0.95 * s:
+                continue
+            if f < 1.0 and scale[i] < 1.0 and f * scale[i] <= _SFMIN1:
+                continue
+            if f > 1.0 and scale[i] > 1.0 and scale[i] >= _SFMAX1 / f:
+                continue
+            scale[i] *= f
+            moved = True
+            a[i, :] *= 1.0 / f
+            a[:, i] *= f
+    return scale
+
+
 def _polynomial_only(system: _System) -> bool:
     """True when det(s I - A0 - sum_k z_k A_k) does not depend on the z_k (e.g. every A_k = 0): finitely many roots,
     eig(A0)."""
@@ -232,10 +274,7 @@ def _polynomial_only(system: _System) -> bool:
         return True
     # a diagonal similarity (det unchanged) balances the entries first, so that the tolerance below is not set by
     # the largest entry of a badly scaled system (stiffnesses next to unit rows) and misses a smaller z term
-    import scipy.linalg  # here, not at the top: loading an experiment and a device run need no SciPy
-
-    _, (scale, _) = scipy.linalg.matrix_balance(np.abs(system.a0) + sum(np.abs(a) for a, _ in system.terms),
-                                                permute=False, separate=True)
+    scale = balance_scale(np.abs(system.a0) + sum(np.abs(a) for a, _ in system.terms))
     ratio = scale[None, :] / scale[:, None]
     a0 = system.a0 * ratio
     terms = [(a * ratio, t) for a, t in system.terms]
