@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 import scipy.linalg
 
 from testbed.physics import dde
@@ -22,6 +23,20 @@ def test_the_balancing_is_lapacks():
             M = np.round(M)
         _, (ref, _) = scipy.linalg.matrix_balance(M, permute=False, separate=True)
         assert np.array_equal(dde.balance_scale(M), ref), M
+
+
+def test_the_balancing_is_lapacks_at_the_ends_of_the_range_and_refuses_a_nan():
+    # entries near 2^+-500, where a plain sum of squares overflows or underflows and LAPACK's norms rescale, and a
+    # pair that only a rescaled norm balances; a NaN is refused (SciPy refuses it too) rather than looped over
+    rng = np.random.default_rng(1)
+    cases = [np.array([[0.0, 1e300], [1e-300, 0.0]])]
+    cases += [np.abs(rng.normal(size=(3, 3))) * 2.0 ** rng.integers(-500, 501, size=(3, 3)) for _ in range(200)]
+    for M in cases:
+        with np.errstate(invalid="ignore"):  # SciPy casts the huge factors to ints for its (unused) permutation
+            _, (ref, _) = scipy.linalg.matrix_balance(M, permute=False, separate=True)
+        assert np.array_equal(dde.balance_scale(M), ref), M
+    with pytest.raises(ValueError, match="non-finite"):
+        dde.balance_scale(np.array([[1.0, np.nan], [1.0, 2.0]]))
 
 
 def test_a_plain_run_imports_no_scipy(tmp_path):

@@ -435,3 +435,23 @@ def test_design_cli_and_loading_writes_nothing(paper_transform, tmp_path, monkey
     exp = load_experiment(shipped_experiment("control_step.toml"))
     assert exp.controller.kind == "tp" and exp.controller.config_path is not None
     assert list(empty.rglob("*")) == []
+
+
+def test_a_tdpa_pickled_or_copied_records_into_its_own_arrays():
+    # TDPA writes its records through memoryviews of its arrays; a copy (a process pool's pickle, a deepcopy) must
+    # rebuild them on its own arrays and go on exactly as the original does
+    import copy
+    import pickle
+
+    c = TDPA(10, 0.001, 0.001, 50.0, "two-port")
+    c(0, 0.001, 0.2, 1.0, 5.0, 0.0)
+    clones = [pickle.loads(pickle.dumps(c)), copy.deepcopy(c)]
+    step = (1, 0.002, -0.3, 1.0, 6.0, 0.0)  # the channel gives energy back: the observer goes negative, it damps
+    outputs = [clone(*step) for clone in clones]
+    assert c.observed[1] == 0.0 and c.damping[1] == 0.0  # the clones wrote into their own arrays, not c's
+    u = c(*step)
+    assert u * step[2] < 0.0 and c.damping[1] > 0.0  # it damps: the force opposes the velocity
+    for clone, out in zip(clones, outputs, strict=True):
+        assert out == u
+        for name in ("observed", "damping", "observed_remote", "drifts", "received"):
+            assert np.array_equal(getattr(clone, name), getattr(c, name)), name

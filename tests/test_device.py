@@ -169,16 +169,16 @@ def _step_by_step(params, env, device_config, tau, force, duration):
     return rows
 
 
-@pytest.mark.parametrize("tau, interp", [(0.0205, "cubic"), (0.02, "cubic"), (0.0199999, "linear"),
-                                         (0.04752, "cubic"), (0.007, "zoh"), (0.0045, "cubic")])
-def test_the_loop_in_chunks_leaves_the_bits_of_the_step_by_step_loop(tau, interp):
+@pytest.mark.parametrize("tau, interp, chunk", [(0.0205, "cubic", 17), (0.02, "cubic", 17), (0.0199999, "linear", 16),
+                                                (0.04752, "cubic", 44), (0.007, "zoh", 4), (0.0045, "cubic", 1)])
+def test_the_loop_in_chunks_leaves_the_bits_of_the_step_by_step_loop(tau, interp, chunk):
     # a constant delay and a step: the loop steps MuJoCo in chunks shorter than the delay and writes the spring's
     # command k x of each step into the buffer after each chunk; the buffer, so the run, must be bit for bit the
     # loop that writes it before every step (20.5 ms: a chunk at the edge of its length, 4.5 ms: steps one by one)
     cfg = device.DeviceConfig(interp=interp)
     run = device.simulate(P, device.Environment(), cfg, profiles.Constant(tau), inputs.Step(1.0, 0.1), 1.5)
     reference = _step_by_step(P, device.Environment(), cfg, tau, inputs.Step(1.0, 0.1), 1.5)
-    assert device.chunk_steps(tau, 0.001, 1000) == max(1, math.floor(tau / 0.001 + 1e-9) - device.CHUNK_ROOM)
+    assert device.chunk_steps(tau, 0.001, 1000) == chunk  # the delay's whole steps less 3, by hand
     for col, name in enumerate(("x_device", "v_device", "f_operator", "f_wall")):
         assert np.array_equal(run.trace[name], reference[:, col]), name
 

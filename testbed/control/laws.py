@@ -188,10 +188,20 @@ class TDPA:
         self.observed_remote = np.zeros(n)
         self.drifts = np.zeros(n)
         self.received = np.zeros(n)  # two-port: the remote input energy the device holds at each instant, J
-        # the same arrays as memoryviews, written at every control instant: a Python float goes in without NumPy's
-        # scalar conversion (20 ns a write instead of 33)
+        self._views()
+
+    def _views(self) -> None:
+        # the record arrays as memoryviews, written at every control instant: a Python float goes in without
+        # NumPy's scalar conversion (20 ns a write instead of 33)
         self._rec: Any = tuple(memoryview(a.data) for a in (self.observed, self.damping, self.observed_remote,
                                                              self.drifts, self.received))
+
+    def __getstate__(self) -> dict[str, Any]:  # pickled and copied without its views (they cannot be)
+        return {k: v for k, v in self.__dict__.items() if k != "_rec"}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._views()
 
     def remote(self, x: float, v: float, force) -> tuple[float, float]:
         """The remote side, every physics step: the environment's force at the contact point x_r = x - drift,

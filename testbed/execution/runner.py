@@ -386,8 +386,9 @@ def _scene_geometry(exp: Experiment, plan_: _device.PhysicsPlan) -> dict:
         geometry = {"handle_half_size": geometry["handle_half_size"], **_bilateral.scene_geometry(model)}
     else:
         _GEOMETRY[id(model)] = (model, geometry)
-        while len(_GEOMETRY) > 16:
-            _GEOMETRY.pop(next(iter(_GEOMETRY)), None)
+        for key in list(_GEOMETRY)[:-16]:  # the oldest beyond 16 (list() of a dict: one step under the GIL)
+            _GEOMETRY.pop(key, None)
+        return dict(geometry)
     return geometry
 
 

@@ -225,10 +225,14 @@ def _contains(pool: np.ndarray, z: complex, tau: float) -> bool:
     return pool.size > 0 and bool(np.any(np.abs(pool - z) * tau <= _MATCH_TOL * (1.0 + abs(z) * tau)))
 
 
-#: LAPACK's bounds of the scaling (dgebal): the safe minimum over the precision, its inverse, and both one radix in
-_SFMIN1 = float(np.finfo(float).tiny / (np.finfo(float).eps / 2))
+#: LAPACK's bounds of the scaling (dgebal): DLAMCH('S') / DLAMCH('P') (the safe minimum over eps times the radix,
+#: 2^-970), its inverse, and both one radix in
+_SFMIN1 = float(np.finfo(float).tiny / np.finfo(float).eps)
 _SFMAX1, _SFMIN2 = 1.0 / _SFMIN1, 2.0 * _SFMIN1
 _SFMAX2 = 1.0 / _SFMIN2
+#: entries (absolute, nonzero) within which a row's or column's 2-norm as sqrt of the sum of squares neither
+#: overflows nor underflows, as LAPACK's scaled dnrm2 does not: outside, ``balance_scale`` asks SciPy
+_PLAIN_NORMS = (1e-140, 1e140)
 
 
 def balance_scale(matrix: np.ndarray) -> np.ndarray:
@@ -236,8 +240,17 @@ def balance_scale(matrix: np.ndarray) -> np.ndarray:
     without permutation (``scipy.linalg.matrix_balance(A, permute=False, separate=True)[1][0]``, the same factors:
     its loop, the 2-norms of whole rows and columns, the 0.95 test), in NumPy, so that a run's summary, whose exact
     margin asks ``_polynomial_only``, needs no SciPy (its import is 0.3 s: each sweep worker and each ``testbed
-    run`` paid it). Checked against SciPy's in the tests."""
+    run`` paid it). Checked against SciPy's in the tests. Entries outside ``_PLAIN_NORMS`` (where LAPACK's norms
+    rescale and these would not) go to SciPy itself; a non-finite one is refused, as SciPy refuses it."""
     a = np.array(matrix, dtype=float)
+    if not np.all(np.isfinite(a)):
+        raise ValueError("balance_scale: the matrix has a non-finite entry")
+    size = np.abs(a[a != 0.0])
+    if size.size and (size.min() < _PLAIN_NORMS[0] or size.max() > _PLAIN_NORMS[1]):
+        import scipy.linalg
+
+        with np.errstate(invalid="ignore"):  # SciPy casts the factors to ints for its permutation, unused here
+            return scipy.linalg.matrix_balance(a, permute=False, separate=True)[1][0]
     n = a.shape[0]
     scale = np.ones(n)
     moved = True

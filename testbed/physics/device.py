@@ -1084,8 +1084,9 @@ CHUNK_ROOM = 3
 
 def chunk_steps(delay: float, dt: float, ring: int) -> int:
     """The most physics steps one ``mj_step`` call may take with the spring's command written once before it
-    (``_spring_chunks``): the delay's whole steps less ``CHUNK_ROOM``, and at most ``ring``, the x sensor's history
-    (where the chunk's positions are read back); at least 1 (a step at a time). delay and dt in s."""
+    (``_spring_chunks``): the delay's whole steps less ``CHUNK_ROOM``, and at most ``ring``, the smaller of the x
+    sensor's history (where the chunk's positions are read back) and the wall's; at least 1 (a step at a time).
+    delay and dt in s."""
     return max(1, min(math.floor(delay / dt * (1 + 1e-12)) - CHUNK_ROOM, ring))
 
 
@@ -1105,7 +1106,10 @@ def _spring_chunks(model, data, wall_id: int, k_spring: float) -> Callable[[int]
     x_sensor = model.sensor(SENSORS[0]).id
     ring_a, adr_a = int(model.actuator_history[wall_id][0]), int(model.actuator_historyadr[wall_id])
     ring_s, adr_s = int(model.sensor_history[x_sensor][0]), int(model.sensor_historyadr[x_sensor])
-    chunk = chunk_steps(float(model.actuator_delay[wall_id]), float(model.opt.timestep), ring_s) if ring_s else 1
+    # a chunk rewrites its m - 1 newest slots of both rings: at most the smaller ring (the wall's holds the delay's
+    # steps and 3 more, so the delay bounds the chunk first)
+    ring = min(ring_s, ring_a)
+    chunk = chunk_steps(float(model.actuator_delay[wall_id]), float(model.opt.timestep), ring) if ring_s else 1
     history: Any = memoryview(data.history)  # each ring: [user, cursor (newest slot), times[ring], values[ring]]
     cursor_a, values_a, cursor_s, values_s = adr_a + 1, adr_a + 2 + ring_a, adr_s + 1, adr_s + 2 + ring_s
 
