@@ -618,13 +618,14 @@ DEVICE_MODELS = ("slider", "cartesian3", "phantom_premium_1_5")
 a user's device file (``.xml``, ``testbed.physics.devices3.user_device``)."""
 
 VELOCITY_ESTIMATES = ("exact", "backward", "filtered")
+"""The sampled device's velocity estimates (``testbed.physics.servo``)."""
 
 
 def is_device_file(model) -> bool:
     """Whether ``[device] model`` names an MJCF file of the user's (a path ending in ``.xml``) rather than a
     shipped device."""
     return isinstance(model, str) and model.lower().endswith(".xml")
-"""The sampled device's velocity estimates (``testbed.physics.servo``)."""
+
 
 INTERPOLATIONS = ("zoh", "linear", "cubic")
 """How the delay buffer is read between samples (MuJoCo's actuator ``interp``, in its order)."""

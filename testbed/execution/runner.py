@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import io
 import math
 import sys
@@ -354,8 +355,6 @@ def warn_late_delay(exp: Experiment) -> str | None:
 
 def _scene_geometry(exp: Experiment, plan_: _device.PhysicsPlan) -> dict:
     """Handle and wall boxes for the 3D view, from the compiled scene (m)."""
-    import mujoco
-
     if exp.device.model != "slider":  # a three-axis device: its scene's own geoms, moved by the recorded joints
         setup = _device3.setup_of(exp.device, exp.environment)
         assert setup is not None
@@ -364,36 +363,29 @@ def _scene_geometry(exp: Experiment, plan_: _device.PhysicsPlan) -> dict:
             channels = _bilateral.plan_channels(exp.delay, exp.delay_forward, exp.remote, exp.device)
             return {"bodies": _remote3.scene_view(exp.plant, exp.remote, setup, channels), "tip_start": start.tolist()}
         return {"bodies": _device3.scene_view(exp.plant, exp.environment, setup), "tip_start": start.tolist()}
-    if exp.bilateral:
+    if exp.bilateral:  # the remote wall is MuJoCo's own, on the remote side: the device's drawn wall is left out
         channels = _bilateral.plan_channels(exp.delay, exp.delay_forward, exp.remote, exp.device)
         model = _bilateral.build_model(exp.plant, exp.remote, exp.operator, channels, interp=exp.device.interp,
                                        scene=exp.remote_scene)
-    else:  # the compiled scene the loop itself uses, read, not copied: no second compile for the 3D view
-        plain = exp.controller is None or exp.controller.kind == "none"
-        model = _device.loop_scene(exp.plant, exp.environment, exp.device, plan_, exp.duration, plain)
-    kept = _GEOMETRY.get(id(model))
-    if kept is not None and kept[0] is model:  # the loop's compiled scene, from its cache: its boxes are known
-        return dict(kept[1])
+        return {"handle_half_size": _boxes(model)["handle_half_size"], **_bilateral.scene_geometry(model)}
+    # the compiled scene the loop itself uses, read, not copied (no second compile), its boxes computed once
+    plain = exp.controller is None or exp.controller.kind == "none"
+    model = _device.loop_scene(exp.plant, exp.environment, exp.device, plan_, exp.duration, plain)
+    return dict(_boxes_of_loop_scene(model))
+
+
+def _boxes(model) -> dict:
+    """The handle's and the wall's boxes of a compiled one-axis scene (m)."""
+    import mujoco
+
     data = mujoco.MjData(model)  # (0.5 ms: the scene's delay and sensor histories)
     mujoco.mj_kinematics(model, data)
-    wall = model.geom("wall")
-    geometry = {
-        "handle_half_size": model.geom("handle").size.tolist(),
-        "wall_center": data.geom("wall").xpos.tolist(),
-        "wall_half_size": wall.size.tolist(),
-    }
-    if exp.bilateral:  # the remote wall is MuJoCo's own, on the remote side: the device's drawn wall is left out
-        geometry = {"handle_half_size": geometry["handle_half_size"], **_bilateral.scene_geometry(model)}
-    else:
-        _GEOMETRY[id(model)] = (model, geometry)
-        for key in list(_GEOMETRY)[:-16]:  # the oldest beyond 16 (list() of a dict: one step under the GIL)
-            _GEOMETRY.pop(key, None)
-        return dict(geometry)
-    return geometry
+    return {"handle_half_size": model.geom("handle").size.tolist(), "wall_center": data.geom("wall").xpos.tolist(),
+            "wall_half_size": model.geom("wall").size.tolist()}
 
 
-#: the one-axis scene's boxes per compiled scene of the device loop's cache (``device.loop_scene``), kept with it
-_GEOMETRY: dict[int, tuple[Any, dict]] = {}
+#: ``_boxes`` per compiled scene of the device loop's cache (``device.loop_scene``), which it keeps alive
+_boxes_of_loop_scene = functools.lru_cache(maxsize=16)(_boxes)
 
 
 class _SurrogateStage:

@@ -1109,7 +1109,7 @@ def _spring_chunks(model, data, wall_id: int, k_spring: float) -> Callable[[int]
     # a chunk rewrites its m - 1 newest slots of both rings: at most the smaller ring (the wall's holds the delay's
     # steps and 3 more, so the delay bounds the chunk first)
     ring = min(ring_s, ring_a)
-    chunk = chunk_steps(float(model.actuator_delay[wall_id]), float(model.opt.timestep), ring) if ring_s else 1
+    chunk = chunk_steps(float(model.actuator_delay[wall_id]), float(model.opt.timestep), ring)  # 1 without history
     history: Any = memoryview(data.history)  # each ring: [user, cursor (newest slot), times[ring], values[ring]]
     cursor_a, values_a, cursor_s, values_s = adr_a + 1, adr_a + 2 + ring_a, adr_s + 1, adr_s + 2 + ring_s
 
@@ -1303,19 +1303,6 @@ def _controlled_stepper(model, data, params, environment, plan, fh: list, taus: 
         mujoco.mj_forward(model, data)
 
     uv: Any = u.data  # a memoryview of u
-    if (not packets and taus is None and plan.delayed and remote is not None and sub == 1
-            and not isinstance(controller, LinearControl | ScheduledControl)):
-        def two_port_steps(k0: int, k1: int) -> None:  # TDPA two-port, one physics step a control step: the loop
-            for k in range(k0, k1):                    # below with its branches taken and the state read once
-                ctrl[0] = f_h = fh[k]
-                t = data.time
-                e = read(model, data, energy_id, t, scratch, 0).item()
-                f = read(model, data, wall_id, t, scratch, interp).item()
-                x, v = qpos[0], qvel[0]
-                uv[k] = ctrl[motor_id] = float(controller(k, x, v, f_h, f, e))
-                ctrl[wall_id], ctrl[energy_id] = remote(x, v, force)
-                step(model, data)
-        return two_port_steps, finish
     if not packets and taus is None and plan.delayed and not isinstance(controller, LinearControl | ScheduledControl):
         def fast_steps(k0: int, k1: int) -> None:  # a Python law over a constant delay (TDPA): ``law``, ``command``
             for k in range(k0, k1):          # inlined, the step's time read once

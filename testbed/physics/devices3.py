@@ -395,6 +395,8 @@ USER_JOINTS = ("j1", "j2", "j3")
 def user_qpos(model: mujoco.MjModel) -> list[int]:
     """The qpos addresses of a device file's joints ``USER_JOINTS``, in their order."""
     return [int(model.jnt_qposadr[model.joint(name).id]) for name in USER_JOINTS]
+
+
 #: the names the loop adds to a device's scene (``device3.loop_spec``): a user's file must not use them
 LOOP_NAMES = {"site": ("frame",),
               "actuator": tuple(f"{kind}_{a}" for kind in ("operator", "damper", "remote") for a in AXES)
