@@ -205,13 +205,13 @@ def command(folder: Path, points: int, duration: float, repeats: int) -> None:
           f"(target >= 1.7 x; best of {repeats})")
     print(f"  first point started {two['first']:.2f} s after the command started with --jobs 2 ({one['first']:.2f} s "
           f"with --jobs 1; target <= 1.5 s); {first_api:.2f} s after testbed.run() with a cold pool")
-    # on 2 free cores: the command's own process (imports, load, plan, the table) beside the forkserver's imports,
-    # then the workers' CPU shared by two cores (every driver second counted as if before the first point)
-    free_two = max(two["driver"], two["server"]) + two["workers"] / 2
-    print(f"  CPU s (load-independent): --jobs 1 {one['driver']:.2f}; --jobs 2 driver {two['driver']:.2f}, "
-          f"forkserver {two['server']:.2f}, workers {two['workers']:.2f}: on 2 free cores about "
-          f"{one['driver'] / free_two:.2f} x, the first point after about {max(two['driver'], two['server']):.2f} s "
-          "at most")
+    # on 2 free cores: every CPU second of the command's process (imports, load, plan, its share of the points,
+    # the table), of the forkserver (its imports) and of the worker, shared by two cores that never idle (a bound:
+    # the last point may leave one core idle)
+    free_two = (two["driver"] + two["server"] + two["workers"]) / 2
+    print(f"  CPU s (load-independent): --jobs 1 {one['driver']:.2f}; --jobs 2 driver {two['driver']:.2f} (it runs "
+          f"points too), forkserver {two['server']:.2f}, worker {two['workers']:.2f}: on 2 free cores at most about "
+          f"{one['driver'] / free_two:.2f} x")
 
 
 def load() -> str:

@@ -1169,7 +1169,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: MuJoCo's OpenGL context, off for the command's processes (and the workers they start) unless the user chose one:
+#: no command renders with MuJoCo (the pictures are Rerun's), and looking for a GL library makes ``import mujoco``
+#: start a Python subprocess (GLFW's library search), 0.11 s of every command that runs physics (``MUJOCO_GL`` is
+#: read once, at MuJoCo's import; a Python API user keeps MuJoCo's own default)
+MUJOCO_GL = "disable"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    if "mujoco" not in sys.modules:
+        import os
+
+        os.environ.setdefault("MUJOCO_GL", MUJOCO_GL)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -2,6 +2,7 @@
 Start-up time itself is a benchmark (``benchmarks/bench_cli.py``)."""
 
 import importlib.metadata
+import os
 import subprocess
 import sys
 import tomllib
@@ -25,6 +26,19 @@ def test_help_loads_no_heavy_module():
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert done.stdout.strip().splitlines()[-1] == "[]"
 
+
+
+@pytest.mark.parametrize("chosen", [None, "egl"])
+def test_the_command_turns_mujocos_gl_off_unless_the_user_chose_one(chosen):
+    """No command renders with MuJoCo: its GL context is off (no GLFW library search, which starts a Python
+    subprocess at ``import mujoco``), and a user's own MUJOCO_GL is kept."""
+    code = ("import os, sys\nfrom testbed.cli import main\nmain(['schema', '--json'])\nimport mujoco\n"
+            "print(os.environ.get('MUJOCO_GL'), hasattr(mujoco, 'GLContext'), 'glfw' in sys.modules, file=sys.stderr)")
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"} | ({"MUJOCO_GL": chosen} if chosen else {})
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT, env=env)
+    gl, context, glfw = done.stderr.split()
+    assert gl == (chosen or "disable")
+    assert (context, glfw) == (("True", "False") if chosen == "egl" else ("False", "False"))
 
 def test_every_command_has_help(capsys):
     for command in COMMANDS:

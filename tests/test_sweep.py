@@ -91,6 +91,32 @@ def test_two_jobs_give_the_numbers_of_one_bit_for_bit(serial, tmp_path):
     assert (tmp_path / "out" / "seeded.csv").read_text() == (one[0].json_path.parent / "seeded.csv").read_text()
 
 
+
+@pytest.mark.slow  # a pool of one worker started and stopped
+def test_the_driver_runs_points_from_the_back_while_the_worker_takes_the_front(serial, tmp_path, monkeypatch):
+    """jobs = 2 is one worker and the driver: every point runs once, the driver's are a block at the back (taken
+    last first), and the numbers are the serial run's. The worker (a fresh process) does not see the patch."""
+    from testbed.sweep import point
+
+    exp, one = serial
+    real, in_driver = point.execute, []
+
+    def counted(index, run_plan, model, out_dir, **kwargs):
+        in_driver.append(index)
+        return real(index, run_plan, model, out_dir, **kwargs)
+
+    monkeypatch.setattr(point, "execute", counted)
+    seen: list[str] = []
+    two = testbed.run(exp, tmp_path / "out", jobs=2, progress=lambda i, n, r: seen.append(r.name))
+    n = len(one)
+    assert 1 <= len(in_driver) <= n - 1  # the worker (pool) ran at least the first point
+    assert in_driver == list(range(n - 1, n - 1 - len(in_driver), -1))  # from the back, one after another
+    assert sorted(seen) == sorted(r.name for r in one)  # every point reported once
+    for a, b in zip(one, two, strict=True):
+        _same_trace(a.trace, b.trace)
+        assert _numbers(a.summary) == _numbers(b.summary)
+
+
 def test_a_point_draws_the_same_numbers_alone_and_in_any_order(serial, tmp_path):
     exp, one = serial
     planned = plan(exp)
@@ -192,6 +218,88 @@ def test_a_sweep_killed_mid_way_resumes_without_redoing_a_point(tmp_path, capsys
         _same_trace(r.trace, load_trace(out / f"{r.name}.rrd"))
         assert _numbers(json.loads((out / f"{r.name}.json").read_text())["summary"]) == _numbers(r.summary)
     assert (out / "seeded.csv").read_text() == (tmp_path / "whole" / "seeded.csv").read_text()
+
+
+
+def _descendants(pid: int) -> set[int]:
+    """Every live process under ``pid`` (from /proc)."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            parent = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        children.setdefault(parent, []).append(int(stat.parent.name))
+    found, todo = set(), [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.add(child)
+            todo.append(child)
+    return found
+
+
+@pytest.mark.slow  # a pool of one worker started and stopped
+def test_sigterm_on_two_jobs_drops_both_points_in_progress_and_leaves_no_process(tmp_path):
+    """The driver runs points too: a SIGTERM while it and the worker each run one drops both (no temporary file),
+    keeps every finished point whole, exits 143, and no worker outlives the command."""
+    text = SEEDED.replace("duration = 0.15", "duration = 3.0").replace('"plant.k" = [1500.0, 2500.0]',
+                                                                      '"plant.k" = [1500.0, 2000.0, 2500.0]')
+    out = tmp_path / "stopped"
+    proc = subprocess.Popen([sys.executable, "-m", "testbed", "run", str(_write(tmp_path, text)), "--out", str(out),
+                             "--jobs", "2"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline, seen = time.monotonic() + 120, set()
+    while len(list(out.glob(".*.tmp"))) < 2 and time.monotonic() < deadline and proc.poll() is None:
+        seen |= _descendants(proc.pid)  # the forkserver and its worker
+        time.sleep(0.02)
+    assert len(list(out.glob(".*.rrd.*.tmp"))) == 2, "the driver and the worker did not both start a point"
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143 and "terminated (SIGTERM)" in err and "Traceback" not in err
+    assert not list(out.glob(".*.tmp"))
+    for js in out.glob("*.json"):  # the points that finished before the stop are whole
+        assert json.loads(js.read_text())["summary"]["status"] == "completed" and js.with_suffix(".rrd").exists()
+    deadline = time.monotonic() + 10
+    while any(Path(f"/proc/{pid}").exists() for pid in seen) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert seen and not [pid for pid in seen if Path(f"/proc/{pid}").exists()]
+
+
+
+@pytest.mark.slow  # a pool of one worker started and killed
+def test_a_killed_worker_fails_its_points_and_the_driver_finishes_its_own(tmp_path):
+    """SIGKILL to the worker mid-point: the points it held (its own and at most one queued) fail in one line each
+    ("a worker process died"), the driver runs every other point whole, and the sweep ends (PointsFailed) instead
+    of hanging."""
+    import threading
+
+    text = SEEDED.replace("duration = 0.15", "duration = 2.0")
+    exp = testbed.load_experiment(_write(tmp_path, text))
+    out = tmp_path / "out"
+    killed: list[int] = []
+
+    def kill_the_worker() -> None:
+        deadline = time.monotonic() + 120
+        while not killed and time.monotonic() < deadline:
+            for tmp in out.glob(".*.rrd.*.tmp"):  # a point's temporary recording names its writer's pid
+                pid = int(tmp.name.rsplit(".", 2)[-2])
+                if pid != os.getpid():
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(pid)
+                    return
+            time.sleep(0.01)
+
+    killer = threading.Thread(target=kill_the_worker, daemon=True)
+    killer.start()
+    with pytest.raises(engine.PointsFailed) as caught:
+        testbed.run(exp, out, jobs=2)
+    killer.join()
+    assert killed
+    failures, results = caught.value.failures, caught.value.results
+    assert 1 <= len(failures) <= 2 and all("a worker process died" in why for _, _, why in failures)
+    assert failures[0][0] == 1  # the pool had the front
+    assert len(failures) + len(results) == 4  # the driver ran the rest
+    for r in results:
+        assert r.summary["status"] == "completed" and r.recording.exists() and r.json_path.exists()
 
 
 def test_resume_on_another_configuration_is_refused_naming_the_key(serial, tmp_path, capsys):

@@ -1006,8 +1006,9 @@ SWEEP = Table("sweep", SWEEP_DOC, (
     Key("backend", "str", "where the points run: `local` (a local process pool) or `ray` (Ray tasks: "
         "the cluster named by `RAY_ADDRESS`, else a local Ray; `pip install 'testbed[ray]'`); `--backend` "
         "overrides it", None, choices=SWEEP_BACKENDS, default_doc="local"),
-    Key("jobs", "int", "points run at once (local: worker processes; ray: CPUs of a local Ray); `--jobs` "
-        "overrides it", None, lo=1, hi=4096, default_doc="all cores (one process when the sweep is short)"),
+    Key("jobs", "int", "points run at once (local: this process and jobs - 1 worker processes; ray: CPUs of a "
+        "local Ray); `--jobs` overrides it", None, lo=1, hi=4096,
+        default_doc="all cores (one process when the sweep is short)"),
     Key("replicates", "int", "runs of every point, each with its own top-level seed spawned from `seed` "
         "(`numpy.random.SeedSequence(seed).spawn`: replicate i draws the same numbers whatever the count); needs "
         "the top-level seed and no fixed `seed` in a random table; the runs are named `...__replicate=<i>` and "

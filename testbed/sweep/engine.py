@@ -6,7 +6,7 @@ every point (``execution.plan``: every check before the first point), takes the 
 or loaded, a ``tp`` controller's design made: ``prepare``), then runs the points:
 
 - in this process, one after another, for one job (or a single point): what ``execution.runner.run`` does;
-- ``local``: on a pool of worker processes (``sweep.local``);
+- ``local``: on a pool of worker processes and in this process, ``jobs`` points at once (``sweep.local``);
 - ``ray``: as Ray tasks, on a cluster or a local Ray (``sweep.ray_backend``).
 
 The numbers do not depend on the backend, the job count or the order the points finish in: a point's random

@@ -1,4 +1,9 @@
-"""The local backend: the points of a sweep on a pool of worker processes on the host that runs the sweep.
+"""The local backend: the points of a sweep on a pool of worker processes on the host that runs the sweep, and in
+the driver: ``jobs`` points at once are ``jobs - 1`` workers and the driver itself. The driver is warm (its imports
+done, the models in memory), so its first point starts at once while the worker is forked, one worker fewer has to
+start, and on N cores the driver does not sit idle beside N workers; it takes its points from the back while the
+pool takes them from the front (``_Share``), so neither waits for the other, and near the end no point waits in the
+pool's queue while the driver could run it.
 
 Workers are forked from a ``forkserver`` (a fresh interpreter started once per driver process, which imports MuJoCo,
 Rerun and the testbed once: no lock, thread or recording state is copied from the driver, and a second sweep of the
@@ -16,6 +21,7 @@ while any worker holds them.)
 
 from __future__ import annotations
 
+import functools
 import multiprocessing
 import os
 import signal
@@ -23,7 +29,7 @@ import threading
 import time
 import typing
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
@@ -111,31 +117,136 @@ def start_workers() -> None:
     forkserver.ensure_running()
 
 
+class _Share:
+    """The points split between the pool and the driver. The feeder thread submits them to the pool from the front
+    (the first ``submit`` waits for the forkserver to fork the worker: in a thread, the driver does not wait), at
+    most one per worker and one more queued while many are left (so that no worker waits between two points),
+    one per worker near the end (so that no point waits in the pool's queue while the driver has nothing to do);
+    the driver takes them from the back. One reentrant lock orders everything, and ``on_done`` calls, from the
+    pool's thread and the driver's, never overlap."""
+
+    def __init__(self, points: Sequence[tuple[int, RunPlan]], on_done: Callable[[Outcome], None],
+                 workers: int) -> None:
+        self.points, self.on_done, self.workers = points, on_done, workers
+        self.lock = threading.Condition(threading.RLock())
+        self.front, self.back = 0, len(points)  # points[:front] went to the pool, points[back:] to the driver
+        self.in_pool = 0  # submitted and not yet reported (a future's waiters wake before its callbacks run,
+        self.feeding = True  # so the driver waits for this count, not for the futures)
+        self.stopped = False
+        self.failed: list[BaseException] = []  # what on_done or a submit raised off the driver's thread
+
+    def _room(self) -> bool:
+        """Whether the pool takes one more point now: one per worker, and one queued while more than two rounds
+        of points are left for the pool and the driver."""
+        queued = 1 if self.back - self.front > 2 * (self.workers + 1) else 0
+        return self.in_pool < self.workers + queued
+
+    def feed(self, pool: ProcessPoolExecutor, out: str | None) -> None:
+        """The feeder thread: submit the points from the front until they meet the driver's."""
+        try:
+            while True:
+                with self.lock:
+                    while not self._room() and self.feeding and not self.failed:
+                        self.lock.wait()
+                    if self.failed or not self.feeding or self.front >= self.back:
+                        return
+                    place = self.front
+                    self.front += 1
+                    self.in_pool += 1
+                index, run_plan = self.points[place]
+                try:
+                    future = pool.submit(_task, index, run_plan, out)
+                except BrokenProcessPool:  # a worker died: the pool takes no more, the driver runs the rest
+                    with self.lock:
+                        self.front -= 1
+                        self.in_pool -= 1
+                    return
+                future.add_done_callback(functools.partial(self._finished, index=index, name=run_plan.name))
+        except BaseException as err:  # noqa: BLE001 - raised again in the driver's thread
+            with self.lock:
+                self.failed.append(err)
+        finally:
+            with self.lock:
+                self.feeding = False
+                self.lock.notify_all()
+
+    def _finished(self, future: Future, index: int, name: str) -> None:
+        from testbed.sweep.point import Outcome
+
+        outcome = None
+        if not future.cancelled():  # cancelled: dropped by a stop
+            try:
+                outcome = future.result()
+            except BrokenProcessPool:
+                outcome = Outcome(index, name, error=WORKER_DIED)
+            except BaseException as err:  # noqa: BLE001 - raised again in the driver's thread
+                with self.lock:
+                    self.failed.append(err)
+        with self.lock:
+            try:
+                if outcome is not None and not self.failed and not self.stopped:
+                    self.on_done(outcome)
+            except BaseException as err:  # noqa: BLE001 - raised again in the driver's thread
+                self.failed.append(err)
+            finally:
+                self.in_pool -= 1
+                self.lock.notify_all()
+
+    def take(self) -> tuple[int, RunPlan] | None:
+        """The driver's next point, from the back (one the feeder has not taken); None once the pool has reported
+        every point it took; raises what failed off this thread."""
+        with self.lock:
+            while not self.failed:
+                if self.back > self.front:
+                    self.back -= 1
+                    self.lock.notify_all()  # the feeder's room depends on what is left
+                    return self.points[self.back]
+                if not self.feeding and self.in_pool == 0:
+                    return None
+                self.lock.wait()  # a report, or the feeder's end (a point given back when the pool broke)
+            raise self.failed[0]
+
+    def report(self, outcome: Outcome) -> None:
+        """``on_done`` of a point the driver ran."""
+        with self.lock:
+            self.on_done(outcome)
+
+    def stop(self) -> None:
+        """No more submits, and no more reports: a point a worker finishes after the stop is not reported (the
+        caller is already past the points; the finished files are on disk)."""
+        with self.lock:
+            self.feeding, self.stopped = False, True
+            self.lock.notify_all()
+
+
 def run_local(points: Sequence[tuple[int, RunPlan]], models: dict[Path, Any], out_dir: Path | None, jobs: int,
               on_done: Callable[[Outcome], None]) -> None:
-    """Run ``points`` (index, plan) on ``jobs`` worker processes; ``on_done(outcome)`` in the order they finish.
-    A stop (``Terminated`` or KeyboardInterrupt raised in the driver) stops the workers and is re-raised."""
-    from testbed.sweep.point import Outcome
+    """Run ``points`` (index, plan), ``jobs`` (>= 2) at once: on ``jobs - 1`` worker processes and in this process
+    (the pool takes the points from the front, the driver from the back); ``on_done(outcome)``
+    in the order they finish, never two at once. A stop (``Terminated`` or KeyboardInterrupt raised in the driver)
+    stops the workers and is re-raised. A worker that dies fails the points it held (``WORKER_DIED``: ``--resume``
+    runs them again, at most two per worker); the driver runs the rest."""
+    from testbed.sweep.point import execute
 
     context = _context()
     start_workers()
     out = str(out_dir) if out_dir is not None else None
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=context, initializer=_init,
+    pool = ProcessPoolExecutor(max_workers=jobs - 1, mp_context=context, initializer=_init,
                                initargs=(models, os.getpid()))
-    pending = {pool.submit(_task, index, run_plan, out): (index, run_plan.name) for index, run_plan in points}
+    share = _Share(points, on_done, jobs - 1)
+    feeder = threading.Thread(target=share.feed, args=(pool, out), name="testbed-feed-pool", daemon=True)
+    feeder.start()
     try:
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for future in done:
-                index, name = pending.pop(future)
-                try:
-                    outcome = future.result()
-                except BrokenProcessPool:
-                    outcome = Outcome(index, name, error=WORKER_DIED)
-                on_done(outcome)
+        while (taken := share.take()) is not None:
+            index, run_plan = taken
+            model = models[run_plan.model.path] if run_plan.model is not None else None
+            share.report(execute(index, run_plan, model, out))
     except BaseException:
+        share.stop()
+        feeder.join(STOP_GRACE_S)  # a submit in progress (the worker's fork) ends first
         _stop(pool)
         raise
+    feeder.join()
     pool.shutdown(wait=True)
 
 
