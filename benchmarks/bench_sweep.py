@@ -6,10 +6,12 @@ cost each adds per point.
 
 0. The command, start-up included: ``python -m testbed run`` of ``--cli-points`` points of ``--cli-duration`` s
    (simulated) device runs with ``--jobs 1`` and with ``--jobs 2``, each timed from the command's start to its
-   exit, interleaved, best of ``--repeats``; and the pool's start-up: when the first point started (its JSON's
-   time less the point's own ``total_s``) after the command started, and after ``testbed.run`` was called in a
-   process that has loaded the experiment (the first pool of that process). Targets: ``--jobs 2`` at least
-   1.7 x faster than ``--jobs 1``; the first point started at most 1.5 s after the command started.
+   exit, interleaved (every ``--jobs 2`` run between two ``--jobs 1`` runs), best of ``--repeats`` and the median
+   ratio of each ``--jobs 2`` run to the mean of the two ``--jobs 1`` runs around it; and the pool's start-up:
+   when the first point started (its JSON's time less the point's own ``total_s``) after the command started,
+   and after ``testbed.run`` was called in a process that has loaded the experiment (the first pool of that
+   process). Targets: ``--jobs 2`` at least 1.7 x faster than ``--jobs 1`` (the median ratio); the first point
+   started at most 1.5 s after the command started.
 
 1. Parallel speed-up: ``--points`` points of about ``--seconds`` s of work each (the simulated duration is
    calibrated where the script runs first), run in one process (jobs = 1) and on the process pool with 2 jobs, the
@@ -32,6 +34,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import statistics
 import sys
 import tempfile
 import time
@@ -197,12 +200,24 @@ def command(folder: Path, points: int, duration: float, repeats: int) -> None:
     first_api = first_start(exp, jobs=2)  # the first pool of this process: the forkserver starts here
     one: dict[str, float] = {}
     two: dict[str, float] = {}
-    for _ in range(repeats):  # interleaved, the best of each figure
-        for best, jobs in ((one, 1), (two, 2)):
-            for key, value in cli_timed(path, folder / f"cli{jobs}", jobs).items():
-                best[key] = min(best.get(key, math.inf), value)
+    walls: dict[int, list[float]] = {1: [], 2: []}
+
+    def once(best: dict[str, float], jobs: int) -> None:
+        figures = cli_timed(path, folder / f"cli{jobs}", jobs)
+        walls[jobs].append(figures["wall"])
+        for key, value in figures.items():
+            best[key] = min(best.get(key, math.inf), value)
+
+    once(one, 1)
+    for _ in range(repeats):  # interleaved: every --jobs 2 run between two --jobs 1 runs
+        once(two, 2)
+        once(one, 1)
+    # each --jobs 2 run against the mean of the --jobs 1 runs just before and after it: a shared machine's speed
+    # drifts by tens of percent within a minute, and bracketing cancels the drift's first order
+    paired = sorted((walls[1][i] + walls[1][i + 1]) / 2 / walls[2][i] for i in range(repeats))
     print(f"  --jobs 1: {one['wall']:.2f} s, --jobs 2: {two['wall']:.2f} s: speed-up {one['wall'] / two['wall']:.2f} x "
-          f"(target >= 1.7 x; best of {repeats})")
+          f"(best of {repeats + 1} and {repeats}); each --jobs 2 run against the --jobs 1 runs around it: median "
+          f"{statistics.median(paired):.2f} x, {paired[0]:.2f}-{paired[-1]:.2f} x (target >= 1.7 x)")
     print(f"  first point started {two['first']:.2f} s after the command started with --jobs 2 ({one['first']:.2f} s "
           f"with --jobs 1; target <= 1.5 s); {first_api:.2f} s after testbed.run() with a cold pool")
     # on 2 free cores: every CPU second of the command's process (imports, load, plan, its share of the points,

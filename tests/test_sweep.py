@@ -238,24 +238,44 @@ def _descendants(pid: int) -> set[int]:
     return found
 
 
+def _in_progress(folder: Path) -> dict[str, int]:
+    """Point name -> the pid that writes its temporary recording (``.NAME.rrd.PID.tmp``)."""
+    found = {}
+    for tmp in folder.glob(".*.rrd.*.tmp"):
+        name, _, pid, _ = tmp.name[1:].rsplit(".", 3)
+        found[name] = int(pid)
+    return found
+
+
 @pytest.mark.slow  # a pool of one worker started and stopped
-def test_sigterm_on_two_jobs_drops_both_points_in_progress_and_leaves_no_process(tmp_path):
-    """The driver runs points too: a SIGTERM while it and the worker each run one drops both (no temporary file),
-    keeps every finished point whole, exits 143, and no worker outlives the command."""
-    text = SEEDED.replace("duration = 0.15", "duration = 3.0").replace('"plant.k" = [1500.0, 2500.0]',
-                                                                      '"plant.k" = [1500.0, 2000.0, 2500.0]')
+@pytest.mark.parametrize("to", ["the driver", "the process group"])
+def test_sigterm_on_two_jobs_drops_both_points_in_progress_and_leaves_no_process(tmp_path, to):
+    """The driver runs points too: a SIGTERM while it and the worker each run one (sent to the driver, or to the
+    whole process group as `timeout` and batch schedulers do) drops both (no temporary file, no JSON), keeps every
+    finished point whole, exits 143 without calling the stopped worker failed, and no worker outlives the command."""
+    # points of about 1 s, so that the two seen running are still running when the signal comes
+    text = SEEDED.replace("duration = 0.15", "duration = 100.0").replace('"plant.k" = [1500.0, 2500.0]',
+                                                                        '"plant.k" = [1500.0, 2000.0, 2500.0]')
     out = tmp_path / "stopped"
     proc = subprocess.Popen([sys.executable, "-m", "testbed", "run", str(_write(tmp_path, text)), "--out", str(out),
-                             "--jobs", "2"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline, seen = time.monotonic() + 120, set()
-    while len(list(out.glob(".*.tmp"))) < 2 and time.monotonic() < deadline and proc.poll() is None:
+                             "--jobs", "2"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    deadline, seen, running = time.monotonic() + 120, set(), {}
+    while len(set(running.values())) < 2 and time.monotonic() < deadline and proc.poll() is None:
         seen |= _descendants(proc.pid)  # the forkserver and its worker
+        running = _in_progress(out)
         time.sleep(0.02)
-    assert len(list(out.glob(".*.rrd.*.tmp"))) == 2, "the driver and the worker did not both start a point"
-    proc.send_signal(signal.SIGTERM)
+    assert len(set(running.values())) == 2, "the driver and the worker did not both start a point"
+    if to == "the driver":
+        proc.send_signal(signal.SIGTERM)
+    else:
+        os.killpg(proc.pid, signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 143 and "terminated (SIGTERM)" in err and "Traceback" not in err
+    assert "worker process" not in err and "failed" not in err
     assert not list(out.glob(".*.tmp"))
+    for name in running:  # the points in progress were dropped, not finished
+        assert not (out / f"{name}.json").exists() and not (out / f"{name}.rrd").exists()
     for js in out.glob("*.json"):  # the points that finished before the stop are whole
         assert json.loads(js.read_text())["summary"]["status"] == "completed" and js.with_suffix(".rrd").exists()
     deadline = time.monotonic() + 10
@@ -264,42 +284,85 @@ def test_sigterm_on_two_jobs_drops_both_points_in_progress_and_leaves_no_process
     assert seen and not [pid for pid in seen if Path(f"/proc/{pid}").exists()]
 
 
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_a_stop_that_comes_as_a_point_writes_its_files_stops_the_sweep_after_it(tmp_path, monkeypatch, jobs):
+    """A SIGTERM whose handler runs while the driver's point writes its recording (after the point's last block)
+    is not lost: that point ends whole, and the sweep stops after it (the request does not linger either)."""
+    from testbed.execution import runner
+    from testbed.recording import record
 
-@pytest.mark.slow  # a pool of one worker started and killed
-def test_a_killed_worker_fails_its_points_and_the_driver_finishes_its_own(tmp_path):
-    """SIGKILL to the worker mid-point: the points it held (its own and at most one queued) fail in one line each
-    ("a worker process died"), the driver runs every other point whole, and the sweep ends (PointsFailed) instead
-    of hanging."""
+    real = record.RecordingWriter.finish
+
+    def finish_under_a_signal(self, **kwargs):
+        runner.request_stop()  # what the SIGTERM handler does, here between the last block and the files
+        return real(self, **kwargs)
+
+    monkeypatch.setattr(record.RecordingWriter, "finish", finish_under_a_signal)  # in this process only
+    exp = testbed.load_experiment(_write(tmp_path))
+    out = tmp_path / "out"
+    with pytest.raises(runner.Terminated):
+        testbed.run(exp, out, jobs=jobs)
+    assert not runner.stop_requested()
+    done = sorted(out.glob("*.json"))
+    assert 1 <= len(done) < 4 and not list(out.glob(".*.tmp"))
+    for js in done:
+        assert json.loads(js.read_text())["summary"]["status"] == "completed" and js.with_suffix(".rrd").exists()
+    if jobs == 1:
+        assert [js.stem for js in done] == [exp.runs()[0].name]  # the first point, and nothing after it
+
+
+@pytest.mark.slow  # pools of workers started and killed
+@pytest.mark.parametrize("jobs", [2, 3])
+def test_a_killed_worker_fails_its_points_and_the_others_run(tmp_path, jobs):
+    """SIGKILL to a worker mid-point: the points its pool held (at most ``jobs``) fail in one line each ("a worker
+    process died"), the killed one among them; a new pool (a new worker) and the driver run every other point
+    whole, and the sweep ends (PointsFailed) instead of hanging."""
     import threading
 
-    text = SEEDED.replace("duration = 0.15", "duration = 2.0")
+    # points of about 0.3 s: points are left for a new pool after the driver's (the broken pool's reports wait
+    # sweep.local.STOP_NOTICE_S for a stop first)
+    text = SEEDED.replace("duration = 0.15", "duration = 30.0").replace(
+        '"plant.k" = [1500.0, 2500.0]', '"plant.k" = [1500.0, 1750.0, 2000.0, 2250.0, 2500.0]')
     exp = testbed.load_experiment(_write(tmp_path, text))
     out = tmp_path / "out"
-    killed: list[int] = []
+    killed: dict[str, int] = {}
+    writers: set[int] = set()  # every process seen writing a point (the look is every 5 ms)
+    ended = threading.Event()
 
-    def kill_the_worker() -> None:
-        deadline = time.monotonic() + 120
-        while not killed and time.monotonic() < deadline:
-            for tmp in out.glob(".*.rrd.*.tmp"):  # a point's temporary recording names its writer's pid
-                pid = int(tmp.name.rsplit(".", 2)[-2])
-                if pid != os.getpid():
+    def kill_a_worker() -> None:
+        while not ended.is_set():
+            for name, pid in _in_progress(out).items():
+                writers.add(pid)
+                if not killed and pid != os.getpid():
                     os.kill(pid, signal.SIGKILL)
-                    killed.append(pid)
-                    return
-            time.sleep(0.01)
+                    killed[name] = pid
+            time.sleep(0.005)
 
-    killer = threading.Thread(target=kill_the_worker, daemon=True)
+    caught: list[BaseException] = []
+
+    def sweep() -> None:
+        try:
+            testbed.run(exp, out, jobs=jobs)
+        except BaseException as err:  # noqa: BLE001 - checked below
+            caught.append(err)
+
+    killer = threading.Thread(target=kill_a_worker, daemon=True)
     killer.start()
-    with pytest.raises(engine.PointsFailed) as caught:
-        testbed.run(exp, out, jobs=2)
-    killer.join()
-    assert killed
-    failures, results = caught.value.failures, caught.value.results
-    assert 1 <= len(failures) <= 2 and all("a worker process died" in why for _, _, why in failures)
-    assert failures[0][0] == 1  # the pool had the front
-    assert len(failures) + len(results) == 4  # the driver ran the rest
+    runner_thread = threading.Thread(target=sweep, daemon=True)
+    runner_thread.start()
+    runner_thread.join(timeout=180)
+    ended.set()
+    assert not runner_thread.is_alive(), "the sweep hung after a worker died"
+    killer.join(timeout=5)
+    assert killed and len(caught) == 1 and isinstance(caught[0], engine.PointsFailed)
+    failures, results = caught[0].failures, caught[0].results
+    assert 1 <= len(failures) <= jobs and all("a worker process died" in why for _, _, why in failures)
+    assert set(killed) <= {name for _, name, _ in failures}
+    assert len(failures) + len(results) == 10  # every other point ran
     for r in results:
         assert r.summary["status"] == "completed" and r.recording.exists() and r.json_path.exists()
+    assert writers - set(killed.values()) - {os.getpid()}, "no worker of a new pool ran a point"  # (it gets the
+    # point the feeder submits as it starts the pool, which the driver cannot take)
 
 
 def test_resume_on_another_configuration_is_refused_naming_the_key(serial, tmp_path, capsys):

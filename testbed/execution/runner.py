@@ -64,7 +64,15 @@ def request_stop() -> None:
     _StopRequest.requested = True
 
 
-def _check_stop() -> None:
+def stop_requested() -> bool:
+    """Whether a stop was requested and not yet honoured (``request_stop`` during a run)."""
+    return _StopRequest.requested
+
+
+def check_stop() -> None:
+    """Raise ``Terminated`` if a stop was requested and not yet honoured: between blocks of a run, and after each
+    run of a sweep (a request that came after a run's last block, while it wrote its summary and files, is
+    honoured before the next run instead of being lost)."""
     if _StopRequest.requested:
         _StopRequest.requested = False
         raise Terminated()
@@ -723,7 +731,7 @@ def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: 
     exp, physics = run_plan.experiment, run_plan.physics
     writer = None
     try:
-        _check_stop()
+        check_stop()
         if out is not None and exp.output.record:
             from testbed.recording import record as _record  # here: an unrecorded run never imports Rerun
 
@@ -734,7 +742,7 @@ def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: 
                                              scene=_scene_geometry(exp, physics) if exp.output.scene else None)
 
         def on_block(block):
-            _check_stop()
+            check_stop()
             if packets is not None:
                 block = packets(block)
             if control is not None:
@@ -763,7 +771,7 @@ def _execute(run_plan: RunPlan, out: Path | None, stage, config: dict, started: 
             dev = _device.simulate(exp.plant, exp.environment, exp.device, exp.delay, exp.input, exp.duration,
                                    on_block=on_block, controller=control.law if control is not None else None,
                                    live=packets.link if packets is not None else None)
-        _check_stop()
+        check_stop()
         if writer is not None:  # the trace's columns to Rerun's threads, encoded while the summary is computed
             writer.send_queued()
         if dev.link is not None:  # a deadband: from here on the experiment's delay holds the samples it sent
@@ -962,6 +970,7 @@ def run(experiment: Experiment | Plan, out_dir: str | Path | None = None, *, ove
         results.append(result)
         if progress is not None:
             progress(i + 1, n, result)
+        check_stop()
     if planned.summary_csv is not None:
         write_atomic(planned.summary_csv, sweep_csv(sweep_rows(planned.sweep_keys, results)))
     return results

@@ -41,7 +41,7 @@ from testbed.config.load import first_difference
 from testbed.errors import ConfigError
 from testbed.execution.experiment import REPLICATE_KEY, Experiment
 from testbed.execution.plan import Plan, RunPlan, check_outputs, plan, prepare
-from testbed.execution.runner import RunResult, _clean, sweep_csv, sweep_rows
+from testbed.execution.runner import RunResult, _clean, check_stop, sweep_csv, sweep_rows
 from testbed.recording.trace import Trace
 from testbed.store.lock import folder_lock
 from testbed.store.provenance import write_atomic
@@ -290,8 +290,9 @@ def run(experiment: Experiment | Plan, out_dir: str | Path | None = None, *, ove
     "local" or "ray" (None: ``[sweep] backend``, else "local"); resume: skip the points already in ``out_dir``
     with the same configuration (their traces are read back from their recordings when ``load_traces``; without
     a recording, or without ``load_traces``, their ``trace`` is None). progress(i, n, result) after each point
-    run here, in the order they finish; build_progress(stage, done, total) while a TP model is built;
-    on_start(to_run, skipped, jobs, backend) once the work is known. Raises ``PointsFailed`` after the others
+    run here, in the order they finish (on the local backend with jobs > 1 it may be called from a thread of this
+    process that watches the pool, never two calls at once); build_progress(stage, done, total) while a TP model
+    is built; on_start(to_run, skipped, jobs, backend) once the work is known. Raises ``PointsFailed`` after the others
     finished if some points failed; ConfigError for bad input (nothing written).
     """
     if isinstance(experiment, Plan):
@@ -355,6 +356,7 @@ def _dispatch(todo: list[tuple[int, RunPlan]], planned: Plan, models: Mapping[Pa
         for index, run_plan in todo:
             model = models[run_plan.model.path] if run_plan.model is not None else None
             collect(execute(index, run_plan, model, str(planned.out_dir) if planned.out_dir else None))
+            check_stop()  # a stop that came after the point's last block
     else:
         from testbed.sweep.local import run_local
 

@@ -62,10 +62,14 @@ def _alive(pid: int) -> bool:
 
 
 def _watch(driver: int) -> None:
-    """Stop this worker (as SIGTERM does) once the driver is gone."""
+    """Stop this worker (as SIGTERM does) once the driver is gone, and end it if it has not ended
+    ``STOP_GRACE_S`` later (a stop that came as its point was writing its files: the point ends whole, and
+    nobody will send the worker another)."""
     while _alive(driver):
         time.sleep(WATCH_S)
     os.kill(os.getpid(), signal.SIGTERM)
+    time.sleep(STOP_GRACE_S)
+    os._exit(143)
 
 
 def _on_sigterm(signum, frame) -> None:
@@ -85,9 +89,11 @@ def _init(models: dict[Path, Any], driver: int) -> None:
 
 
 def _task(index: int, run_plan: RunPlan, out_dir: str | None) -> Outcome:
-    from testbed.execution.runner import Terminated
+    from testbed.execution.runner import Terminated, stop_requested
     from testbed.sweep.point import execute
 
+    if stop_requested():  # a stop came after the last point's last block (that point ended whole): done
+        os._exit(143)
     model = _MODELS[run_plan.model.path] if run_plan.model is not None else None
     try:
         return execute(index, run_plan, model, out_dir)
@@ -97,6 +103,16 @@ def _task(index: int, run_plan: RunPlan, out_dir: str | None) -> Outcome:
 
 WORKER_DIED = ("a worker process died (killed, out of memory, or a script that starts a sweep with jobs > 1 "
                "without `if __name__ == \"__main__\":`)")
+WORKER_STOPPED = "a worker process was terminated (SIGTERM) while the sweep went on"
+
+#: pools started again in a row after a worker died with no point of the new pool finished in between; then the
+#: driver runs the rest (a worker that cannot start would otherwise fail the sweep a pool at a time)
+POOL_RESTARTS = 3
+
+#: seconds the reports of a broken pool wait for the driver's own stop: a SIGTERM to the whole process group (as
+#: `timeout` and batch schedulers send) reaches the workers and the forkserver too, so a pool that breaks may be
+#: a stop, not a failure (the exit status does not say: the forkserver that reports it is stopped as well)
+STOP_NOTICE_S = 0.5
 
 
 def _context() -> Any:
@@ -119,29 +135,32 @@ def start_workers() -> None:
 
 class _Share:
     """The points split between the pool and the driver. The feeder thread submits them to the pool from the front
-    (the first ``submit`` waits for the forkserver to fork the worker: in a thread, the driver does not wait), at
-    most one per worker and one more queued while many are left (so that no worker waits between two points),
-    one per worker near the end (so that no point waits in the pool's queue while the driver has nothing to do);
-    the driver takes them from the back. One reentrant lock orders everything, and ``on_done`` calls, from the
-    pool's thread and the driver's, never overlap."""
+    (the first ``submit`` waits for the forkserver to fork the worker: in a thread, the driver does not wait), one
+    per worker and one more queued while more than two rounds are left (so that no worker waits between two
+    points; near the end none is queued, so that no point waits in the pool's queue while the driver has nothing
+    to do); the driver takes them from the back. A pool that breaks (a worker died) fails the points it held and is
+    started again for the rest (``POOL_RESTARTS``). One reentrant lock orders everything, and ``on_done`` calls,
+    from the pool's thread, the feeder's and the driver's, never overlap."""
 
-    def __init__(self, points: Sequence[tuple[int, RunPlan]], on_done: Callable[[Outcome], None],
-                 workers: int) -> None:
-        self.points, self.on_done, self.workers = points, on_done, workers
+    def __init__(self, points: Sequence[tuple[int, RunPlan]], on_done: Callable[[Outcome], None], workers: int,
+                 new_pool: Callable[[], ProcessPoolExecutor]) -> None:
+        self.points, self.on_done, self.workers, self.new_pool = points, on_done, workers, new_pool
+        self.pools = [new_pool()]  # the current one last (every one is stopped on a stop)
         self.lock = threading.Condition(threading.RLock())
         self.front, self.back = 0, len(points)  # points[:front] went to the pool, points[back:] to the driver
         self.in_pool = 0  # submitted and not yet reported (a future's waiters wake before its callbacks run,
         self.feeding = True  # so the driver waits for this count, not for the futures)
         self.stopped = False
+        self.restarts = 0  # pools started again since the last point a pool finished
+        self.broken: dict[int, float] = {}  # id of a broken pool -> until when its reports wait for a stop
         self.failed: list[BaseException] = []  # what on_done or a submit raised off the driver's thread
 
     def _room(self) -> bool:
-        """Whether the pool takes one more point now: one per worker, and one queued while more than two rounds
-        of points are left for the pool and the driver."""
+        """Whether the pool takes one more point now (``_Share``)."""
         queued = 1 if self.back - self.front > 2 * (self.workers + 1) else 0
         return self.in_pool < self.workers + queued
 
-    def feed(self, pool: ProcessPoolExecutor, out: str | None) -> None:
+    def feed(self, out: str | None) -> None:
         """The feeder thread: submit the points from the front until they meet the driver's."""
         try:
             while True:
@@ -150,18 +169,23 @@ class _Share:
                         self.lock.wait()
                     if self.failed or not self.feeding or self.front >= self.back:
                         return
-                    place = self.front
+                    place, pool = self.front, self.pools[-1]
                     self.front += 1
                     self.in_pool += 1
                 index, run_plan = self.points[place]
                 try:
                     future = pool.submit(_task, index, run_plan, out)
-                except BrokenProcessPool:  # a worker died: the pool takes no more, the driver runs the rest
+                except BrokenProcessPool:  # a worker died: this point goes back, to a new pool or the driver
                     with self.lock:
                         self.front -= 1
                         self.in_pool -= 1
-                    return
-                future.add_done_callback(functools.partial(self._finished, index=index, name=run_plan.name))
+                        if self.stopped or self.restarts >= POOL_RESTARTS:
+                            return  # the driver runs the rest
+                        self.restarts += 1
+                        self.pools.append(self.new_pool())
+                    continue
+                future.add_done_callback(functools.partial(self._finished, pool=pool, index=index,
+                                                           name=run_plan.name))
         except BaseException as err:  # noqa: BLE001 - raised again in the driver's thread
             with self.lock:
                 self.failed.append(err)
@@ -170,21 +194,28 @@ class _Share:
                 self.feeding = False
                 self.lock.notify_all()
 
-    def _finished(self, future: Future, index: int, name: str) -> None:
+    def _finished(self, future: Future, pool: ProcessPoolExecutor, index: int, name: str) -> None:
+        from testbed.execution.runner import stop_requested
         from testbed.sweep.point import Outcome
 
         outcome = None
         if not future.cancelled():  # cancelled: dropped by a stop
             try:
                 outcome = future.result()
-            except BrokenProcessPool:
-                outcome = Outcome(index, name, error=WORKER_DIED)
+            except BrokenProcessPool:  # a stop of the whole process group reaches the workers too: not a failure
+                deadline = self.broken.setdefault(id(pool), time.monotonic() + STOP_NOTICE_S)
+                while not (self.stopped or stop_requested()) and time.monotonic() < deadline:
+                    time.sleep(0.01)
+                if not (self.stopped or stop_requested()):
+                    outcome = Outcome(index, name, error=WORKER_STOPPED if _terminated(pool) else WORKER_DIED)
             except BaseException as err:  # noqa: BLE001 - raised again in the driver's thread
                 with self.lock:
                     self.failed.append(err)
         with self.lock:
             try:
                 if outcome is not None and not self.failed and not self.stopped:
+                    if outcome.error is None:
+                        self.restarts = 0
                     self.on_done(outcome)
             except BaseException as err:  # noqa: BLE001 - raised again in the driver's thread
                 self.failed.append(err)
@@ -219,40 +250,52 @@ class _Share:
             self.lock.notify_all()
 
 
+def _terminated(pool: ProcessPoolExecutor) -> bool:
+    """Whether a worker of ``pool`` ended as a stopped worker does (exit 143: SIGTERM turned into a stop)."""
+    processes = getattr(pool, "_processes", None) or {}  # None once the pool is shut down
+    return any(p.exitcode in (143, -signal.SIGTERM) for p in list(processes.values()))
+
+
 def run_local(points: Sequence[tuple[int, RunPlan]], models: dict[Path, Any], out_dir: Path | None, jobs: int,
               on_done: Callable[[Outcome], None]) -> None:
     """Run ``points`` (index, plan), ``jobs`` (>= 2) at once: on ``jobs - 1`` worker processes and in this process
-    (the pool takes the points from the front, the driver from the back); ``on_done(outcome)``
-    in the order they finish, never two at once. A stop (``Terminated`` or KeyboardInterrupt raised in the driver)
-    stops the workers and is re-raised. A worker that dies fails the points it held (``WORKER_DIED``: ``--resume``
-    runs them again, at most two per worker); the driver runs the rest."""
+    (the pool takes the points from the front, the driver from the back); ``on_done(outcome)`` in the order they
+    finish, never two at once (from this thread or the pool's). A stop (``Terminated`` or KeyboardInterrupt
+    raised in the driver, or a stop requested while the driver's point wrote its files) stops the workers and is
+    re-raised. A worker that dies fails the points its pool held (``WORKER_DIED``, at most ``jobs``: ``--resume``
+    runs them again), and a new pool runs the rest."""
+    from testbed.execution.runner import check_stop
     from testbed.sweep.point import execute
 
     context = _context()
     start_workers()
     out = str(out_dir) if out_dir is not None else None
-    pool = ProcessPoolExecutor(max_workers=jobs - 1, mp_context=context, initializer=_init,
-                               initargs=(models, os.getpid()))
-    share = _Share(points, on_done, jobs - 1)
-    feeder = threading.Thread(target=share.feed, args=(pool, out), name="testbed-feed-pool", daemon=True)
-    feeder.start()
+    share = _Share(points, on_done, jobs - 1, functools.partial(
+        ProcessPoolExecutor, max_workers=jobs - 1, mp_context=context, initializer=_init,
+        initargs=(models, os.getpid())))
+    feeder = threading.Thread(target=share.feed, args=(out,), name="testbed-feed-pool", daemon=True)
     try:
+        feeder.start()
         while (taken := share.take()) is not None:
             index, run_plan = taken
             model = models[run_plan.model.path] if run_plan.model is not None else None
             share.report(execute(index, run_plan, model, out))
+            check_stop()  # a stop that came after the point's last block
     except BaseException:
         share.stop()
-        feeder.join(STOP_GRACE_S)  # a submit in progress (the worker's fork) ends first
-        _stop(pool)
+        if feeder.is_alive():
+            feeder.join()  # a submit in progress (a worker's fork) ends first: its worker is then stopped too
+        for pool in share.pools:
+            _stop(pool)
         raise
     feeder.join()
-    pool.shutdown(wait=True)
+    for pool in share.pools:
+        pool.shutdown(wait=True)
 
 
 def _stop(pool: ProcessPoolExecutor) -> None:
     """Stop the workers: SIGTERM to each (its point in progress is dropped), then wait for them."""
-    processes = list(getattr(pool, "_processes", {}).values())
+    processes = list((getattr(pool, "_processes", None) or {}).values())
     for process in processes:
         if process.is_alive() and process.pid is not None:
             os.kill(process.pid, signal.SIGTERM)
