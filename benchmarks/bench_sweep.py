@@ -52,7 +52,7 @@ kind = "step"
 time = 0.0
 [delay]
 kind = "constant"
-value = 0.03
+value = {delay}
 [output]
 record = false
 [sweep]
@@ -60,10 +60,10 @@ record = false
 """
 
 
-def experiment(folder: Path, points: int, duration: float):
+def experiment(folder: Path, points: int, duration: float, delay: float = 0.03):
     ks = ", ".join(f"{1000.0 + i:.1f}" for i in range(points))
     path = folder / f"bench_{points}_{duration:g}.toml"
-    path.write_text(BASE.format(duration=duration, ks=ks))
+    path.write_text(BASE.format(duration=duration, ks=ks, delay=delay))
     return testbed.load_experiment(path)
 
 
@@ -270,13 +270,14 @@ def main() -> int:
           f"{1e3 * cpu_pool / args.points:.0f} ms (driver and workers): on 2 free cores 2 jobs would run "
           f"{2 * cpu_serial / cpu_pool:.2f} x faster than 1")
 
-    short = experiment(folder, args.short, 0.001)
+    short = experiment(folder, args.short, 0.001, delay=0.0005)  # a delay shorter than the run: no warning
     short_serial = timed(short, jobs=1)
     short_pool = timed(short, jobs=2)
     pool_overhead = (2 * short_pool - short_serial) / args.short
     print(f"{args.short} points of one control step: 1 job {short_serial:.2f} s, 2 jobs {short_pool:.2f} s: pool "
           f"overhead {1e3 * pool_overhead:.1f} ms per point ({100 * pool_overhead / args.seconds:.1f} % of a "
-          f"{args.seconds:g} s run; target <= 20 %)")
+          f"{args.seconds:g} s run; target <= 20 %; the driver runs points too, most of points this short, so the "
+          "figure may be below 0)")
 
     if not args.no_ray:
         import ray

@@ -258,3 +258,37 @@ def test_a_recording_of_a_device_file_verifies_only_against_the_same_file(tmp_pa
     assert main(["verify", rrd]) == 2
     err = capsys.readouterr().err.strip()
     assert "mine.xml changed since the recording" in err and len(err.splitlines()) == 1
+
+
+def test_loading_a_device_file_compiles_nothing_and_the_plan_compiles_it_once(monkeypatch, tmp_path):
+    """As a remote scene: the loader finds the file, the planning step compiles and checks it (once per file and
+    process, not per point), and a bad start pose is still refused before anything runs, naming the file."""
+    import mujoco
+
+    import testbed
+
+    devices3._user_device.cache_clear()
+    count = {"n": 0}
+    spec_compile = mujoco.MjSpec.compile
+
+    def counted(self, *args, **kwargs):
+        count["n"] += 1
+        return spec_compile(self, *args, **kwargs)
+
+    monkeypatch.setattr(mujoco.MjSpec, "compile", counted)
+    (tmp_path / "mine.xml").write_text(STAGE.read_text())
+    path = tmp_path / "e.toml"
+    path.write_text(_text("[device]\nmodel = 'mine.xml'\n[sweep]\n'input.amplitude' = [0.5, 1.0, 2.0]\n"))
+    exp = load_experiment(path)
+    assert len(exp.runs()) == 3 and count["n"] == 0
+    testbed.plan(exp)
+    assert count["n"] == 1
+    testbed.plan(exp)
+    assert count["n"] == 1
+    (tmp_path / "narrow.xml").write_text(STAGE.read_text().replace(
+        'name="j1" type="slide" axis="1 0 0"', 'name="j1" type="slide" axis="1 0 0" range="-0.01 0.01"'))
+    path.write_text(_text("[device]\nmodel = 'narrow.xml'\npose = [0.02, 0.0, 0.0]\n"))
+    narrow = load_experiment(path)  # found, not compiled
+    assert count["n"] == 1
+    with pytest.raises(ConfigError, match=r"e\.toml: device\.pose = \[0\.02, 0\.0, 0\.0\]: joint 'j1' of .*narrow"):
+        testbed.plan(narrow)

@@ -6,7 +6,8 @@ its cache entry and content hash, whether it belongs to the experiment), what th
 and the files it will write. Every check that can fail is made here, for every point, before the first run:
 bad destinations, files of earlier runs, two runs of the same name, a model for another plant, a delay profile
 outside the model's domain, a remote MuJoCo scene that does not compile or place its bodies (compiled here once
-per distinct scene, ``check_scene``: loading compiles no scene). ``prepare(plan)`` then builds or loads the TP
+per distinct scene, ``check_scene``: loading compiles no scene), a user's device file that does not compile or
+fit the loop (``check_device_file``, also once per file). ``prepare(plan)`` then builds or loads the TP
 models, before any run starts; the runner only runs.
 
 Planning reads the transform TOML, the model files and the cache entries; it writes nothing (a probe file shows
@@ -494,6 +495,20 @@ def check_scene(exp: Experiment) -> None:
         raise err.in_file(exp.source) if exp.source else err from None
 
 
+def check_device_file(exp: Experiment) -> None:
+    """A user's device file (``[device] model = "....xml"``) compiled and checked, with its start pose (once per
+    file, version and process, ``device3.check_device_file``: not per sweep point, not at load); ConfigError
+    naming the experiment file and the key."""
+    from testbed.physics import device3
+
+    setup = device3.setup_of(exp.device, exp.environment)
+    assert setup is not None  # a device file is a three-axis model
+    try:
+        device3.check_device_file(setup)
+    except ConfigError as err:
+        raise err.in_file(exp.source) if exp.source else err from None
+
+
 def check_design(exp: Experiment) -> None:
     """The design config of a ``tp`` controller designed on first use (``controller.design = "auto"``) checked
     before anything runs: its keys, its model's transform file and that transform's checks across tables
@@ -554,6 +569,8 @@ def plan_run(exp: Experiment, out_dir: Path | None = None, *, models: dict | Non
     physics = exp.physics_plan()  # plan_physics, or the bilateral loop's plan for [remote] kind = "mujoco"
     if exp.bilateral and exp.device.model == "slider":  # (the three-axis remote scene is remote3's: built by it)
         check_scene(exp)
+    if schema.is_device_file(exp.device.model):
+        check_device_file(exp)
     if exp.controller is not None and exp.controller.config_path is not None:
         check_design(exp)
     model = None

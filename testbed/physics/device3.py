@@ -85,9 +85,10 @@ def unit_direction(direction: Sequence[float], key: str = "device.direction") ->
 @dataclass(frozen=True)
 class Setup3:
     """What a three-axis run needs beside the one-axis experiment: the model (``MODELS[1:]``, or a device file of
-    the user's: ``devices3.is_device_file``, its file resolved and checked here), the operator's direction (unit
-    3-vector), the start pose q0 (the PHANToM's angles, rad; a device file's j1, j2, j3), and the plane's unit
-    normal (``wall`` only)."""
+    the user's: ``devices3.is_device_file``, its file resolved by the loader and compiled and checked by the
+    planning step, ``check_device_file``: loading compiles nothing), the operator's direction (unit 3-vector), the
+    start pose q0 (the PHANToM's angles, rad; a device file's j1, j2, j3), and the plane's unit normal (``wall``
+    only)."""
 
     model: str
     direction: tuple[float, ...] = (1.0, 0.0, 0.0)
@@ -109,8 +110,6 @@ class Setup3:
         if self.model == "phantom_premium_1_5" and not phantom.within_limits(pose):
             raise ConfigError("outside the PHANToM's joint limits (docs/devices.md)", key="device.pose",
                               value=list(self.pose))
-        if user:  # the file read and checked (once per file and version), the pose within its joints' ranges
-            pose = np.asarray(devices3.user_device(self.model).check_pose(pose))
         object.__setattr__(self, "pose", tuple(float(v) for v in pose))
 
     @property
@@ -127,6 +126,14 @@ def setup_of(device: DeviceConfig, environment: Environment) -> Setup3 | None:
     normal = getattr(environment, "normal", None)
     return Setup3(model, tuple(device.direction), tuple(device.pose),
                   tuple(normal) if normal is not None else (1.0, 0.0, 0.0))
+
+
+def check_device_file(setup: Setup3) -> None:
+    """A user's device file read, compiled and checked, and the start pose within its joints' ranges (once per
+    file and version, ``devices3.user_device``); ConfigError naming ``device.model`` or ``device.pose`` and the
+    file. Nothing for a shipped device."""
+    if setup.user:
+        devices3.user_device(setup.model).check_pose(setup.pose)
 
 
 def check3(setup: Setup3, environment: Environment, device: DeviceConfig, profile: DelayProfile) -> None:
@@ -327,6 +334,7 @@ def simulate3(params: ImpedanceParams, environment: Environment, device: DeviceC
     if setup is None:
         raise ConfigError("the three-axis loop needs a three-axis model", key="device.model", value=device.model)
     check3(setup, environment, device, profile)
+    check_device_file(setup)
     if device.servo(environment) is not None:
         raise ConfigError("a sampled three-axis device is the servo's (testbed.physics.servo3.simulate_servo3)",
                           key="device.sampled")
