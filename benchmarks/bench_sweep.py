@@ -142,10 +142,11 @@ def _cmdline(pid: int) -> str:
         return ""
 
 
-def cli_timed(path: Path, out: Path, jobs: int) -> dict[str, float]:
+def cli_timed(path: Path, out: Path, jobs: int, cpu_too: bool = False) -> dict[str, float]:
     """``python -m testbed run path --jobs N``: its wall s (``wall``), s from its start to its first point's start
-    (``first``), and the CPU s (sampled from /proc while they live) of the command's own process (``driver``), of
-    the forkserver (``server``, its imports) and of the workers (``workers``)."""
+    (``first``), and with ``cpu_too`` the CPU s (sampled from /proc while they live) of the command's own process
+    (``driver``), of the forkserver (``server``, its imports) and of the workers (``workers``). The sampling is
+    not free (a scan of /proc every 50 ms, about 5 % of a core): the walls of the ratio are timed without it."""
     import json
     import shutil
     import subprocess
@@ -158,7 +159,7 @@ def cli_timed(path: Path, out: Path, jobs: int) -> dict[str, float]:
                              str(jobs)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     cpu: dict[int, float] = {}
     kind: dict[int, str] = {}
-    while proc.poll() is None:
+    while cpu_too and proc.poll() is None:
         for pid in [proc.pid, *_descendants(proc.pid)]:
             if pid not in kind:
                 line = _cmdline(pid)
@@ -167,6 +168,7 @@ def cli_timed(path: Path, out: Path, jobs: int) -> dict[str, float]:
                              else "server" if parent == proc.pid else "workers")  # workers: the forkserver's
             cpu[pid] = max(cpu.get(pid, 0.0), _cpu_of(pid))
         time.sleep(0.05)
+    proc.wait()
     wall = time.perf_counter() - start
     if proc.returncode != 0:
         raise RuntimeError(f"testbed run exited {proc.returncode}")
@@ -212,6 +214,11 @@ def command(folder: Path, points: int, duration: float, repeats: int) -> None:
     for _ in range(repeats):  # interleaved: every --jobs 2 run between two --jobs 1 runs
         once(two, 2)
         once(one, 1)
+    cpu: dict[int, dict[str, float]] = {1: {}, 2: {}}  # apart (cli_timed), the least of two interleaved pairs
+    for _ in range(2):
+        for jobs in (1, 2):
+            for key, value in cli_timed(path, folder / f"cli{jobs}", jobs, cpu_too=True).items():
+                cpu[jobs][key] = min(cpu[jobs].get(key, math.inf), value)
     # each --jobs 2 run against the mean of the --jobs 1 runs just before and after it: a shared machine's speed
     # drifts by tens of percent within a minute, and bracketing cancels the drift's first order
     paired = sorted((walls[1][i] + walls[1][i + 1]) / 2 / walls[2][i] for i in range(repeats))
@@ -223,10 +230,12 @@ def command(folder: Path, points: int, duration: float, repeats: int) -> None:
     # on 2 free cores: every CPU second of the command's process (imports, load, plan, its share of the points,
     # the table), of the forkserver (its imports) and of the worker, shared by two cores that never idle (a bound:
     # the last point may leave one core idle)
-    free_two = (two["driver"] + two["server"] + two["workers"]) / 2
-    print(f"  CPU s (load-independent): --jobs 1 {one['driver']:.2f}; --jobs 2 driver {two['driver']:.2f} (it runs "
-          f"points too), forkserver {two['server']:.2f}, worker {two['workers']:.2f}: on 2 free cores at most about "
-          f"{one['driver'] / free_two:.2f} x")
+    one_cpu, two_cpu = cpu[1], cpu[2]
+    free_two = (two_cpu["driver"] + two_cpu["server"] + two_cpu["workers"]) / 2
+    print(f"  CPU s (less moved by the load; runs apart, the least of 2): --jobs 1 {one_cpu['driver']:.2f}; --jobs 2 "
+          f"driver {two_cpu['driver']:.2f} (it runs points too), forkserver {two_cpu['server']:.2f}, worker "
+          f"{two_cpu['workers']:.2f}: {100 * (2 * free_two / one_cpu['driver'] - 1):+.0f} % CPU, on 2 free cores "
+          f"at most about {one_cpu['driver'] / free_two:.2f} x")
 
 
 def load() -> str:

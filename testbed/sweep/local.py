@@ -39,8 +39,12 @@ if typing.TYPE_CHECKING:  # the driver imports this module light: the workers im
     from testbed.sweep.point import Outcome
 
 #: the modules the forkserver imports once, before it forks a worker: this one and everything a point runs
-#: (``sweep.point`` imports the runner, the physics, MuJoCo, Rerun and SciPy's parts it uses)
-PRELOAD = ("testbed.sweep.local", "testbed.sweep.point")
+#: (``sweep.point`` imports the runner, the physics, MuJoCo, Rerun and SciPy's parts it uses; the others are
+#: what a device run's first point imported on top of those, measured: NumPy's random generators, the closed
+#: loop's margin, the parser of the packages' metadata its versions are read from; 20 ms of every worker's first
+#: point)
+PRELOAD = ("testbed.sweep.local", "testbed.sweep.point", "numpy.random", "testbed.control.closedloop",
+           "email.parser")
 
 #: seconds a worker is given to drop its point after SIGTERM before the driver stops waiting for it
 STOP_GRACE_S = 10.0
