@@ -91,3 +91,28 @@ def paper_design(paper_transform):
     model = tpmodel.load(paper_transform[1])
     return model, design(model, ImpedanceParams(1.0, 100.0, 2000.0),
                          DesignSettings(alpha=4.2, target=-4.2, feedforward="static_gain"))
+
+
+@pytest.fixture
+def mujoco_compiles(monkeypatch):
+    """Every MuJoCo compile in this process from now on counted (``MjSpec.compile``, which every scene and device
+    file of the testbed goes through, and ``MjModel.from_xml_*``): ``mujoco_compiles["n"]``."""
+    import mujoco
+
+    count = {"n": 0}
+    spec_compile = mujoco.MjSpec.compile
+
+    def counted(self, *args, **kwargs):
+        count["n"] += 1
+        return spec_compile(self, *args, **kwargs)
+
+    monkeypatch.setattr(mujoco.MjSpec, "compile", counted)
+    for name in ("from_xml_string", "from_xml_path"):
+        original = getattr(mujoco.MjModel, name)
+
+        def counted_xml(*args, _original=original, **kwargs):
+            count["n"] += 1
+            return _original(*args, **kwargs)
+
+        monkeypatch.setattr(mujoco.MjModel, name, staticmethod(counted_xml))
+    return count

@@ -324,30 +324,12 @@ def test_a_wall_on_an_offset_body_is_refused_by_the_plan(tmp_path, capsys):
 
 
 @pytest.fixture
-def compiles(monkeypatch):
-    """Every MuJoCo compile of a scene in this process counted (``MjSpec.compile``, which every scene of the
-    testbed goes through, and ``MjModel.from_xml_*``), the scene caches emptied first."""
+def compiles(mujoco_compiles):
+    """Every MuJoCo compile of a scene in this process counted (``conftest.mujoco_compiles``), the scene caches
+    emptied first."""
     for cached in (bl._compiled, bl._checked_scene, bl._checked_assembly, device._compiled):
         cached.cache_clear()
-    count = {"n": 0}
-    import mujoco
-
-    spec_compile = mujoco.MjSpec.compile
-
-    def counted(self, *args, **kwargs):
-        count["n"] += 1
-        return spec_compile(self, *args, **kwargs)
-
-    monkeypatch.setattr(mujoco.MjSpec, "compile", counted)
-    for name in ("from_xml_string", "from_xml_path"):
-        original = getattr(mujoco.MjModel, name)
-
-        def counted_xml(*args, _original=original, **kwargs):
-            count["n"] += 1
-            return _original(*args, **kwargs)
-
-        monkeypatch.setattr(mujoco.MjModel, name, staticmethod(counted_xml))
-    return count
+    return mujoco_compiles
 
 
 SHIPPED_BILATERAL = ("bilateral_step.toml", "bilateral_contact.toml", "bilateral_network.toml",

@@ -260,22 +260,13 @@ def test_a_recording_of_a_device_file_verifies_only_against_the_same_file(tmp_pa
     assert "mine.xml changed since the recording" in err and len(err.splitlines()) == 1
 
 
-def test_loading_a_device_file_compiles_nothing_and_the_plan_compiles_it_once(monkeypatch, tmp_path):
+def test_loading_a_device_file_compiles_nothing_and_the_plan_compiles_it_once(mujoco_compiles, tmp_path):
     """As a remote scene: the loader finds the file, the planning step compiles and checks it (once per file and
     process, not per point), and a bad start pose is still refused before anything runs, naming the file."""
-    import mujoco
-
     import testbed
 
     devices3._user_device.cache_clear()
-    count = {"n": 0}
-    spec_compile = mujoco.MjSpec.compile
-
-    def counted(self, *args, **kwargs):
-        count["n"] += 1
-        return spec_compile(self, *args, **kwargs)
-
-    monkeypatch.setattr(mujoco.MjSpec, "compile", counted)
+    count = mujoco_compiles
     (tmp_path / "mine.xml").write_text(STAGE.read_text())
     path = tmp_path / "e.toml"
     path.write_text(_text("[device]\nmodel = 'mine.xml'\n[sweep]\n'input.amplitude' = [0.5, 1.0, 2.0]\n"))
