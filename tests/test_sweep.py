@@ -274,8 +274,9 @@ def test_sigterm_on_two_jobs_drops_both_points_in_progress_and_leaves_no_process
     assert proc.returncode == 143 and "terminated (SIGTERM)" in err and "Traceback" not in err
     assert "worker process" not in err and "failed" not in err
     assert not list(out.glob(".*.tmp"))
-    for name in running:  # the points in progress were dropped, not finished
-        assert not (out / f"{name}.json").exists() and not (out / f"{name}.rrd").exists()
+    # the points in progress were dropped (one may have been in its last milliseconds as the signal came: whole)
+    dropped = [name for name in running if not (out / f"{name}.json").exists()]
+    assert dropped and not [name for name in dropped if (out / f"{name}.rrd").exists()]
     for js in out.glob("*.json"):  # the points that finished before the stop are whole
         assert json.loads(js.read_text())["summary"]["status"] == "completed" and js.with_suffix(".rrd").exists()
     deadline = time.monotonic() + 10
@@ -290,25 +291,31 @@ def test_a_stop_that_comes_as_a_point_writes_its_files_stops_the_sweep_after_it(
     is not lost: that point ends whole, and the sweep stops after it (the request does not linger either)."""
     from testbed.execution import runner
     from testbed.recording import record
+    from testbed.sweep import point
 
-    real = record.RecordingWriter.finish
+    real_finish, real_execute, started = record.RecordingWriter.finish, point.execute, []
 
     def finish_under_a_signal(self, **kwargs):
         runner.request_stop()  # what the SIGTERM handler does, here between the last block and the files
-        return real(self, **kwargs)
+        return real_finish(self, **kwargs)
+
+    def counted(index, *args, **kwargs):
+        started.append(index)
+        return real_execute(index, *args, **kwargs)
 
     monkeypatch.setattr(record.RecordingWriter, "finish", finish_under_a_signal)  # in this process only
+    monkeypatch.setattr(point, "execute", counted)
     exp = testbed.load_experiment(_write(tmp_path))
     out = tmp_path / "out"
     with pytest.raises(runner.Terminated):
         testbed.run(exp, out, jobs=jobs)
+    assert len(started) == 1  # no point started here after the stop (it would stop at its first block)
     assert not runner.stop_requested()
     done = sorted(out.glob("*.json"))
     assert 1 <= len(done) < 4 and not list(out.glob(".*.tmp"))
+    assert out / f"{exp.runs()[started[0]].name}.json" in done  # the point that took the stop ended whole
     for js in done:
         assert json.loads(js.read_text())["summary"]["status"] == "completed" and js.with_suffix(".rrd").exists()
-    if jobs == 1:
-        assert [js.stem for js in done] == [exp.runs()[0].name]  # the first point, and nothing after it
 
 
 @pytest.mark.slow  # pools of workers started and killed

@@ -64,6 +64,12 @@ def request_stop() -> None:
     _StopRequest.requested = True
 
 
+def clear_stop() -> None:
+    """Forget a stop request left by an earlier run (one that came after its last block and nobody honoured):
+    called as a sweep starts, when no run is in progress (a request outside a run raises at once)."""
+    _StopRequest.requested = False
+
+
 def stop_requested() -> bool:
     """Whether a stop was requested and not yet honoured (``request_stop`` during a run)."""
     return _StopRequest.requested
@@ -859,20 +865,22 @@ def run_one(run_plan: RunPlan | Experiment, out_dir: str | Path | None = None, *
                 if delay.decided_by_run else None)  # a deadband: the packets the loop decides, as it runs
         packets = _PacketStage(exp, physics, link)
     config = _clean(run_plan.config)
-    _StopRequest.active = True  # a stop request now waits for the next block, where the recording is aborted
+    # a stop request now waits for the next block, where the recording is aborted; after the last block, until the
+    # JSON is in place, it waits for the run's end (``check_stop`` after the run): the run ends whole
+    _StopRequest.active = True
     try:
         with _mujoco_warnings.recording():  # MuJoCo's warnings into the summary, none into MUJOCO_LOG.TXT
             summary, trace, rrd, vers, exp = _execute(run_plan, out, stage, config, started, control, packets)
+        _warn_regime(exp.name, summary)
+        js = None
+        if out is not None:
+            summary["timings"]["total_s"] = time.perf_counter() - started
+            summary["units"]["timings.total_s"] = "s"
+            js = write_json(out / f"{exp.name}.json", {"name": exp.name, "config": config, "summary": summary,
+                                                       "versions": vers,
+                                                       "recording": rrd.name if rrd is not None else None})
     finally:
         _StopRequest.active = False
-    _warn_regime(exp.name, summary)
-    js = None
-    if out is not None:
-        summary["timings"]["total_s"] = time.perf_counter() - started
-        summary["units"]["timings.total_s"] = "s"
-        js = write_json(out / f"{exp.name}.json", {"name": exp.name, "config": config, "summary": summary,
-                                                   "versions": vers,
-                                                   "recording": rrd.name if rrd is not None else None})
     return RunResult(exp.name, trace, summary, exp, rrd, js, config, model,
                      packets.reception.log if packets is not None else None)
 
@@ -960,7 +968,7 @@ def run(experiment: Experiment | Plan, out_dir: str | Path | None = None, *, ove
     is called after each run; build_progress(stage, done, total) while a TP model is built.
     """
     planned = experiment if isinstance(experiment, Plan) else plan(experiment, out_dir, overwrite=overwrite)
-    _StopRequest.requested = False
+    clear_stop()
     models = prepare(planned, progress=build_progress)
     results = []
     n = len(planned.runs)

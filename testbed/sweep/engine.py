@@ -41,7 +41,7 @@ from testbed.config.load import first_difference
 from testbed.errors import ConfigError
 from testbed.execution.experiment import REPLICATE_KEY, Experiment
 from testbed.execution.plan import Plan, RunPlan, check_outputs, plan, prepare
-from testbed.execution.runner import RunResult, _clean, check_stop, sweep_csv, sweep_rows
+from testbed.execution.runner import RunResult, _clean, check_stop, clear_stop, sweep_csv, sweep_rows
 from testbed.recording.trace import Trace
 from testbed.store.lock import folder_lock
 from testbed.store.provenance import write_atomic
@@ -299,6 +299,7 @@ def run(experiment: Experiment | Plan, out_dir: str | Path | None = None, *, ove
         planned = experiment
     else:
         planned = plan(experiment, out_dir, overwrite=overwrite or resume)
+    clear_stop()  # a request an earlier run left unhonoured is not this sweep's
     options = planned.experiment.sweep_options if planned.experiment is not None else None
     jobs = check_jobs(jobs) if jobs is not None else (options.jobs if options is not None else None)
     backend = check_backend(backend) or (options.backend if options is not None else None) or "local"

@@ -80,9 +80,11 @@ def _on_sigterm(signum, frame) -> None:
     from testbed.execution.runner import Terminated, request_stop
 
     try:
-        request_stop()  # inside a run: it stops at its next block
+        request_stop()  # inside a run: it stops at its next block, or after its files (``_task``)
     except Terminated:
         os._exit(143)  # between points: nothing to drop
+    # and whatever it waits on then (a result nobody reads any more, once the pool broke), it ends
+    threading.Timer(STOP_GRACE_S, os._exit, (143,)).start()
 
 
 def _init(models: dict[Path, Any], driver: int) -> None:
@@ -100,9 +102,12 @@ def _task(index: int, run_plan: RunPlan, out_dir: str | None) -> Outcome:
         os._exit(143)
     model = _MODELS[run_plan.model.path] if run_plan.model is not None else None
     try:
-        return execute(index, run_plan, model, out_dir)
+        outcome = execute(index, run_plan, model, out_dir)
     except Terminated:  # the point was dropped (its temporary files removed): this worker is done
         os._exit(143)
+    if stop_requested():  # the stop came after the point's last block: its files are whole, nobody needs more
+        os._exit(143)
+    return outcome
 
 
 WORKER_DIED = ("a worker process died (killed, out of memory, or a script that starts a sweep with jobs > 1 "
@@ -113,9 +118,10 @@ WORKER_STOPPED = "a worker process was terminated (SIGTERM) while the sweep went
 #: driver runs the rest (a worker that cannot start would otherwise fail the sweep a pool at a time)
 POOL_RESTARTS = 3
 
-#: seconds the reports of a broken pool wait for the driver's own stop: a SIGTERM to the whole process group (as
-#: `timeout` and batch schedulers send) reaches the workers and the forkserver too, so a pool that breaks may be
-#: a stop, not a failure (the exit status does not say: the forkserver that reports it is stopped as well)
+#: seconds the driver waits for a stop of its own before it reports what a broken pool held, or starts a new one:
+#: a SIGTERM to the whole process group (as `timeout` and batch schedulers send) reaches the workers and the
+#: forkserver too, so a pool that breaks may be a stop, not a failure (the exit status does not say: the
+#: forkserver that reports it is stopped as well)
 STOP_NOTICE_S = 0.5
 
 
@@ -143,8 +149,10 @@ class _Share:
     per worker and one more queued while more than two rounds are left (so that no worker waits between two
     points; near the end none is queued, so that no point waits in the pool's queue while the driver has nothing
     to do); the driver takes them from the back. A pool that breaks (a worker died) fails the points it held and is
-    started again for the rest (``POOL_RESTARTS``). One reentrant lock orders everything, and ``on_done`` calls,
-    from the pool's thread, the feeder's and the driver's, never overlap."""
+    started again for the rest (``POOL_RESTARTS``), unless the break was a stop: a SIGTERM to the process group
+    reaches the workers too, so what a broken pool held is reported, and a new pool started, only once the driver
+    has gone on for ``STOP_NOTICE_S`` without a stop of its own. One reentrant lock orders everything; ``on_done``
+    calls, from the pool's thread and the driver's, never overlap."""
 
     def __init__(self, points: Sequence[tuple[int, RunPlan]], on_done: Callable[[Outcome], None], workers: int,
                  new_pool: Callable[[], ProcessPoolExecutor]) -> None:
@@ -156,13 +164,29 @@ class _Share:
         self.feeding = True  # so the driver waits for this count, not for the futures)
         self.stopped = False
         self.restarts = 0  # pools started again since the last point a pool finished
-        self.broken: dict[int, float] = {}  # id of a broken pool -> until when its reports wait for a stop
+        self.broken: dict[int, tuple[float, str]] = {}  # id of a broken pool -> (when its break is no stop, why)
+        self.held: list[tuple[float, Outcome]] = []  # a broken pool's points, failed once the break is no stop
         self.failed: list[BaseException] = []  # what on_done or a submit raised off the driver's thread
 
     def _room(self) -> bool:
         """Whether the pool takes one more point now (``_Share``)."""
         queued = 1 if self.back - self.front > 2 * (self.workers + 1) else 0
         return self.in_pool < self.workers + queued
+
+    def _break_of(self, pool: ProcessPoolExecutor) -> tuple[float, str]:
+        """(until when, why) of a broken pool, decided at its first report (under the lock)."""
+        if id(pool) not in self.broken:
+            why = WORKER_STOPPED if _terminated(pool) else WORKER_DIED
+            self.broken[id(pool)] = (time.monotonic() + STOP_NOTICE_S, why)
+        return self.broken[id(pool)]
+
+    def _no_stop_until(self, deadline: float) -> bool:
+        """Wait (the lock released) until ``deadline`` for a stop: True if none came (under the lock)."""
+        from testbed.execution.runner import stop_requested
+
+        while not (self.stopped or stop_requested()) and (left := deadline - time.monotonic()) > 0:
+            self.lock.wait(min(left, 0.01))
+        return not (self.stopped or stop_requested())
 
     def feed(self, out: str | None) -> None:
         """The feeder thread: submit the points from the front until they meet the driver's."""
@@ -183,8 +207,10 @@ class _Share:
                     with self.lock:
                         self.front -= 1
                         self.in_pool -= 1
-                        if self.stopped or self.restarts >= POOL_RESTARTS:
-                            return  # the driver runs the rest
+                        self.lock.notify_all()
+                        deadline, _ = self._break_of(pool)
+                        if not self._no_stop_until(deadline) or self.restarts >= POOL_RESTARTS:
+                            return  # a stop: nothing more to start; or the driver runs the rest
                         self.restarts += 1
                         self.pools.append(self.new_pool())
                     continue
@@ -199,28 +225,21 @@ class _Share:
                 self.lock.notify_all()
 
     def _finished(self, future: Future, pool: ProcessPoolExecutor, index: int, name: str) -> None:
-        from testbed.execution.runner import stop_requested
         from testbed.sweep.point import Outcome
 
-        outcome = None
-        if not future.cancelled():  # cancelled: dropped by a stop
-            try:
-                outcome = future.result()
-            except BrokenProcessPool:  # a stop of the whole process group reaches the workers too: not a failure
-                deadline = self.broken.setdefault(id(pool), time.monotonic() + STOP_NOTICE_S)
-                while not (self.stopped or stop_requested()) and time.monotonic() < deadline:
-                    time.sleep(0.01)
-                if not (self.stopped or stop_requested()):
-                    outcome = Outcome(index, name, error=WORKER_STOPPED if _terminated(pool) else WORKER_DIED)
-            except BaseException as err:  # noqa: BLE001 - raised again in the driver's thread
-                with self.lock:
-                    self.failed.append(err)
         with self.lock:
             try:
-                if outcome is not None and not self.failed and not self.stopped:
-                    if outcome.error is None:
-                        self.restarts = 0
-                    self.on_done(outcome)
+                if future.cancelled() or self.stopped or self.failed:  # cancelled: dropped by a stop
+                    return
+                try:
+                    outcome = future.result()
+                except BrokenProcessPool:  # reported by the driver once it knows the break was no stop
+                    deadline, why = self._break_of(pool)
+                    self.held.append((deadline, Outcome(index, name, error=why)))
+                    return
+                if outcome.error is None:
+                    self.restarts = 0
+                self.on_done(outcome)
             except BaseException as err:  # noqa: BLE001 - raised again in the driver's thread
                 self.failed.append(err)
             finally:
@@ -229,14 +248,24 @@ class _Share:
 
     def take(self) -> tuple[int, RunPlan] | None:
         """The driver's next point, from the back (one the feeder has not taken); None once the pool has reported
-        every point it took; raises what failed off this thread."""
+        every point it took. Reports a broken pool's points first, once its break was no stop (else raises
+        ``Terminated``); raises what failed off this thread."""
+        from testbed.execution.runner import Terminated, check_stop
+
         with self.lock:
             while not self.failed:
+                while self.held:
+                    deadline, outcome = self.held[0]
+                    if not self._no_stop_until(deadline):
+                        check_stop()  # the break was this stop's: raises Terminated
+                        raise Terminated()
+                    self.held.pop(0)
+                    self.on_done(outcome)
                 if self.back > self.front:
                     self.back -= 1
                     self.lock.notify_all()  # the feeder's room depends on what is left
                     return self.points[self.back]
-                if not self.feeding and self.in_pool == 0:
+                if not self.feeding and self.in_pool == 0 and not self.held:
                     return None
                 self.lock.wait()  # a report, or the feeder's end (a point given back when the pool broke)
             raise self.failed[0]
@@ -268,7 +297,7 @@ def run_local(points: Sequence[tuple[int, RunPlan]], models: dict[Path, Any], ou
     raised in the driver, or a stop requested while the driver's point wrote its files) stops the workers and is
     re-raised. A worker that dies fails the points its pool held (``WORKER_DIED``, at most ``jobs``: ``--resume``
     runs them again), and a new pool runs the rest."""
-    from testbed.execution.runner import check_stop
+    from testbed.execution.runner import check_stop, stop_requested
     from testbed.sweep.point import execute
 
     context = _context()
@@ -284,17 +313,21 @@ def run_local(points: Sequence[tuple[int, RunPlan]], models: dict[Path, Any], ou
             index, run_plan = taken
             model = models[run_plan.model.path] if run_plan.model is not None else None
             share.report(execute(index, run_plan, model, out))
-            check_stop()  # a stop that came after the point's last block
+            if stop_requested():  # a stop that came after the point's last block: no report after it
+                share.stop()
+                check_stop()
+        feeder.join()
+        for pool in share.pools:  # a broken one is stopped (its workers may wait on a result nobody reads)
+            if id(pool) in share.broken:
+                _stop(pool)
+            else:
+                pool.shutdown(wait=True)
     except BaseException:
         share.stop()
-        if feeder.is_alive():
-            feeder.join()  # a submit in progress (a worker's fork) ends first: its worker is then stopped too
+        feeder.join(STOP_GRACE_S)  # a submit in progress (a worker's fork) ends first: its worker is then stopped
         for pool in share.pools:
             _stop(pool)
         raise
-    feeder.join()
-    for pool in share.pools:
-        pool.shutdown(wait=True)
 
 
 def _stop(pool: ProcessPoolExecutor) -> None:
@@ -306,3 +339,6 @@ def _stop(pool: ProcessPoolExecutor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
     for process in processes:
         process.join(STOP_GRACE_S)
+        if process.is_alive():  # past its grace (blocked, not stopping): ended
+            process.kill()
+            process.join(STOP_GRACE_S)
