@@ -285,7 +285,7 @@ def test_sigterm_on_two_jobs_drops_both_points_in_progress_and_leaves_no_process
     assert seen and not [pid for pid in seen if Path(f"/proc/{pid}").exists()]
 
 
-@pytest.mark.parametrize("jobs", [1, 2])
+@pytest.mark.parametrize("jobs", [1, pytest.param(2, marks=pytest.mark.slow)])  # 2: a pool started and stopped
 def test_a_stop_that_comes_as_a_point_writes_its_files_stops_the_sweep_after_it(tmp_path, monkeypatch, jobs):
     """A SIGTERM whose handler runs while the driver's point writes its recording (after the point's last block)
     is not lost: that point ends whole, and the sweep stops after it (the request does not linger either)."""
