@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 from typing import Any, NoReturn
@@ -1178,8 +1179,6 @@ MUJOCO_GL = "disable"
 
 def main(argv: Sequence[str] | None = None) -> int:
     if "mujoco" not in sys.modules:
-        import os
-
         os.environ.setdefault("MUJOCO_GL", MUJOCO_GL)
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -1192,8 +1191,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"testbed {args.command}: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:  # the reader went away (`testbed schema --json | head`): quietly, as a shell tool
-        import os
-
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # Python's flush at exit would fail again
         return 141  # 128 + SIGPIPE
 

@@ -16,6 +16,7 @@ that the output folder takes files, and is removed at once).
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import functools
 import os
@@ -489,10 +490,8 @@ def check_scene(exp: Experiment) -> None:
     from testbed.physics import bilateral
 
     assert exp.remote_scene is not None  # resolved by the loader for [remote] kind = "mujoco"
-    try:
+    with _naming_the_file(exp):
         bilateral.check_assembly(exp.remote, exp.remote_scene)
-    except ConfigError as err:
-        raise err.in_file(exp.source) if exp.source else err from None
 
 
 def check_device_file(exp: Experiment) -> None:
@@ -503,8 +502,15 @@ def check_device_file(exp: Experiment) -> None:
 
     setup = device3.setup_of(exp.device, exp.environment)
     assert setup is not None  # a device file is a three-axis model
-    try:
+    with _naming_the_file(exp):
         device3.check_device_file(setup)
+
+
+@contextlib.contextmanager
+def _naming_the_file(exp: Experiment):
+    """A ConfigError raised inside, naming the experiment's file (if it has one)."""
+    try:
+        yield
     except ConfigError as err:
         raise err.in_file(exp.source) if exp.source else err from None
 

@@ -66,14 +66,11 @@ def _alive(pid: int) -> bool:
 
 
 def _watch(driver: int) -> None:
-    """Stop this worker (as SIGTERM does) once the driver is gone, and end it if it has not ended
-    ``STOP_GRACE_S`` later (a stop that came as its point was writing its files: the point ends whole, and
-    nobody will send the worker another)."""
+    """Stop this worker once the driver is gone: a SIGTERM of its own (``_on_sigterm`` ends it, at most
+    ``STOP_GRACE_S`` later)."""
     while _alive(driver):
         time.sleep(WATCH_S)
     os.kill(os.getpid(), signal.SIGTERM)
-    time.sleep(STOP_GRACE_S)
-    os._exit(143)
 
 
 def _on_sigterm(signum, frame) -> None:
@@ -98,8 +95,6 @@ def _task(index: int, run_plan: RunPlan, out_dir: str | None) -> Outcome:
     from testbed.execution.runner import Terminated, stop_requested
     from testbed.sweep.point import execute
 
-    if stop_requested():  # a stop came after the last point's last block (that point ended whole): done
-        os._exit(143)
     model = _MODELS[run_plan.model.path] if run_plan.model is not None else None
     try:
         outcome = execute(index, run_plan, model, out_dir)
